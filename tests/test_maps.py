@@ -1,0 +1,112 @@
+"""The map format: bundled maps, malformed maps and their error locations."""
+
+import pytest
+
+from twoobserve_jax import BUNDLED_MAPS, MapError, load_map, parse_map
+from twoobserve_jax.gridmap import bundled_map_path
+
+N, E, S, W = range(4)
+
+
+@pytest.mark.parametrize("name, free, starts, goals", [
+    ("tunnel_to_goal", 25, [(0, 0), (4, 0)], [(2, 0), (2, 0)]),
+    ("two_robot", 36, [(0, 1), (0, 5)], [(6, 5), (6, 1)]),
+    ("isr", 43, [(6, 3), (7, 0)], [(7, 0), (6, 3)]),
+])
+def test_bundled_maps(name, free, starts, goals):
+    grid = load_map(name)
+    assert grid.n_free == free
+    assert list(grid.starts) == starts and list(grid.goals) == goals
+    assert grid.n_agents == 2
+
+
+def test_bundled_maps_are_package_data():
+    for name in BUNDLED_MAPS:
+        assert bundled_map_path(name).is_file()
+
+
+def test_tunnel_entrance_walls():
+    grid = load_map("tunnel_to_goal")
+    for column in range(4):
+        assert grid.move((1, column), S) == ((1, column), True), column
+        assert grid.move((3, column), N) == ((3, column), True), column
+    assert grid.move((1, 4), S) == ((2, 4), False)
+    assert grid.move((3, 4), N) == ((2, 4), False)
+
+
+def test_load_map_from_path(tmp_path):
+    path = tmp_path / "mine.txt"
+    path.write_text(VALID)
+    grid = load_map(path)
+    assert grid.name == "mine" and grid.n_free == 6
+
+
+def test_unknown_map_name():
+    with pytest.raises(FileNotFoundError, match="not a bundled map"):
+        load_map("no_such_map")
+
+
+VALID = """; a comment line
++---+---+---+
+| 1   .   a |
++   +   +   +
+| 2   .   b |
++---+---+---+
+"""
+
+
+def with_line(number: int, text: str) -> str:
+    """VALID with file line ``number`` (1-based) replaced."""
+    lines = VALID.splitlines()
+    lines[number - 1] = text
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("text, line, column, message", [
+    (with_line(5, "| 2  .   b |"), 5, 13, "ragged"),
+    (with_line(5, "| 2   ?   b |"), 5, 7, "unknown character"),
+    (with_line(2, "+---+   +---+"), 2, 6, "outer border is open"),
+    (with_line(3, "  1   .   a |"), 3, 1, "outer border is open"),
+    (with_line(6, "+---+---+---"), 6, 13, "ragged"),
+    (with_line(4, "+   |   +   +"), 4, 5, "corner"),
+    (with_line(2, "+-------+---+"), 2, 5, "corner"),
+    (with_line(5, "| .   .   b |"), 5, 11, "agent 2 has no start"),
+    (with_line(5, "| 2   .   . |"), 5, 3, "agent 2 has no goal"),
+    (with_line(5, "| 2   1   b |"), 5, 7, "second start for agent 1"),
+    (with_line(5, "| 2  ##b  . |"), 5, 6, "blocked cell"),
+    (with_line(5, "| 2   b   1 |"), 5, 11, "second start for agent 1"),
+    (with_line(5, "| 2       b |"), 5, 6, "empty cell"),
+    (with_line(3, "| 1   .   . |"), 3, 3, "agent 1 has no goal"),
+])
+def test_malformed_maps(text, line, column, message):
+    with pytest.raises(MapError, match=message) as info:
+        parse_map(text, name="bad", source="bad.txt")
+    assert (info.value.line, info.value.column) == (line, column), str(info.value)
+    assert str(info.value).startswith(f"bad.txt:{line}:{column}:")
+
+
+def test_blocked_cell_is_not_an_error():
+    assert parse_map(with_line(5, "| 2  ###  b |"), "ok").n_free == 5
+
+
+def test_unreachable_goal_is_refused():
+    text = VALID.replace("| 1   .   a |", "| 1   .   b |").replace("| 2   .   b |", "| 2   .   a |")
+    text = text.replace("+   +   +   +", "+---+---+---+")
+    with pytest.raises(MapError, match="unreachable") as info:
+        parse_map(text, source="walled.txt")
+    assert (info.value.line, info.value.column) == (5, 11)
+
+
+def test_error_names_the_file(tmp_path):
+    path = tmp_path / "broken.txt"
+    path.write_text(with_line(5, "| 2   ?   b |"))
+    with pytest.raises(MapError, match=r"broken\.txt:5:7:"):
+        load_map(path)
+
+
+def test_shared_goal_and_render_roundtrip():
+    grid = load_map("tunnel_to_goal")
+    again = parse_map(grid.render(numbering=False), "again")
+    assert again.n_free == grid.n_free and again.starts == grid.starts
+    assert again.goals == grid.goals
+    assert (again.wall_east == grid.wall_east).all() and (again.wall_south == grid.wall_south).all()

@@ -1,0 +1,200 @@
+"""The Python API: run an experiment grid and get its metrics as arrays.
+
+    result = run_experiment("tunnel_to_goal", "2observe", seeds=10, episodes=10_000,
+                            grid={"alpha": [0.05, 0.1]})
+    result.metrics["steps"]        # [G, S, E] int32
+
+Grid points that share their static options (danger, features) run as one
+compiled program; points with other static options run as further programs,
+one after another; the result keeps the grid's row-major order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from twoobserve_jax import config as cfg
+from twoobserve_jax.env import build_tables
+from twoobserve_jax.gridmap import GridMap, load_map
+from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
+from twoobserve_jax.runner import (BLOCK_STEPS, DEFAULT_MAX_STEPS, METRIC_NAMES, Progress,
+                                   execute, make_program)
+
+
+@dataclasses.dataclass
+class ProgramStats:
+    """One compiled program's figures: its static options and lanes, and how it ran."""
+
+    static: dict
+    lanes: int
+    wall_seconds: float
+    compile_seconds: float
+    useful_steps: int
+    executed_lane_steps: int
+    utilisation: float
+    blocks: int
+
+
+@dataclasses.dataclass
+class ExperimentResult:
+    """Metrics of a grid run. ``metrics[name]`` is [G, S, E] (``returns``: [G, S, E, n]).
+
+    ``final_state`` (with ``save_tables``) maps each learner-state field (``q``, ``u``) to an
+    array [G, S, ...]."""
+
+    map: GridMap
+    learner: str
+    seeds: list[int]
+    episodes: int
+    max_steps: int
+    grid: dict[str, list]
+    points: list[dict]
+    metrics: dict[str, np.ndarray]
+    programs: list[ProgramStats]
+    wall_seconds: float
+    final_state: dict[str, np.ndarray] | None = None
+
+    @property
+    def compile_seconds(self) -> float:
+        return sum(p.compile_seconds for p in self.programs)
+
+    @property
+    def useful_steps(self) -> int:
+        return sum(p.useful_steps for p in self.programs)
+
+    @property
+    def executed_lane_steps(self) -> int:
+        return sum(p.executed_lane_steps for p in self.programs)
+
+    @property
+    def utilisation(self) -> float:
+        return self.useful_steps / max(self.executed_lane_steps, 1)
+
+
+def _seed_list(seeds: int | Sequence[int]) -> list[int]:
+    if isinstance(seeds, (int, np.integer)):
+        if int(seeds) < 1:
+            raise cfg.ConfigError(f"seeds must be >= 1, got {seeds}")
+        return list(range(int(seeds)))
+    return [int(s) for s in seeds]
+
+
+def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes: int = 10_000,
+            params: Mapping[str, Any] | None = None,
+            grid: Mapping[str, Sequence[Any]] | None = None,
+            max_steps: int = DEFAULT_MAX_STEPS):
+    """Validate everything and resolve the grid, before any compile. Returns
+    (GridMap, seeds list, grid points, grid axes)."""
+    cfg.check_learner(learner)
+    seed_list = _seed_list(seeds)
+    cfg.check_counts(seed_list, episodes, max_steps)
+    grid_map = load_map(map_or_path)
+    points = cfg.resolve_points(learner, params, grid)
+    axes = {name: list(dict.fromkeys(p[name] for p in points)) for name in (grid or {})}
+    if learner == "2observe" and grid_map.n_agents != 2:
+        raise cfg.ConfigError(f"2observe needs two agents; {grid_map.name} has {grid_map.n_agents}")
+    return grid_map, seed_list, points, axes
+
+
+def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
+                   episodes: int = 10_000, params: Mapping[str, Any] | None = None,
+                   grid: Mapping[str, Sequence[Any]] | None = None,
+                   max_steps: int = DEFAULT_MAX_STEPS, save_tables: bool = False,
+                   progress: Callable[[int, int, dict, Progress], None] | None = None,
+                   init_state: Mapping[str, np.ndarray] | None = None) -> ExperimentResult:
+    """Run every (grid point, seed) lane of an experiment.
+
+    Args:
+      map_or_path: a bundled map name, a map file path or a GridMap.
+      learner: 'il', 'js', 'mmdp' or '2observe'.
+      seeds: a count (seeds 0..S-1) or the seeds themselves.
+      episodes: episodes per lane.
+      params: fixed hyperparameters (alpha, epsilon, gamma, lam, K, L, danger, features).
+      grid: name -> values; the Cartesian product, row-major in the order given.
+      max_steps: the per-episode step cap (capped episodes count as truncated).
+      save_tables: keep the final learner state (Q tables, GLA parameters) per lane.
+      progress: called after every block with (program index, program count, static
+        options, Progress).
+      init_state: learner-state fields to start from instead of the learner's own
+        initialisation (e.g. {"u": [n, 2, dim]} GLA parameters), broadcast to every lane.
+    """
+    grid_map, seed_list, points, axes = prepare(map_or_path, learner, seeds, episodes, params,
+                                                grid, max_steps)
+    start = time.perf_counter()
+    tables = build_tables(grid_map)
+    groups: dict[tuple, list[int]] = {}
+    for index, point in enumerate(points):
+        groups.setdefault(cfg.static_key(learner, point), []).append(index)
+
+    n_points, n_seeds = len(points), len(seed_list)
+    metrics = np.zeros((n_points, n_seeds, episodes, len(METRIC_NAMES) + grid_map.n_agents),
+                       np.int32)
+    final: dict[str, np.ndarray] = {}
+    programs = []
+    for number, (key, indices) in enumerate(groups.items()):
+        static = dict(key)
+        learner_obj = make_learner(learner, tables, **static)
+        lane_points = [points[i] for i in indices for _ in seed_list]
+        hp = HParams(**{name: jnp.asarray([p[name] for p in lane_points], jnp.float32)
+                        for name in HPARAM_SPECS})
+        lane_seeds = np.asarray(seed_list * len(indices), np.uint32)
+        init_learner = None
+        if init_state is not None:
+            init_learner = _initial_state(learner_obj, tables, hp, lane_seeds, init_state)
+        program = make_program(learner_obj, tables, hp, lane_seeds, episodes, max_steps,
+                               init_learner=init_learner)
+        report = None if progress is None else (
+            lambda p, number=number, static=static: progress(number, len(groups), static, p))
+        state, lane_metrics, stats = execute(program, report)
+        metrics[indices] = lane_metrics.reshape(len(indices), n_seeds, episodes, -1)
+        programs.append(ProgramStats(static=static, lanes=program.n_lanes,
+                                     wall_seconds=stats.wall_seconds,
+                                     compile_seconds=stats.compile_seconds,
+                                     useful_steps=stats.useful_steps,
+                                     executed_lane_steps=stats.executed_lane_steps,
+                                     utilisation=stats.utilisation, blocks=stats.blocks))
+        if save_tables:
+            for field, value in state.learner._asdict().items():
+                value = np.asarray(value).reshape(len(indices), n_seeds, *value.shape[1:])
+                per_point = final.setdefault(field, [None] * n_points)
+                for j, i in enumerate(indices):
+                    per_point[i] = value[j]
+    out = {name: metrics[..., i] for i, name in enumerate(METRIC_NAMES)}
+    out["returns"] = metrics[..., len(METRIC_NAMES):]
+    return ExperimentResult(map=grid_map, learner=learner, seeds=seed_list, episodes=episodes,
+                            max_steps=max_steps, grid=axes, points=points, metrics=out,
+                            programs=programs, wall_seconds=time.perf_counter() - start,
+                            final_state=({k: _stack(v) for k, v in final.items()}
+                                         if save_tables else None))
+
+
+def _initial_state(learner_obj, tables, hp, lane_seeds, init_state):
+    """The learner's own initial state with the given fields replaced (broadcast over lanes)."""
+    keys = jax.vmap(lambda s: jax.random.split(jax.random.PRNGKey(s))[1])(
+        jnp.asarray(lane_seeds))
+    state = learner_obj.init(keys, jax.tree.map(jnp.asarray, tables), hp)
+    fields = state._asdict()
+    for name, value in init_state.items():
+        if name not in fields:
+            raise cfg.ConfigError(f"the {learner_obj.name} state has no field {name!r}; "
+                                  f"it has {', '.join(fields)}")
+        value = jnp.asarray(value, fields[name].dtype)
+        if value.shape != fields[name].shape[1:] and value.shape != fields[name].shape:
+            raise cfg.ConfigError(f"initial {name} has shape {value.shape}; "
+                                  f"a lane's {name} is {fields[name].shape[1:]}")
+        fields[name] = jnp.broadcast_to(value, fields[name].shape)
+    return type(state)(**fields)
+
+
+def _stack(per_point: list[np.ndarray]):
+    """One array [G, ...] when every grid point's shapes agree, else the list (e.g. a grid
+    over feature maps of different sizes)."""
+    if len({v.shape for v in per_point}) == 1:
+        return np.stack(per_point)
+    return per_point

@@ -1,0 +1,182 @@
+"""The ``twoobserve`` command line (also ``python -m twoobserve_jax``).
+
+    twoobserve maps [--json]
+    twoobserve show MAP
+    twoobserve run --map MAP --learner {il,js,mmdp,2observe} [--seeds 10] [--episodes 10000]
+                   [--set NAME=VALUE ...] [--grid NAME=V1,V2,... ...] [--max-steps N]
+                   [--save-tables] [--quiet] [--force] --out DIR
+    twoobserve paper [--quick] [--force] --out DIR
+
+Bad input exits with status 2 and a message before anything compiles;
+Ctrl-C exits with status 130 and writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from twoobserve_jax.config import ConfigError
+from twoobserve_jax.gridmap import BUNDLED_MAPS, MapError, load_map
+from twoobserve_jax.learners import LEARNERS
+from twoobserve_jax.results import OutputExistsError, check_output_dir
+
+
+class UsageError(Exception):
+    pass
+
+
+def _assignments(items: list[str], flag: str, multi: bool) -> dict:
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UsageError(f"{flag} {item!r}: expected NAME=VALUE{',VALUE...' if multi else ''}")
+        if name in out:
+            raise UsageError(f"{flag} names {name} twice")
+        if multi:
+            values = [v.strip() for v in value.split(",") if v.strip()]
+            if not values:
+                raise UsageError(f"{flag} {name}: the grid is empty")
+            out[name] = values
+        else:
+            out[name] = value
+    return out
+
+
+def cmd_maps(args) -> int:
+    from twoobserve_jax.env import build_tables, joint_optimum
+
+    rows = []
+    for name in BUNDLED_MAPS:
+        grid = load_map(name)
+        rows.append({"name": name, "free_cells": grid.n_free, "agents": grid.n_agents,
+                     "height": grid.height, "width": grid.width,
+                     "shortest_paths": [grid.shortest_path(k) for k in range(grid.n_agents)],
+                     "joint_optimum": joint_optimum(build_tables(grid)),
+                     "description": grid.comments[0] if grid.comments else ""})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(f"{'name':16} {'cells':>5} {'agents':>6} {'shortest':>9} {'joint':>5}  description")
+    for r in rows:
+        print(f"{r['name']:16} {r['free_cells']:5d} {r['agents']:6d} "
+              f"{','.join(map(str, r['shortest_paths'])):>9} {r['joint_optimum']:5d}  "
+              f"{r['description'][:60]}")
+    return 0
+
+
+def cmd_show(args) -> int:
+    grid = load_map(args.map)
+    print(f"{grid.name}: {grid.height}x{grid.width}, {grid.n_free} free cells, "
+          f"{grid.n_agents} agents")
+    print(grid.render(numbering=False))
+    print("\ncell numbers:")
+    print(grid.render(numbering=True))
+    for k in range(grid.n_agents):
+        print(f"agent {k + 1}: start {grid.cell_number(grid.starts[k])}, "
+              f"goal {grid.cell_number(grid.goals[k])}, shortest path {grid.shortest_path(k)}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from twoobserve_jax.api import prepare, run_experiment
+    from twoobserve_jax.progress import ProgressPrinter
+    from twoobserve_jax.results import save_result
+
+    fixed = _assignments(args.set, "--set", multi=False)
+    grid = _assignments(args.grid, "--grid", multi=True)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds)) if args.seeds >= 1 \
+        else args.seeds
+    # Validate everything before compiling anything.
+    prepare(args.map, args.learner, seeds, args.episodes, fixed, grid, args.max_steps)
+    check_output_dir(args.out, args.force)
+    _cache(args)
+    printer = None if args.quiet else ProgressPrinter(f"{args.learner} on {args.map}")
+    result = run_experiment(args.map, args.learner, seeds=seeds, episodes=args.episodes,
+                            params=fixed, grid=grid, max_steps=args.max_steps,
+                            save_tables=args.save_tables, progress=printer)
+    path = save_result(result, args.out, force=args.force, command=sys.argv)
+    if not args.quiet:
+        print(f"wrote {path}: {result.useful_steps:,} steps in {result.wall_seconds:.1f}s "
+              f"(compile {result.compile_seconds:.1f}s, utilisation {result.utilisation:.2f})",
+              file=sys.stderr)
+    return 0
+
+
+def cmd_paper(args) -> int:
+    from twoobserve_jax.paper import run_paper
+
+    check_output_dir(args.out, args.force)
+    _cache(args)
+    run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
+              seeds=args.seeds, episodes=args.episodes)
+    return 0
+
+
+def _cache(args) -> None:
+    if not getattr(args, "no_cache", False):
+        from twoobserve_jax.cache import enable_compilation_cache
+        enable_compilation_cache()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="twoobserve", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("maps", help="list the bundled maps")
+    p.add_argument("--json", action="store_true", help="print a JSON list")
+    p.set_defaults(func=cmd_maps)
+
+    p = sub.add_parser("show", help="print a map with its cell numbering")
+    p.add_argument("map", help="a bundled map name or a map file")
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("run", help="run one learner's grid of hyperparameters x seeds")
+    p.add_argument("--map", required=True, help=f"bundled ({', '.join(BUNDLED_MAPS)}) or a file")
+    p.add_argument("--learner", required=True, choices=list(LEARNERS))
+    p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
+    p.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
+    p.add_argument("--episodes", type=int, default=10_000)
+    p.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="a fixed hyperparameter (alpha, epsilon, gamma, lam, K, L, danger, "
+                        "features)")
+    p.add_argument("--grid", action="append", metavar="NAME=V1,V2,...",
+                   help="a grid axis; several --grid options form their Cartesian product")
+    p.add_argument("--max-steps", type=int, default=100_000, help="per-episode step cap")
+    p.add_argument("--save-tables", action="store_true",
+                   help="also write tables.npz with the final Q tables and GLA parameters")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--force", action="store_true", help="replace a non-empty --out")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.add_argument("--out", required=True, help="result directory")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("paper", help="reproduce the paper: Figure 3, the tables, the GLA")
+    p.add_argument("--out", default="results", help="output directory (default results/)")
+    p.add_argument("--quick", action="store_true", help="3 seeds x 1,000 episodes")
+    p.add_argument("--seeds", type=int, default=None, help="override the number of seeds")
+    p.add_argument("--episodes", type=int, default=None, help="override the episodes")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--force", action="store_true", help="replace files in a non-empty --out")
+    p.add_argument("--no-cache", action="store_true")
+    p.set_defaults(func=cmd_paper)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, MapError, UsageError, OutputExistsError, FileNotFoundError) as error:
+        print(f"twoobserve: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ntwoobserve: interrupted; nothing was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

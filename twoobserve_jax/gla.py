@@ -1,0 +1,85 @@
+"""Generalized Learning Automata (GLA) with a Boltzmann generating function.
+
+Usable on its own: parameters u are [r, D], one row per action, features x [D].
+
+    g(x, a_i, u) = exp(-x.u_i) / sum_j exp(-x.u_j)              (eq. 4, mind the minus)
+    u <- u + lam * beta * d ln g(x, a, h(u)) / du + lam * K * (h(u) - u)     (eq. 5)
+
+h clips each parameter to [-L, L]. Eq. (6) prints 0 for |u| <= L; it is read as
+the identity (the standard GLA rule, SPEC), so the K term acts only outside
+the bounds. The gradient is taken with ``jax.grad`` of ``log_prob``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+DONT_COORDINATE, COORDINATE = 0, 1
+
+
+def init(key: jax.Array, n_actions: int, dim: int) -> jnp.ndarray:
+    """Parameters [n_actions, dim], uniform in [-1, 1]."""
+    return jax.random.uniform(key, (n_actions, dim), jnp.float32, -1.0, 1.0)
+
+
+def _sum(terms):
+    total = terms[0]
+    for term in terms[1:]:
+        total = total + term
+    return total
+
+
+def logits(u: jnp.ndarray, x: jnp.ndarray) -> jnp.ndarray:
+    """[r] Boltzmann logits -x.u_i.
+
+    The dot product, the softmax below and their gradients are unrolled over the few
+    actions and features: elementwise code that XLA fuses into the step's kernels instead
+    of launching a matrix-product or reduction kernel per decision."""
+    return -_sum([u[:, d] * x[d] for d in range(u.shape[1])])
+
+
+def _log_normaliser(z: jnp.ndarray) -> jnp.ndarray:
+    top = z[0]
+    for i in range(1, z.shape[0]):
+        top = jnp.maximum(top, z[i])
+    top = jax.lax.stop_gradient(top)
+    return top + jnp.log(_sum([jnp.exp(z[i] - top) for i in range(z.shape[0])]))
+
+
+def probabilities(u: jnp.ndarray, x: jnp.ndarray) -> jnp.ndarray:
+    """[r] g(x, a_i, u) for every action."""
+    z = logits(u, x)
+    return jnp.exp(z - _log_normaliser(z))
+
+
+def log_prob(u: jnp.ndarray, x: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+    """ln g(x, action, u), a scalar."""
+    z = logits(u, x)
+    chosen = _sum([jnp.where(action == i, z[i], 0.0) for i in range(z.shape[0])])
+    return chosen - _log_normaliser(z)
+
+
+def sample(u: jnp.ndarray, x: jnp.ndarray, uniform: jnp.ndarray) -> jnp.ndarray:
+    """An action drawn from g(x, ., u) by inverting its CDF at ``uniform`` in [0, 1)."""
+    p = probabilities(u, x)
+    action, cdf = jnp.int32(0), p[0]
+    for i in range(1, u.shape[0]):
+        action = action + (uniform >= cdf).astype(jnp.int32)
+        cdf = cdf + p[i]
+    return action
+
+
+def clip(u: jnp.ndarray, L: jnp.ndarray) -> jnp.ndarray:
+    """h(u): each parameter clipped to [-L, L]."""
+    return jnp.clip(u, -L, L)
+
+
+grad_log_prob = jax.grad(log_prob)
+"""d ln g(x, a, u) / du, [r, D]."""
+
+
+def update(u, x, action, beta, lam, K, L) -> jnp.ndarray:
+    """One eq. (5) step for feedback beta (+1 reward, -1 penalty)."""
+    h = clip(u, L)
+    return u + lam * beta * grad_log_prob(h, x, action) + lam * K * (h - u)

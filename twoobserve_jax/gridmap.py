@@ -1,0 +1,320 @@
+"""Box-art gridworld maps: parsing and validation.
+
+The format (SPEC.md, "Maps")::
+
+    +---+---+        '+' corners on even rows, every 4th column
+    | 1   G |        '---' on an even row: a wall on that edge; '   ': open
+    +   +---+        '|' between two cells on an odd row: a wall; ' ': open
+    | 2 |###|        a cell is the 3 characters between, whitespace stripped
+
+A cell is ``###`` (blocked), ``.`` (free) or a combination of a start digit
+``k`` (agent k, 1-based), a goal letter (``a`` = agent 1's goal, ...) and
+``G`` (a goal shared by every agent). Lines starting with ``;`` are comments.
+
+``parse_map`` turns the text into an immutable :class:`GridMap`; every
+malformed input raises :class:`MapError` (a ``ValueError``) naming the
+file, the 1-based line and the 1-based column.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import os
+from collections import deque
+
+import numpy as np
+
+BUNDLED_MAPS = ("tunnel_to_goal", "two_robot", "isr")
+
+# Actions N, E, S, W as (row, column) offsets.
+ACTION_NAMES = ("N", "E", "S", "W")
+ACTION_OFFSETS = ((-1, 0), (0, 1), (1, 0), (0, -1))
+
+
+class MapError(ValueError):
+    """A malformed map, with the file, 1-based line and column of the fault."""
+
+    def __init__(self, source: str, line: int, column: int, message: str):
+        self.source, self.line, self.column = source, line, column
+        super().__init__(f"{source}:{line}:{column}: {message}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GridMap:
+    """An immutable, validated gridworld.
+
+    Cells are (row, column) pairs; free cells are numbered 0..F-1 row-major,
+    which is the numbering every table of the environment uses.
+
+    Attributes:
+      name: the map's name (file stem).
+      text: the source text, comments included.
+      blocked: [H, W] bool, True for '###' cells.
+      wall_east: [H, W] bool, a wall between (r, c) and (r, c+1); the last
+        column's entry is the outer border.
+      wall_south: [H, W] bool, a wall between (r, c) and (r+1, c).
+      starts: per agent, the (row, column) of its start.
+      goals: per agent, the (row, column) of its goal.
+      comments: the comment lines, without the leading ';'.
+    """
+
+    name: str
+    text: str
+    blocked: np.ndarray
+    wall_east: np.ndarray
+    wall_south: np.ndarray
+    starts: tuple[tuple[int, int], ...]
+    goals: tuple[tuple[int, int], ...]
+    comments: tuple[str, ...] = ()
+
+    @property
+    def height(self) -> int:
+        return self.blocked.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.blocked.shape[1]
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.starts)
+
+    @property
+    def free_cells(self) -> list[tuple[int, int]]:
+        """Free cells in row-major order: index i is cell number i."""
+        return [(r, c) for r in range(self.height) for c in range(self.width) if not self.blocked[r, c]]
+
+    @property
+    def n_free(self) -> int:
+        return int((~self.blocked).sum())
+
+    def cell_number(self, cell: tuple[int, int]) -> int:
+        return self.free_cells.index(tuple(cell))
+
+    def is_wall(self, cell: tuple[int, int], action: int) -> bool:
+        """True when moving from ``cell`` with ``action`` crosses a wall edge or leaves the grid."""
+        r, c = cell
+        dr, dc = ACTION_OFFSETS[action]
+        nr, nc = r + dr, c + dc
+        if not (0 <= nr < self.height and 0 <= nc < self.width):
+            return True
+        if dr == 1:
+            return bool(self.wall_south[r, c])
+        if dr == -1:
+            return bool(self.wall_south[nr, nc])
+        if dc == 1:
+            return bool(self.wall_east[r, c])
+        return bool(self.wall_east[nr, nc])
+
+    def move(self, cell: tuple[int, int], action: int) -> tuple[tuple[int, int], bool]:
+        """The cell reached by one single-agent move and whether it bumped (blocked or wall)."""
+        r, c = cell
+        dr, dc = ACTION_OFFSETS[action]
+        if self.is_wall(cell, action) or self.blocked[r + dr, c + dc]:
+            return (r, c), True
+        return (r + dr, c + dc), False
+
+    def shortest_path(self, agent: int) -> int:
+        """Single-agent shortest path length from the agent's start to its goal (-1 if none)."""
+        dist = _bfs(self, self.starts[agent])
+        return dist.get(self.goals[agent], -1)
+
+    def render(self, numbering: bool = True) -> str:
+        """The map as box art; with ``numbering`` each free cell shows its cell number
+        instead of its start and goal marks."""
+        lines = []
+        for r in range(self.height):
+            top = "+"
+            for c in range(self.width):
+                wall = r == 0 or self.wall_south[r - 1, c]
+                top += ("---" if wall else "   ") + "+"
+            lines.append(top)
+            row = "|"
+            for c in range(self.width):
+                if self.blocked[r, c]:
+                    label = "###"
+                else:
+                    tags = "".join(str(k + 1) for k, s in enumerate(self.starts) if s == (r, c))
+                    tags += "".join(chr(ord("a") + k) for k, g in enumerate(self.goals) if g == (r, c))
+                    label = str(self.cell_number((r, c))) if numbering else (tags or ".")
+                    label = label[:3].center(3)
+                row += label + ("|" if self.wall_east[r, c] else " ")
+            lines.append(row)
+        lines.append("+" + "---+" * self.width)
+        return "\n".join(lines)
+
+
+def _bfs(grid: GridMap, start: tuple[int, int]) -> dict[tuple[int, int], int]:
+    dist = {start: 0}
+    queue = deque([start])
+    while queue:
+        cell = queue.popleft()
+        for action in range(4):
+            nxt, bumped = grid.move(cell, action)
+            if not bumped and nxt not in dist:
+                dist[nxt] = dist[cell] + 1
+                queue.append(nxt)
+    return dist
+
+
+def parse_map(text: str, name: str = "map", source: str | None = None) -> GridMap:
+    """Parse and validate box-art text into a :class:`GridMap`.
+
+    Args:
+      text: the file's contents.
+      name: the map's name.
+      source: how errors name the file (defaults to ``name``).
+
+    Raises:
+      MapError: ragged rows, unknown characters, an open outer border, a
+        missing corner '+', no start or goal for an agent, two starts for one
+        agent, a start or goal in a blocked cell, an unreachable goal.
+    """
+    source = source or name
+    raw_lines = text.splitlines()
+    comments = tuple(line[1:].strip() for line in raw_lines if line.startswith(";"))
+    # (1-based file line number, text without trailing whitespace)
+    grid_lines = [(i + 1, line.rstrip()) for i, line in enumerate(raw_lines)
+                  if not line.startswith(";") and line.strip()]
+
+    def fail(line: int, column: int, message: str):
+        raise MapError(source, line, column, message)
+
+    if not grid_lines:
+        fail(1, 1, "no grid lines in the map")
+    first_no, first = grid_lines[0]
+    width_chars = len(first)
+    if width_chars < 5 or (width_chars - 1) % 4:
+        fail(first_no, width_chars, f"a grid line must be 4*W+1 characters long, this one is {width_chars}")
+    for line_no, line in grid_lines:
+        if len(line) != width_chars:
+            fail(line_no, min(len(line), width_chars) + 1,
+                 f"ragged row: {len(line)} characters where the first grid line has {width_chars}")
+    if len(grid_lines) < 3 or len(grid_lines) % 2 == 0:
+        fail(grid_lines[-1][0], 1, f"a map has 2*H+1 grid lines, this one has {len(grid_lines)}")
+    height, width = (len(grid_lines) - 1) // 2, (width_chars - 1) // 4
+
+    blocked = np.zeros((height, width), bool)
+    wall_east = np.zeros((height, width), bool)
+    wall_south = np.zeros((height, width), bool)
+    starts: dict[int, tuple[int, int]] = {}
+    goals: dict[int, tuple[int, int]] = {}
+    goal_where: dict[int, tuple[int, int]] = {}  # agent -> (line, column) of its goal mark
+    start_where: dict[int, tuple[int, int]] = {}
+    shared_goals: list[tuple[tuple[int, int], tuple[int, int]]] = []
+
+    for r2, (line_no, line) in enumerate(grid_lines):
+        if r2 % 2 == 0:  # an edge line: corners and horizontal walls
+            for c in range(width + 1):
+                if line[4 * c] != "+":
+                    fail(line_no, 4 * c + 1, f"expected '+' at a corner, found {line[4 * c]!r}")
+            for c in range(width):
+                seg = line[4 * c + 1:4 * c + 4]
+                if seg not in ("---", "   "):
+                    fail(line_no, 4 * c + 2, f"an edge is '---' or '   ', found {seg!r}")
+                is_wall = seg == "---"
+                border = r2 in (0, 2 * height)
+                if border and not is_wall:
+                    fail(line_no, 4 * c + 2, "the outer border is open here")
+                if 0 < r2 < 2 * height:
+                    wall_south[r2 // 2 - 1, c] = is_wall
+            continue
+        r = r2 // 2
+        for c in range(width + 1):
+            ch = line[4 * c]
+            if ch not in ("|", " "):
+                fail(line_no, 4 * c + 1, f"a cell edge is '|' or ' ', found {ch!r}")
+            if c in (0, width) and ch != "|":
+                fail(line_no, 4 * c + 1, "the outer border is open here")
+            if 0 < c:
+                wall_east[r, c - 1] = ch == "|"
+        for c in range(width):
+            col = 4 * c + 2
+            content = line[4 * c + 1:4 * c + 4].strip()
+            if content == "###":
+                blocked[r, c] = True
+                continue
+            if content == ".":
+                continue
+            if not content:
+                fail(line_no, col, "empty cell: write '.' for a free cell or '###' for a blocked one")
+            if "#" in content:
+                if len(content.replace("#", "")) and all(ch.isalnum() for ch in content.replace("#", "")):
+                    fail(line_no, col, f"a start or goal in a blocked cell: {content!r}")
+                fail(line_no, col, f"unknown cell {content!r}: use '###', '.', start digits and goal letters")
+            for offset, ch in enumerate(line[4 * c + 1:4 * c + 4]):
+                where = (line_no, 4 * c + 2 + offset)
+                if ch == " ":
+                    continue
+                if ch.isdigit() and ch != "0":
+                    agent = int(ch) - 1
+                    if agent in starts:
+                        fail(*where, f"a second start for agent {agent + 1}")
+                    if (r, c) in starts.values():
+                        fail(*where, "two agents start in one cell")
+                    starts[agent] = (r, c)
+                    start_where[agent] = where
+                elif ch == "G":
+                    shared_goals.append(((r, c), where))
+                elif "a" <= ch <= "i":
+                    agent = ord(ch) - ord("a")
+                    if agent in goals:
+                        fail(*where, f"a second goal for agent {agent + 1}")
+                    goals[agent] = (r, c)
+                    goal_where[agent] = where
+                else:
+                    fail(*where, f"unknown character {ch!r} in a cell")
+
+    first_cell_line = grid_lines[1][0]
+    if not starts:
+        fail(first_cell_line, 1, "the map has no agent start (digits 1-9)")
+    n_agents = max(max(starts, default=-1), max(goals, default=-1)) + 1
+    if len(shared_goals) > 1:
+        fail(*shared_goals[1][1], "a second shared goal 'G'")
+    for agent in range(n_agents):
+        if shared_goals:
+            if agent in goals:
+                fail(*goal_where[agent], f"agent {agent + 1} has both its own goal and the shared goal 'G'")
+            goals[agent] = shared_goals[0][0]
+            goal_where[agent] = shared_goals[0][1]
+        if agent not in starts:
+            where = goal_where.get(agent, (first_cell_line, 1))
+            fail(*where, f"agent {agent + 1} has no start (digit {agent + 1})")
+        if agent not in goals:
+            fail(*start_where[agent], f"agent {agent + 1} has no goal ('{chr(ord('a') + agent)}' or 'G')")
+        if goals[agent] == starts[agent]:
+            fail(*goal_where[agent], f"agent {agent + 1} starts on its own goal")
+
+    grid = GridMap(name=name, text=text, blocked=_frozen(blocked), wall_east=_frozen(wall_east),
+                   wall_south=_frozen(wall_south),
+                   starts=tuple(starts[k] for k in range(n_agents)),
+                   goals=tuple(goals[k] for k in range(n_agents)), comments=comments)
+    for agent in range(n_agents):
+        if grid.shortest_path(agent) < 0:
+            fail(*goal_where[agent], f"agent {agent + 1}'s goal is unreachable from its start")
+    return grid
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def bundled_map_path(name: str):
+    return importlib.resources.files("twoobserve_jax") / "maps" / f"{name}.txt"
+
+
+def load_map(name_or_path: str | os.PathLike) -> GridMap:
+    """A bundled map by name (``tunnel_to_goal``, ``two_robot``, ``isr``) or a map file by path."""
+    if isinstance(name_or_path, GridMap):
+        return name_or_path
+    key = str(name_or_path)
+    if key in BUNDLED_MAPS:
+        return parse_map(bundled_map_path(key).read_text(), name=key, source=f"{key}.txt")
+    if not os.path.exists(key):
+        raise FileNotFoundError(
+            f"no map {key!r}: not a bundled map ({', '.join(BUNDLED_MAPS)}) and no such file")
+    with open(key, encoding="utf-8") as handle:
+        text = handle.read()
+    return parse_map(text, name=os.path.splitext(os.path.basename(key))[0], source=key)

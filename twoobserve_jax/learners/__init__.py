@@ -1,0 +1,51 @@
+"""The four learners behind one interface (:class:`~twoobserve_jax.learners.base.Learner`).
+
+``make_learner(name, tables, **static)`` builds one; ``sizes(map)`` reports how
+many values each learns on a map (the paper's Section 4 table).
+"""
+
+from __future__ import annotations
+
+from twoobserve_jax.learners.base import HPARAM_SPECS, Decision, HParams, Learner
+from twoobserve_jax.learners.tabular import make_il, make_js, make_mmdp
+from twoobserve_jax.learners.twoobserve import DANGER_MODES, make_twoobserve
+
+LEARNERS = {"il": make_il, "js": make_js, "mmdp": make_mmdp, "2observe": make_twoobserve}
+
+# Static options per learner: name -> allowed values (None: any object the API accepts).
+STATIC_OPTIONS = {
+    "il": {},
+    "js": {},
+    "mmdp": {},
+    "2observe": {"danger": DANGER_MODES, "features": ("distance", "onehot")},
+}
+
+
+def make_learner(name: str, tables, **static) -> Learner:
+    """A learner by registry name with its static options (e.g. danger=, features=)."""
+    if name not in LEARNERS:
+        raise ValueError(f"unknown learner {name!r}: use one of {', '.join(LEARNERS)}")
+    unknown = set(static) - set(STATIC_OPTIONS[name])
+    if unknown:
+        raise ValueError(f"learner {name!r} has no option(s) {', '.join(sorted(unknown))}")
+    return LEARNERS[name](tables, **static)
+
+
+def sizes(grid_or_tables) -> dict[str, dict[str, int]]:
+    """Learned values per learner on a map: {learner: {component: count, ..., "total": n}}.
+
+    Takes a GridMap (or a map name/path) or its EnvTables."""
+    from twoobserve_jax.env import EnvTables, build_tables
+    from twoobserve_jax.gridmap import load_map
+
+    tables = grid_or_tables if isinstance(grid_or_tables, EnvTables) else build_tables(
+        load_map(grid_or_tables))
+    out = {}
+    for name in LEARNERS:
+        learner = make_learner(name, tables)
+        out[name] = {**learner.value_counts, "total": learner.n_values}
+    return out
+
+
+__all__ = ["HPARAM_SPECS", "Decision", "HParams", "Learner", "LEARNERS", "STATIC_OPTIONS",
+           "make_learner", "sizes"]

@@ -1,0 +1,84 @@
+"""The interface every learner shares, and the hyperparameters a sweep may vary.
+
+A learner is three pure functions written for a batch of B lanes (leading
+axis B on every leaf; no control flow on traced values, so nothing turns
+into a select over tables):
+
+- ``init(keys [B, 2], tables, hp) -> state``
+- ``act(state, tables, env_state, words, hp) -> (actions [B, n], Decision)``:
+  ``words`` are the lanes' random 32-bit words for this step, [B, n_words].
+- ``update(state, tables, env_state, actions, decision, next_env_state,
+  result, hp, live) -> state``: learn from the executed transition; a lane
+  with ``live`` False (it has finished all its episodes) keeps its state.
+
+Array hyperparameters (:class:`HParams`, [B] leaves) may differ per lane;
+what changes shapes or code (danger mode, feature map) is static and fixed
+when the learner is made.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax.numpy as jnp
+
+# name: (default, description, check, message) -- SPEC's defaults.
+HPARAM_SPECS = {
+    "alpha": (0.05, "Q learning rate", lambda v: 0.0 < v <= 1.0, "a learning rate in (0, 1]"),
+    "epsilon": (0.1, "epsilon-greedy exploration rate", lambda v: 0.0 <= v <= 1.0, "in [0, 1]"),
+    "gamma": (0.9, "discount factor", lambda v: 0.0 <= v <= 1.0, "in [0, 1]"),
+    "lam": (0.01, "GLA learning rate (eq. 5's lambda)", lambda v: v > 0.0, "a learning rate > 0"),
+    "K": (1.0, "GLA bound-restoring gain (eq. 5's K)", lambda v: v >= 0.0, ">= 0"),
+    "L": (5.0, "GLA parameter bound (eq. 6's L)", lambda v: v > 0.0, "> 0"),
+}
+
+
+class HParams(NamedTuple):
+    """Per-lane array hyperparameters (float32 scalars per lane, or [B] batched)."""
+
+    alpha: jnp.ndarray
+    epsilon: jnp.ndarray
+    gamma: jnp.ndarray
+    lam: jnp.ndarray
+    K: jnp.ndarray
+    L: jnp.ndarray
+
+    @classmethod
+    def make(cls, **values) -> "HParams":
+        """Defaults for every field not given; values may be scalars or per-lane arrays."""
+        unknown = set(values) - set(HPARAM_SPECS)
+        if unknown:
+            raise ValueError(f"unknown hyperparameter(s): {', '.join(sorted(unknown))}")
+        return cls(**{k: jnp.asarray(values.get(k, spec[0]), jnp.float32)
+                      for k, spec in HPARAM_SPECS.items()})
+
+
+class Decision(NamedTuple):
+    """What ``act`` decided: coordinated (bool, the coordination mechanism was used) and
+    whatever learner-specific data ``update`` reads back (``extra``)."""
+
+    coordinated: jnp.ndarray
+    extra: Any = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class Learner:
+    """A learner: its batched pure functions and its static description.
+
+    name: the registry name; n_words: random words per lane per step;
+    static: the static options it was made with; value_counts: learned values
+    per lane and component (e.g. {"q": 200, "gla": 8}) on this map.
+    """
+
+    name: str
+    n_words: int
+    init: Callable
+    act: Callable
+    update: Callable
+    static: dict = dataclasses.field(default_factory=dict)
+    value_counts: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def n_values(self) -> int:
+        return sum(self.value_counts.values())

@@ -1,0 +1,97 @@
+"""Tabular Q-learning pieces shared by every learner.
+
+epsilon-greedy with uniform random tie-breaking, read from one 32-bit word:
+the low 16 bits decide whether to explore, the high 16 bits pick either the
+random action (when exploring) or one of the tied greedy actions (when not);
+only one of the two is used in any step, so they can share bits.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from twoobserve_jax import rng
+
+
+def row_max(values: jnp.ndarray) -> jnp.ndarray:
+    """max over the last (tiny) axis, unrolled so it fuses with its neighbours."""
+    out = values[..., 0]
+    for a in range(1, values.shape[-1]):
+        out = jnp.maximum(out, values[..., a])
+    return out
+
+
+def argmax_random_ties(values: jnp.ndarray, field16: jnp.ndarray,
+                       allowed: jnp.ndarray | None = None) -> jnp.ndarray:
+    """Index of a maximal entry of values [..., A], uniform among ties (restricted to
+    ``allowed``; if nothing is allowed, index 0). Unrolled over A: elementwise only."""
+    if allowed is not None:
+        values = jnp.where(allowed, values, -jnp.inf)
+    best = row_max(values)
+    ties = [values[..., a] == best for a in range(values.shape[-1])]
+    count = sum((t.astype(jnp.int32) for t in ties), jnp.zeros(best.shape, jnp.int32))
+    pick = rng.choose(field16, count)
+    seen = jnp.zeros(best.shape, jnp.int32)
+    action = jnp.zeros(best.shape, jnp.int32)
+    for a, tie in enumerate(ties):
+        action = jnp.where(tie & (seen == pick), a, action)
+        seen = seen + tie
+    return action
+
+
+def epsilon_greedy(q_row: jnp.ndarray, epsilon: jnp.ndarray, word: jnp.ndarray) -> jnp.ndarray:
+    """An action for Q values q_row [..., A]: uniform over all A with probability epsilon,
+    else greedy with uniform tie-breaking."""
+    n_actions = q_row.shape[-1]
+    explore = rng.below(rng.low16(word), epsilon)
+    random_action = rng.choose(rng.high16(word), jnp.int32(n_actions))
+    greedy = argmax_random_ties(q_row, rng.high16(word))
+    return jnp.where(explore, random_action, greedy)
+
+
+def td_delta(q_sa: jnp.ndarray, reward: jnp.ndarray, q_next_max: jnp.ndarray,
+             terminal: jnp.ndarray, alpha: jnp.ndarray, gamma: jnp.ndarray) -> jnp.ndarray:
+    """alpha * (target - Q(s, a)), target = r at termination, r + gamma max Q(s') otherwise.
+
+    Truncation is not termination: a capped episode's last step still bootstraps."""
+    target = reward + gamma * jnp.where(terminal, 0.0, q_next_max)
+    return alpha * (target - q_sa)
+
+
+# Q tables are [B, K, S, A]: B lanes, K tables per lane (one per agent, or one), S states,
+# A actions. Reads and writes go through flat indices, which XLA's CPU gather and scatter
+# handle faster than batched index dimensions.
+
+
+def _flat_rows(q: jnp.ndarray, states: jnp.ndarray) -> jnp.ndarray:
+    """[B, K] row numbers of q.reshape(-1, A) for each lane's and table's state."""
+    lanes, tables, n_states, _ = q.shape
+    base = (jnp.arange(lanes, dtype=jnp.int32)[:, None] * tables
+            + jnp.arange(tables, dtype=jnp.int32)[None, :]) * n_states
+    return base + states
+
+
+def q_rows(q: jnp.ndarray, states: jnp.ndarray) -> jnp.ndarray:
+    """[B, K, A]: each table's Q values at its state (states [B, K])."""
+    return q.reshape(-1, q.shape[-1])[_flat_rows(q, states)]
+
+
+def q_values(q: jnp.ndarray, states: jnp.ndarray, actions: jnp.ndarray) -> jnp.ndarray:
+    """[B, K]: Q(s, a) of each table."""
+    return q.reshape(-1)[_flat_rows(q, states) * q.shape[-1] + actions]
+
+
+def q_add(q: jnp.ndarray, states: jnp.ndarray, actions: jnp.ndarray,
+          delta: jnp.ndarray) -> jnp.ndarray:
+    """q with delta [B, K] added at each table's (state, action)."""
+    index = (_flat_rows(q, states) * q.shape[-1] + actions).reshape(-1)
+    return q.reshape(-1).at[index].add(delta.reshape(-1), unique_indices=True).reshape(q.shape)
+
+
+def q_learning_update(q, states, actions, rewards, next_states, terminal, mask, alpha, gamma):
+    """One Q-learning step on every table: q [B, K, S, A]; states, actions, rewards,
+    next_states, terminal, mask: [B, K]; alpha, gamma: [B]. Tables with mask False keep
+    their values."""
+    delta = td_delta(q_values(q, states, actions), rewards.astype(jnp.float32),
+                     row_max(q_rows(q, next_states)), terminal, alpha[:, None], gamma[:, None])
+    return q_add(q, states, actions, jnp.where(mask, delta, 0.0))

@@ -1,0 +1,132 @@
+"""2observe: independent Q-learners plus a GLA per agent that decides when to coordinate.
+
+Per step (SPEC, "Learners", 4):
+
+1. each agent picks its preferred action epsilon-greedily from its ``il`` table;
+2. only while both agents are active and in line of sight, each agent's GLA
+   samples {0: don't coordinate, 1: coordinate} from x = features(own, other)
+   and is updated by eq. (5) with feedback +1 if its choice matches the
+   danger, -1 otherwise. Danger ``possible``: some joint action from the
+   current cells collides (a static table); ``imminent``: the preferred
+   actions collide;
+3. if either GLA says coordinate the step is a coordination, and if the
+   preferred actions would collide, one agent chosen uniformly keeps its
+   action while the other takes its highest-Q action among those that do not
+   collide with it (ties random; if none is safe it keeps its own);
+4. the Q tables learn from the executed actions.
+
+Random words per agent per step: word 0 for epsilon-greedy; word 1 low 16
+bits for the GLA's draw, high 16 bits for the keeper (agent 0's) and the
+tie among safe actions (agent 1's).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from twoobserve_jax import gla, rng
+from twoobserve_jax.env import N_ACTIONS, would_collide
+from twoobserve_jax.features import make_feature_map
+from twoobserve_jax.learners.base import Decision, Learner
+from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy, q_rows
+from twoobserve_jax.learners.tabular import independent_update
+
+DANGER_MODES = ("possible", "imminent")
+
+
+class TwoObserveState(NamedTuple):
+    """q: [B, n, F, 4] own-cell Q tables; u: [B, n, 2, dim] GLA parameters."""
+
+    q: jnp.ndarray
+    u: jnp.ndarray
+
+
+class GlaStep(NamedTuple):
+    """consulted: [B] bool, the GLAs were asked this step; choice: [B, n] int32 their
+    samples; beta: [B, n] float32 their feedback; x: [B, n, dim] their inputs."""
+
+    consulted: jnp.ndarray
+    choice: jnp.ndarray
+    beta: jnp.ndarray
+    x: jnp.ndarray
+
+
+def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field):
+    """The coordination mechanism for two agents, per lane: one agent (uniform, from
+    keeper_field [B]) keeps its preferred action, the other takes its highest-Q action
+    (q_rows [B, 2, 4]) among those that do not collide with it, ties broken by tie_field [B];
+    if none is safe it keeps its own. Returns the actions [B, 2]."""
+    batch = preferred.shape[0]
+    other = 1 - (keeper_field & 1).astype(jnp.int32)
+    is_other = jnp.arange(2)[None, :] == other[:, None]  # [B, 2]
+    alternatives = jnp.where(is_other[:, None, :], jnp.arange(N_ACTIONS)[None, :, None],
+                             preferred[:, None, :])  # [B, 4, 2]: the other agent plays b
+    spread = lambda x: jnp.broadcast_to(x[:, None, :], (batch, N_ACTIONS, 2))  # noqa: E731
+    safe = ~would_collide(tables, env_state._replace(pos=spread(env_state.pos),
+                                                     active=spread(env_state.active)),
+                          alternatives)  # [B, 4]
+    other_rows = jnp.where((other == 0)[:, None], q_rows[:, 0], q_rows[:, 1])
+    best = argmax_random_ties(other_rows, tie_field, allowed=safe)
+    any_safe = safe[:, 0] | safe[:, 1] | safe[:, 2] | safe[:, 3]
+    own = jnp.where(other == 0, preferred[:, 0], preferred[:, 1])
+    choice = jnp.where(any_safe, best, own)
+    return jnp.where(is_other, choice[:, None], preferred)
+
+
+def make_twoobserve(tables, danger: str = "possible", features="distance") -> Learner:
+    """2observe for two agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
+    :class:`~twoobserve_jax.features.FeatureMap`."""
+    if tables.n_agents != 2:
+        raise ValueError(f"2observe is defined for two agents; this map has {tables.n_agents}")
+    if danger not in DANGER_MODES:
+        raise ValueError(f"unknown danger mode {danger!r}: use one of {', '.join(DANGER_MODES)}")
+    feature_map = make_feature_map(features, tables)
+    n, n_cells = 2, tables.n_cells
+    per_agent = lambda f, *axes: jax.vmap(jax.vmap(f, *axes), *axes)  # noqa: E731  [B, n, ...]
+
+    def init(keys, tables, hp):
+        def lane(key):
+            return jax.vmap(lambda k: gla.init(k, 2, feature_map.dim))(jax.random.split(key, n))
+        u = jax.vmap(lane)(keys)
+        return TwoObserveState(q=jnp.zeros((keys.shape[0], n, n_cells, N_ACTIONS), jnp.float32),
+                               u=u)
+
+    def act(state, tables, env_state, words, hp):
+        pos = env_state.pos
+        words = words.reshape(pos.shape[0], n, 2)
+        rows = q_rows(state.q, pos)
+        preferred = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
+        consulted = env_state.active[:, 0] & env_state.active[:, 1] & tables.sight[pos[:, 0],
+                                                                                    pos[:, 1]]
+        x = per_agent(feature_map.fn, (None, 0, 0))(tables, pos, pos[:, ::-1])
+        p_coordinate = per_agent(gla.probabilities)(state.u, x)[..., gla.COORDINATE]
+        choice = rng.below(rng.low16(words[..., 1]), p_coordinate) & consulted[:, None]
+        clash = would_collide(tables, env_state, preferred)
+        if danger == "possible":
+            in_danger = tables.collision_possible[pos[:, 0], pos[:, 1]]
+        else:
+            in_danger = clash
+        beta = jnp.where(choice == in_danger[:, None], 1.0, -1.0).astype(jnp.float32)
+        coordinated = choice[:, 0] | choice[:, 1]
+        resolved = coordinate(rows, tables, env_state, preferred, rng.high16(words[:, 0, 1]),
+                              rng.high16(words[:, 1, 1]))
+        actions = jnp.where((coordinated & clash)[:, None], resolved, preferred)
+        step = GlaStep(consulted=consulted, choice=choice.astype(jnp.int32), beta=beta, x=x)
+        return actions, Decision(coordinated=coordinated, extra=step)
+
+    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live):
+        q = independent_update(state.q, env_state.pos, actions, next_env_state.pos, env_state,
+                               result, hp, live)
+        step = decision.extra
+        lane_update = jax.vmap(gla.update, (0, 0, 0, 0, None, None, None))
+        learned = jax.vmap(lane_update)(state.u, step.x, step.choice, step.beta, hp.lam, hp.K,
+                                        hp.L)
+        u = jnp.where((step.consulted & live)[:, None, None, None], learned, state.u)
+        return TwoObserveState(q=q, u=u)
+
+    return Learner(name="2observe", n_words=2 * n, init=init, act=act, update=update,
+                   static={"danger": danger, "features": feature_map.name},
+                   value_counts={"q": n * n_cells * N_ACTIONS, "gla": n * 2 * feature_map.dim})

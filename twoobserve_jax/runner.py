@@ -1,0 +1,233 @@
+"""The batched runner: a whole grid of (grid point, seed) lanes as one compiled program.
+
+Each lane runs its own stream of episodes: when its episode ends it writes
+that episode's metrics at the episode's index and resets, so short and long
+episodes of different lanes never wait for each other. The compiled program
+advances a batch of lanes ``BLOCK_STEPS`` steps (a ``lax.scan``; no
+``while_loop`` or ``cond`` under ``vmap``: finished lanes are masked
+arithmetically). Between blocks the Python driver reports progress, and when
+the live lanes fit a smaller bucket the program first moves them to the front
+and then runs only that many (a ``lax.switch`` on the bucket, outside any
+vmap), so work follows the live lanes.
+
+Random numbers: lane (g, s) owns a key derived from seed s alone; block b's
+words are drawn in bulk from fold_in(key, b), so a seed's results never
+depend on which other seeds or grid points ran beside it, nor on the bucket
+it ran in. ``BLOCK_STEPS`` is part of that stream's definition.
+
+Data flow: tables (env) + learner -> LaneState -> metrics [lanes, E, M].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Any, Callable, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from twoobserve_jax import env as environment
+from twoobserve_jax import rng
+from twoobserve_jax.learners import HParams, Learner
+
+BLOCK_STEPS = 512
+DEFAULT_MAX_STEPS = 100_000
+BUCKET_RATIO = 2
+# Below this many lanes a step costs about the same whatever the batch (kernel launch
+# overhead dominates), so smaller buckets would only add compile time.
+MIN_BUCKET = 16
+METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
+
+
+class LaneState(NamedTuple):
+    """Everything one batch of B lanes carries (leading axis B on every leaf).
+
+    lane: [B] int32, the lane's row in the metrics buffer.
+    key: [B, 2] uint32, the lane's random stream.
+    hp: HParams of [B] leaves.
+    learner: the learner's state.
+    env: EnvState of [B, n] leaves.
+    episode: [B] int32, the current episode's index (== E once the lane is done).
+    steps, collisions, wall_bumps, coordinations: [B] int32, the current episode so far.
+    returns: [B, n] int32, the current episode's return per agent so far.
+    """
+
+    lane: jnp.ndarray
+    key: jnp.ndarray
+    hp: HParams
+    learner: Any
+    env: environment.EnvState
+    episode: jnp.ndarray
+    steps: jnp.ndarray
+    collisions: jnp.ndarray
+    wall_bumps: jnp.ndarray
+    coordinations: jnp.ndarray
+    returns: jnp.ndarray
+
+
+def bucket_sizes(n_lanes: int, ratio: int = BUCKET_RATIO,
+                 smallest: int = MIN_BUCKET) -> tuple[int, ...]:
+    """Batch sizes the live lanes are moved between, largest first: n, n/ratio, ... while
+    above ``smallest``."""
+    sizes = [n_lanes]
+    while sizes[-1] > smallest:
+        sizes.append(-(-sizes[-1] // ratio))
+    return tuple(sizes)
+
+
+def bucket_for(live: int, sizes: Sequence[int]) -> int:
+    """The index of the smallest bucket that holds ``live`` lanes."""
+    return max(i for i, size in enumerate(sizes) if size >= live)
+
+
+@dataclasses.dataclass
+class Program:
+    """One compiled experiment program and its inputs.
+
+    ``init()`` gives the first lane state and metrics buffer; ``block(...)``
+    runs one block; ``sizes`` are the buckets."""
+
+    learner: Learner
+    tables: environment.EnvTables
+    n_lanes: int
+    episodes: int
+    max_steps: int
+    sizes: tuple[int, ...]
+    init: Callable
+    block: Callable
+
+
+def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, seeds: np.ndarray,
+                 episodes: int, max_steps: int = DEFAULT_MAX_STEPS,
+                 init_learner: Any = None) -> Program:
+    """Build the program for lanes with per-lane hyperparameters ``hp`` ([N] leaves) and seeds
+    ``seeds`` ([N] ints). ``init_learner``, if given, replaces the learner's initial state
+    (a pytree with leading axis N)."""
+    tables = environment.EnvTables(*map(jnp.asarray, tables))
+    n_lanes = int(np.asarray(seeds).shape[0])
+    n_agents = tables.n_agents
+    sizes = bucket_sizes(n_lanes)
+    n_metrics = len(METRIC_NAMES) + n_agents
+
+    def init():
+        base = rng.lane_keys(seeds)
+        split = jax.vmap(jax.random.split)(base)  # [N, 2, 2]
+        stream, init_keys = split[:, 0], split[:, 1]
+        learner_state = learner.init(init_keys, tables, hp) if init_learner is None else init_learner
+        zeros = jnp.zeros(n_lanes, jnp.int32)
+        state = LaneState(lane=jnp.arange(n_lanes, dtype=jnp.int32), key=stream, hp=hp,
+                          learner=learner_state, env=environment.reset(tables, (n_lanes,)),
+                          episode=zeros, steps=zeros, collisions=zeros, wall_bumps=zeros,
+                          coordinations=zeros, returns=jnp.zeros((n_lanes, n_agents), jnp.int32))
+        metrics = jnp.zeros((n_lanes, episodes, n_metrics), jnp.int32)
+        return state, metrics
+
+    def lane_step(carry, words):
+        state, metrics = carry
+        live = state.episode < episodes
+        actions, decision = learner.act(state.learner, tables, state.env, words, state.hp)
+        next_env, result = environment.step(tables, state.env, actions)
+        learner_state = learner.update(state.learner, tables, state.env, actions, decision,
+                                       next_env, result, state.hp, live)
+        steps = state.steps + 1
+        collisions = state.collisions + result.collisions
+        wall_bumps = state.wall_bumps + sum(result.bumped[:, i].astype(jnp.int32)
+                                             for i in range(n_agents))
+        coordinations = state.coordinations + decision.coordinated.astype(jnp.int32)
+        returns = state.returns + result.reward
+        truncated = ~result.done & (steps >= max_steps)
+        ended = (result.done | truncated) & live
+        row = jnp.concatenate([jnp.stack([steps, collisions, wall_bumps, coordinations,
+                                          truncated.astype(jnp.int32)], -1), returns], -1)
+        # Lanes whose episode goes on write to index E, which mode="drop" discards.
+        metrics = metrics.at[state.lane, jnp.where(ended, state.episode, episodes)].set(
+            row, mode="drop")
+        keep = ~ended
+        fresh = environment.reset(tables, ended.shape)
+        env_state = environment.EnvState(pos=jnp.where(ended[:, None], fresh.pos, next_env.pos),
+                                         active=jnp.where(ended[:, None], fresh.active,
+                                                          next_env.active))
+        state = state._replace(
+            learner=learner_state, env=env_state, episode=state.episode + ended,
+            steps=steps * keep, collisions=collisions * keep, wall_bumps=wall_bumps * keep,
+            coordinations=coordinations * keep, returns=returns * keep[:, None])
+        return (state, metrics), None
+
+    def run_bucket(size, state, metrics, block_index):
+        part = jax.tree.map(lambda x: x[:size], state)
+        words = rng.block_words(part.key, block_index, BLOCK_STEPS, learner.n_words)
+        (part, metrics), _ = jax.lax.scan(lane_step, (part, metrics), words)
+        state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
+                             state, part)
+        return state, metrics
+
+    def live_first(state):
+        order = jnp.argsort(state.episode >= episodes, stable=True)
+        return jax.tree.map(lambda x: x[order], state)
+
+    branches = [lambda s, m, b, size=size: run_bucket(size, s, m, b) for size in sizes]
+
+    # Donated: the lane state and the metrics buffer are updated in place, not copied per block.
+    @functools.partial(jax.jit, donate_argnums=(0, 1))
+    def block(state, metrics, block_index, bucket, compact):
+        state = jax.lax.cond(compact, live_first, lambda s: s, state)
+        state, metrics = jax.lax.switch(bucket, branches, state, metrics, block_index)
+        live = (state.episode < episodes).sum()
+        return state, metrics, live, state.episode.sum()
+
+    return Program(learner=learner, tables=tables, n_lanes=n_lanes, episodes=episodes,
+                   max_steps=max_steps, sizes=sizes, init=jax.jit(init), block=block)
+
+
+class RunStats(NamedTuple):
+    wall_seconds: float
+    compile_seconds: float
+    useful_steps: int
+    executed_lane_steps: int
+    blocks: int
+
+    @property
+    def utilisation(self) -> float:
+        return self.useful_steps / max(self.executed_lane_steps, 1)
+
+
+class Progress(NamedTuple):
+    """What the driver reports after each block."""
+
+    episodes_done: int
+    episodes_total: int
+    executed_lane_steps: int
+    live_lanes: int
+    elapsed: float
+
+
+def execute(program: Program, progress: Callable[[Progress], None] | None = None):
+    """Run a program to the end. Returns (final LaneState in lane order, metrics [N, E, M]
+    as NumPy, RunStats). KeyboardInterrupt propagates after the current block."""
+    start = time.perf_counter()
+    state, metrics = program.init()
+    compiled = program.block.lower(state, metrics, jnp.int32(0), jnp.int32(0), False).compile()
+    compile_seconds = time.perf_counter() - start
+    sizes, total = program.sizes, program.n_lanes * program.episodes
+    live, bucket, executed, block_index = program.n_lanes, 0, 0, 0
+    while live > 0:
+        wanted = bucket_for(live, sizes)
+        compact = wanted != bucket
+        bucket = wanted
+        state, metrics, live_arr, done_arr = compiled(state, metrics, jnp.int32(block_index),
+                                                      jnp.int32(bucket), compact)
+        executed += sizes[bucket] * BLOCK_STEPS
+        block_index += 1
+        live = int(live_arr)
+        if progress is not None:
+            progress(Progress(int(done_arr), total, executed, live, time.perf_counter() - start))
+    order = np.argsort(np.asarray(state.lane))
+    state = jax.tree.map(lambda x: x[order], state)
+    metrics = np.asarray(metrics)
+    stats = RunStats(wall_seconds=time.perf_counter() - start, compile_seconds=compile_seconds,
+                     useful_steps=int(metrics[..., 0].astype(np.int64).sum()),
+                     executed_lane_steps=executed, blocks=block_index)
+    return state, metrics, stats
