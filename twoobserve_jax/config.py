@@ -16,7 +16,7 @@ from typing import Any, Mapping, Sequence
 
 from twoobserve_jax.learners import HPARAM_SPECS, LEARNERS, STATIC_OPTIONS
 
-DEFAULT_STATIC = {"danger": "possible", "features": "distance"}
+DEFAULT_STATIC = {"danger": "possible", "features": "distance", "fallback": "swap"}
 RUN_OPTIONS = ("max_steps",)
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from twoobserve_jax.learners.base import HPARAM_SPECS, Decision, HParams, Learner
 from twoobserve_jax.learners.tabular import make_il, make_js, make_mmdp
-from twoobserve_jax.learners.twoobserve import DANGER_MODES, make_twoobserve
+from twoobserve_jax.learners.twoobserve import DANGER_MODES, FALLBACKS, make_twoobserve
 
 LEARNERS = {"il": make_il, "js": make_js, "mmdp": make_mmdp, "2observe": make_twoobserve}
 
@@ -17,7 +17,8 @@ STATIC_OPTIONS = {
     "il": {},
     "js": {},
     "mmdp": {},
-    "2observe": {"danger": DANGER_MODES, "features": ("distance", "onehot")},
+    "2observe": {"danger": DANGER_MODES, "features": ("distance", "onehot"),
+                 "fallback": FALLBACKS},
 }
 
 

@@ -12,7 +12,10 @@ Per step (SPEC, "Learners", 4):
 3. if either GLA says coordinate the step is a coordination, and if the
    preferred actions would collide, one agent chosen uniformly keeps its
    action while the other takes its highest-Q action among those that do not
-   collide with it (ties random; if none is safe it keeps its own);
+   collide with it (ties random). If none is safe, SPEC has it keep its own,
+   which collides in ISR's dead-end alcoves; the default ``fallback="swap"``
+   lets the other agent keep and the first take its best safe action instead
+   (``fallback="keep"`` is SPEC's literal rule);
 4. the Q tables learn from the executed actions.
 
 Random words per agent per step: word 0 for epsilon-greedy; word 1 low 16
@@ -54,35 +57,62 @@ class GlaStep(NamedTuple):
     x: jnp.ndarray
 
 
-def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field):
-    """The coordination mechanism for two agents, per lane: one agent (uniform, from
-    keeper_field [B]) keeps its preferred action, the other takes its highest-Q action
-    (q_rows [B, 2, 4]) among those that do not collide with it, ties broken by tie_field [B];
-    if none is safe it keeps its own. Returns the actions [B, 2]."""
+FALLBACKS = ("swap", "keep")
+
+
+def best_safe_action(mover, q_rows, tables, env_state, preferred, tie_field):
+    """For agent ``mover`` [B] (the other agent keeps its preferred action), its highest-Q
+    action among those that do not collide, ties broken by tie_field. Returns (action [B],
+    whether any action is safe [B])."""
     batch = preferred.shape[0]
-    other = 1 - (keeper_field & 1).astype(jnp.int32)
-    is_other = jnp.arange(2)[None, :] == other[:, None]  # [B, 2]
-    alternatives = jnp.where(is_other[:, None, :], jnp.arange(N_ACTIONS)[None, :, None],
-                             preferred[:, None, :])  # [B, 4, 2]: the other agent plays b
+    is_mover = jnp.arange(2)[None, :] == mover[:, None]  # [B, 2]
+    alternatives = jnp.where(is_mover[:, None, :], jnp.arange(N_ACTIONS)[None, :, None],
+                             preferred[:, None, :])  # [B, 4, 2]: the mover plays b
     spread = lambda x: jnp.broadcast_to(x[:, None, :], (batch, N_ACTIONS, 2))  # noqa: E731
     safe = ~would_collide(tables, env_state._replace(pos=spread(env_state.pos),
                                                      active=spread(env_state.active)),
                           alternatives)  # [B, 4]
-    other_rows = jnp.where((other == 0)[:, None], q_rows[:, 0], q_rows[:, 1])
-    best = argmax_random_ties(other_rows, tie_field, allowed=safe)
-    any_safe = safe[:, 0] | safe[:, 1] | safe[:, 2] | safe[:, 3]
-    own = jnp.where(other == 0, preferred[:, 0], preferred[:, 1])
-    choice = jnp.where(any_safe, best, own)
-    return jnp.where(is_other, choice[:, None], preferred)
+    mover_rows = jnp.where((mover == 0)[:, None], q_rows[:, 0], q_rows[:, 1])
+    best = argmax_random_ties(mover_rows, tie_field, allowed=safe)
+    return best, safe[:, 0] | safe[:, 1] | safe[:, 2] | safe[:, 3]
 
 
-def make_twoobserve(tables, danger: str = "possible", features="distance") -> Learner:
+def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field,
+               fallback: str = "swap"):
+    """The coordination mechanism for two agents, per lane. Returns the actions [B, 2].
+
+    One agent, chosen uniformly by keeper_field [B] (its lowest bit is the keeper), keeps
+    its preferred action; the other takes its highest-Q action (q_rows [B, 2, 4]) among
+    those that do not collide with it, ties broken by tie_field [B]. If none is safe
+    (the keeper walks into a dead end the other stands in), ``fallback`` decides:
+    ``swap`` (default) lets the other keep its action and the first agent take its best
+    safe action instead, so a coordinated step never collides; ``keep`` is SPEC's literal
+    rule, the other keeps its own action."""
+    keeper = (keeper_field & 1).astype(jnp.int32)
+    other = 1 - keeper
+    lanes = jnp.arange(2)[None, :]
+    first, first_safe = best_safe_action(other, q_rows, tables, env_state, preferred, tie_field)
+    actions = jnp.where((lanes == other[:, None]) & first_safe[:, None], first[:, None], preferred)
+    if fallback == "swap":
+        second, second_safe = best_safe_action(keeper, q_rows, tables, env_state, preferred,
+                                               tie_field)
+        use_second = ~first_safe & second_safe
+        actions = jnp.where((lanes == keeper[:, None]) & use_second[:, None], second[:, None],
+                            actions)
+    return actions
+
+
+def make_twoobserve(tables, danger: str = "possible", features="distance",
+                    fallback: str = "swap") -> Learner:
     """2observe for two agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
-    :class:`~twoobserve_jax.features.FeatureMap`."""
+    :class:`~twoobserve_jax.features.FeatureMap`, ``fallback`` in FALLBACKS (see
+    :func:`coordinate`)."""
     if tables.n_agents != 2:
         raise ValueError(f"2observe is defined for two agents; this map has {tables.n_agents}")
     if danger not in DANGER_MODES:
         raise ValueError(f"unknown danger mode {danger!r}: use one of {', '.join(DANGER_MODES)}")
+    if fallback not in FALLBACKS:
+        raise ValueError(f"unknown fallback {fallback!r}: use one of {', '.join(FALLBACKS)}")
     feature_map = make_feature_map(features, tables)
     n, n_cells = 2, tables.n_cells
     per_agent = lambda f, *axes: jax.vmap(jax.vmap(f, *axes), *axes)  # noqa: E731  [B, n, ...]
@@ -112,7 +142,7 @@ def make_twoobserve(tables, danger: str = "possible", features="distance") -> Le
         beta = jnp.where(choice == in_danger[:, None], 1.0, -1.0).astype(jnp.float32)
         coordinated = choice[:, 0] | choice[:, 1]
         resolved = coordinate(rows, tables, env_state, preferred, rng.high16(words[:, 0, 1]),
-                              rng.high16(words[:, 1, 1]))
+                              rng.high16(words[:, 1, 1]), fallback)
         actions = jnp.where((coordinated & clash)[:, None], resolved, preferred)
         step = GlaStep(consulted=consulted, choice=choice.astype(jnp.int32), beta=beta, x=x)
         return actions, Decision(coordinated=coordinated, extra=step)
@@ -128,5 +158,5 @@ def make_twoobserve(tables, danger: str = "possible", features="distance") -> Le
         return TwoObserveState(q=q, u=u)
 
     return Learner(name="2observe", n_words=2 * n, init=init, act=act, update=update,
-                   static={"danger": danger, "features": feature_map.name},
+                   static={"danger": danger, "features": feature_map.name, "fallback": fallback},
                    value_counts={"q": n * n_cells * N_ACTIONS, "gla": n * 2 * feature_map.dim})

@@ -1,0 +1,39 @@
+"""Shared test fixtures: tables and batched inputs for one lane."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from twoobserve_jax import load_map
+from twoobserve_jax.env import EnvState, EnvTables, build_tables, step
+from twoobserve_jax.learners import HParams
+
+ALPHA, GAMMA = 0.05, 0.9
+
+
+def tables_of(name):
+    grid = load_map(name)
+    return grid, EnvTables(*map(jnp.asarray, build_tables(grid)))
+
+
+def hparams(batch=1, **values):
+    return HParams(*[jnp.broadcast_to(x, (batch,)) for x in HParams.make(**values)])
+
+
+def one_lane_state(grid, cells, active=(True, True)):
+    """EnvState for one lane with agents on the given (row, column) cells."""
+    pos = jnp.asarray([[grid.cell_number(c) for c in cells]], jnp.int32)
+    return EnvState(pos=pos, active=jnp.asarray([active]))
+
+
+def transition(tables, state, actions):
+    actions = jnp.asarray([actions], jnp.int32)
+    nxt, result = step(tables, state, actions)
+    return actions, nxt, result
+
+
+def td(q, r, q_next_max, terminal):
+    """The expected update in float32, in the order the learner computes it."""
+    q, r, m = np.float32(q), np.float32(r), np.float32(q_next_max)
+    target = r + np.float32(GAMMA) * (np.float32(0) if terminal else m)
+    return q + np.float32(ALPHA) * (target - q)
