@@ -111,7 +111,8 @@ def cmd_paper(args) -> int:
     check_output_dir(args.out, args.force)
     _cache(args)
     run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
-              seeds=args.seeds, episodes=args.episodes)
+              seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
+              command=" ".join(["twoobserve", *sys.argv[1:]]))
     return 0
 
 
@@ -158,6 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="3 seeds x 1,000 episodes")
     p.add_argument("--seeds", type=int, default=None, help="override the number of seeds")
     p.add_argument("--episodes", type=int, default=None, help="override the episodes")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="override the per-episode step cap (default 100,000; --quick: 5,000)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--force", action="store_true", help="replace files in a non-empty --out")
     p.add_argument("--no-cache", action="store_true")

@@ -195,7 +195,7 @@ class RunStats(NamedTuple):
 
 
 class Progress(NamedTuple):
-    """What the driver reports after each block."""
+    """What the driver reports after each block (elapsed: seconds since compiling ended)."""
 
     episodes_done: int
     episodes_total: int
@@ -211,6 +211,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     state, metrics = program.init()
     compiled = program.block.lower(state, metrics, jnp.int32(0), jnp.int32(0), False).compile()
     compile_seconds = time.perf_counter() - start
+    running = time.perf_counter()
     sizes, total = program.sizes, program.n_lanes * program.episodes
     live, bucket, executed, block_index = program.n_lanes, 0, 0, 0
     while live > 0:
@@ -223,7 +224,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         block_index += 1
         live = int(live_arr)
         if progress is not None:
-            progress(Progress(int(done_arr), total, executed, live, time.perf_counter() - start))
+            progress(Progress(int(done_arr), total, executed, live, time.perf_counter() - running))
     order = np.argsort(np.asarray(state.lane))
     state = jax.tree.map(lambda x: x[order], state)
     metrics = np.asarray(metrics)

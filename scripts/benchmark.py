@@ -1,0 +1,146 @@
+#!/usr/bin/env python
+"""Speed figures for twoobserve-jax: prints a table, optionally writes JSON.
+
+    python scripts/benchmark.py [--json OUT] [--parts grid,sweep] [--episodes N] ...
+
+1. grid: the paper grid (3 maps x 4 learners x S seeds x E episodes), run twice in fresh
+   processes sharing a new persistent compilation cache: cold (compiles) and warm (cache
+   hits). Per program: compile seconds, useful steps, utilisation.
+2. sweep: a 1000-lane sweep on tunnel_to_goal (10 alphas x 10 epsilons x 10 seeds,
+   2,000 episodes) for il and 2observe: useful steps per second, utilisation, peak memory.
+
+Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
+Speed belongs here, never in a timed test: these machines are shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+MAPS = ("tunnel_to_goal", "two_robot", "isr")
+LEARNERS = ("il", "js", "mmdp", "2observe")
+
+
+def measure_grid(seeds: int, episodes: int, max_steps: int) -> dict:
+    from twoobserve_jax.api import run_experiment
+    from twoobserve_jax.cache import enable_compilation_cache
+
+    enable_compilation_cache()
+    start = time.perf_counter()
+    programs = []
+    for map_name in MAPS:
+        for learner in LEARNERS:
+            result = run_experiment(map_name, learner, seeds=seeds, episodes=episodes,
+                                    max_steps=max_steps)
+            programs.append({"map": map_name, "learner": learner,
+                             "wall_seconds": result.wall_seconds,
+                             "compile_seconds": result.compile_seconds,
+                             "useful_steps": result.useful_steps,
+                             "executed_lane_steps": result.executed_lane_steps,
+                             "utilisation": result.utilisation,
+                             "longest_lane_steps": int(result.metrics["steps"][0].sum(1).max())})
+    return {"wall_seconds": time.perf_counter() - start, "programs": programs,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
+    import numpy as np
+
+    from twoobserve_jax.api import run_experiment
+    from twoobserve_jax.cache import enable_compilation_cache
+
+    enable_compilation_cache()
+    alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]
+    epsilons = [round(float(e), 4) for e in np.linspace(0.02, 0.2, 10)]
+    result = run_experiment("tunnel_to_goal", learner, seeds=10, episodes=episodes,
+                            grid={"alpha": alphas, "epsilon": epsilons}, max_steps=max_steps)
+    run_seconds = result.wall_seconds - result.compile_seconds
+    return {"learner": learner, "lanes": 1000, "episodes": episodes,
+            "wall_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
+            "useful_steps": result.useful_steps, "utilisation": result.utilisation,
+            "useful_steps_per_second": result.useful_steps / max(run_seconds, 1e-9),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def in_subprocess(args: list[str], env: dict) -> dict:
+    proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
+                          env=env)
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark part {args} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    parser.add_argument("--parts", default="grid,sweep")
+    parser.add_argument("--seeds", type=int, default=10, help="paper grid seeds")
+    parser.add_argument("--episodes", type=int, default=10_000, help="paper grid episodes")
+    parser.add_argument("--sweep-episodes", type=int, default=2_000)
+    parser.add_argument("--max-steps", type=int, default=100_000)
+    parser.add_argument("--_part", help=argparse.SUPPRESS)
+    parser.add_argument("--_learner", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+
+    if args._part == "grid":
+        print(json.dumps(measure_grid(args.seeds, args.episodes, args.max_steps)))
+        return 0
+    if args._part == "sweep":
+        print(json.dumps(measure_sweep(args._learner, args.sweep_episodes, args.max_steps)))
+        return 0
+
+    import jax
+    report = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
+                          "cpus": os.cpu_count(), "backend": jax.default_backend(),
+                          "devices": [str(d) for d in jax.devices()], "jax": jax.__version__},
+              "settings": vars(args)}
+    parts = args.parts.split(",")
+    common = ["--seeds", str(args.seeds), "--episodes", str(args.episodes), "--max-steps",
+              str(args.max_steps), "--sweep-episodes", str(args.sweep_episodes)]
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "TWOOBSERVE_CACHE": cache}
+        if "grid" in parts:
+            report["grid_cold"] = in_subprocess(["--_part", "grid", *common], env)
+            report["grid_warm"] = in_subprocess(["--_part", "grid", *common], env)
+        if "sweep" in parts:
+            report["sweep"] = [in_subprocess(["--_part", "sweep", "--_learner", learner, *common],
+                                             env) for learner in ("il", "2observe")]
+    print_report(report)
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(report, handle, indent=2)
+    return 0
+
+
+def print_report(report: dict) -> None:
+    m = report["machine"]
+    print(f"machine: {m['platform']}, {m['cpus']} CPUs, backend {m['backend']}, jax {m['jax']}")
+    if "grid_cold" in report:
+        cold, warm = report["grid_cold"], report["grid_warm"]
+        s = report["settings"]
+        print(f"\npaper grid ({s['seeds']} seeds x {s['episodes']:,} episodes, cap "
+              f"{s['max_steps']:,}): cold {cold['wall_seconds']:.1f}s, warm "
+              f"{warm['wall_seconds']:.1f}s, peak RSS {cold['peak_rss_mb']:.0f} MB")
+        print(f"{'map':15} {'learner':9} {'compile s':>9} {'warm cmp':>8} {'run s':>7} "
+              f"{'useful steps':>13} {'longest lane':>12} {'util':>5}")
+        for c, w in zip(cold["programs"], warm["programs"]):
+            print(f"{c['map']:15} {c['learner']:9} {c['compile_seconds']:9.2f} "
+                  f"{w['compile_seconds']:8.2f} {w['wall_seconds'] - w['compile_seconds']:7.1f} "
+                  f"{c['useful_steps']:13,} {c['longest_lane_steps']:12,} {c['utilisation']:5.2f}")
+    for row in report.get("sweep", []):
+        print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes: "
+              f"{row['useful_steps_per_second'] / 1e6:.2f}M useful steps/s, utilisation "
+              f"{row['utilisation']:.2f}, compile {row['compile_seconds']:.1f}s, wall "
+              f"{row['wall_seconds']:.1f}s, peak RSS {row['peak_rss_mb']:.0f} MB")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

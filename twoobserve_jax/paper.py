@@ -1,0 +1,227 @@
+"""`twoobserve paper`: the paper's protocol end to end, and the files a reader looks at.
+
+Runs SPEC's protocol (3 maps x 4 learners x 10 seeds x 10,000 episodes, alpha 0.05,
+epsilon 0.1, gamma 0.9, GLA lam 0.01, K 1, L 5, a 100,000-step cap) plus a 2observe
+ablation (features=onehot, danger=imminent), then writes into the output directory:
+
+- figure3.png / figure3.svg: steps, collisions, coordinations per episode;
+- summary.md / summary.csv: last-episode statistics per map x learner (ablation included);
+- state_space.md: the paper's Section 4 table from the learners' actual sizes;
+- gla_distance.png: what 2observe's GLAs learned, p(coordinate) per distance;
+- paper.json: the same numbers, the protocol and the timings, machine-readable.
+
+``--quick`` runs 3 seeds x 1,000 episodes with a 5,000-step cap: the same files, fast.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from twoobserve_jax import gla
+from twoobserve_jax.analysis import summarise
+from twoobserve_jax.api import run_experiment
+from twoobserve_jax.env import build_tables, joint_optimum
+from twoobserve_jax.features import make_feature_map
+from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.learners import LEARNERS, sizes
+from twoobserve_jax.plots import figure3, gla_distance
+from twoobserve_jax.progress import ProgressPrinter
+from twoobserve_jax.results import OutputExistsError, versions
+
+OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
+                "gla_distance.png", "paper.json")
+ABLATIONS = {"2observe (features=onehot)": {"features": "onehot"},
+             "2observe (danger=imminent)": {"danger": "imminent"}}
+FULL = {"seeds": 10, "episodes": 10_000, "max_steps": 100_000, "window": 100, "tail": 500}
+QUICK = {"seeds": 3, "episodes": 1_000, "max_steps": 5_000, "window": 20, "tail": 200}
+
+
+def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
+             max_steps: int | None = None) -> dict:
+    chosen = dict(QUICK if quick else FULL)
+    if max_steps is not None:
+        chosen["max_steps"] = max_steps
+    if seeds is not None:
+        chosen["seeds"] = seeds
+    if episodes is not None:
+        chosen["episodes"] = episodes
+        chosen["tail"] = min(chosen["tail"], max(1, episodes // 5))
+        chosen["window"] = min(chosen["window"], max(1, episodes // 10))
+    return chosen
+
+
+def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
+              quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
+              max_steps: int | None = None, maps=BUNDLED_MAPS,
+              command: str | None = None) -> dict:
+    """Run the protocol and write the files; returns the machine-readable summary."""
+    out = Path(out)
+    existing = [name for name in OUTPUT_FILES if (out / name).exists()]
+    if existing and not force:
+        raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
+    proto = protocol(quick, seeds, episodes, max_steps)
+    from twoobserve_jax.config import check_counts
+    check_counts(list(range(proto["seeds"])), proto["episodes"], proto["max_steps"])
+    start = time.perf_counter()
+    curves, rows, runs, gla_panels, optima = {}, [], [], {}, {}
+    for map_name in maps:
+        grid = load_map(map_name)
+        tables = build_tables(grid)
+        optima[map_name] = joint_optimum(tables)
+        curves[map_name] = {}
+        gla_curves = {}
+        configs = [(learner, learner, {}) for learner in LEARNERS]
+        configs += [(label, "2observe", params) for label, params in ABLATIONS.items()]
+        for label, learner, params in configs:
+            printer = None if quiet else ProgressPrinter(f"{map_name} {label}")
+            result = run_experiment(grid, learner, seeds=proto["seeds"],
+                                    episodes=proto["episodes"], params=params,
+                                    max_steps=proto["max_steps"],
+                                    save_tables=learner == "2observe", progress=printer)
+            metrics = {k: v[0] for k, v in result.metrics.items()}
+            if label in LEARNERS:
+                curves[map_name][label] = metrics
+            row = {"map": map_name, "learner": label,
+                   **summarise(metrics, proto["tail"], proto["window"]),
+                   "wall_seconds": result.wall_seconds,
+                   "compile_seconds": result.compile_seconds,
+                   "utilisation": result.utilisation}
+            rows.append(row)
+            runs.append({"map": map_name, "learner": label, "params": params,
+                         "wall_seconds": result.wall_seconds,
+                         "compile_seconds": result.compile_seconds,
+                         "useful_steps": result.useful_steps,
+                         "executed_lane_steps": result.executed_lane_steps})
+            if learner == "2observe" and params.get("danger", "possible") == "possible":
+                features = params.get("features", "distance")
+                gla_curves[f"features={features}"] = coordination_by_distance(
+                    result.final_state["u"][0], tables, features)
+        gla_panels[map_name] = {**danger_by_distance(tables), "curves": gla_curves}
+    wall = time.perf_counter() - start
+
+    summary = {"protocol": proto, "maps": list(maps), "command": command or "twoobserve paper", "rows": rows, "runs": runs,
+               "joint_optima": optima, "wall_seconds": wall,
+               "compile_seconds": sum(r["compile_seconds"] for r in runs),
+               "state_space": {m: sizes(m) for m in maps}, "versions": versions()}
+    _write_all(out, curves, summary, gla_panels, proto)
+    if not quiet:
+        print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
+    return summary
+
+
+def coordination_by_distance(u: np.ndarray, tables, features: str) -> np.ndarray:
+    """[S, n, D] p(coordinate) at each Manhattan distance 1..D_max for parameters u
+    [S, n, 2, dim] (the agents' own cells do not matter for these feature maps)."""
+    feature_map = make_feature_map(features, tables)
+    max_d = int(np.asarray(tables.distance).max())
+    if features == "distance":
+        xs = np.stack([np.arange(1, max_d + 1), np.ones(max_d)], -1).astype(np.float32)
+    else:
+        xs = np.eye(feature_map.dim, dtype=np.float32)[1:max_d + 1]
+    p = np.zeros((*u.shape[:2], max_d))
+    for s in range(u.shape[0]):
+        for agent in range(u.shape[1]):
+            for k, x in enumerate(xs):
+                p[s, agent, k] = float(gla.probabilities(jnp.asarray(u[s, agent]),
+                                                         jnp.asarray(x))[gla.COORDINATE])
+    return p
+
+
+def danger_by_distance(tables) -> dict:
+    """Per distance 1..D_max: the fraction of in-sight cell pairs from which some joint action
+    collides (SPEC's `possible` danger)."""
+    distance, sight = np.asarray(tables.distance), np.asarray(tables.sight)
+    possible = np.asarray(tables.collision_possible)
+    d = np.arange(1, distance.max() + 1)
+    frac = []
+    for k in d:
+        pairs = sight & (distance == k)
+        frac.append(possible[pairs].mean() if pairs.any() else 0.0)
+    return {"distances": d, "danger": np.asarray(frac)}
+
+
+def _summary_markdown(summary: dict) -> str:
+    proto = summary["protocol"]
+    lines = [f"# Reproduction summary",
+             "",
+             f"Protocol: {proto['seeds']} seeds x {proto['episodes']:,} episodes per map and "
+             f"learner, step cap {proto['max_steps']:,}; statistics over the last "
+             f"{proto['tail']} episodes (mean over seeds, min-max over seeds in brackets); "
+             f"'settles' is the episode from which the {proto['window']}-episode moving average "
+             f"of steps stays within 10% of its final value. Made by `{summary['command']}` "
+             f"in {summary['wall_seconds']:.0f} s "
+             f"(jax {summary['versions']['jax']}, {summary['versions']['backend']}).",
+             "",
+             "| map | learner | steps | collisions | coordinations | settles | truncated | "
+             "useful steps | wall s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in summary["rows"]:
+        def cell(name):
+            return f"{r[name]:.2f} [{r[name + '_min']:.2f}, {r[name + '_max']:.2f}]"
+        lines.append(f"| {r['map']} | {r['learner']} | {cell('steps')} | {cell('collisions')} | "
+                     f"{cell('coordinations')} | {r['settle_episode']} | "
+                     f"{100 * r['truncated_fraction']:.2f}% | {r['useful_steps']:,} | "
+                     f"{r['wall_seconds']:.1f} |")
+    lines += ["", "Joint optima (breadth-first search): " + ", ".join(
+        f"{m} {v}" for m, v in summary["joint_optima"].items()), ""]
+    return "\n".join(lines)
+
+
+def _summary_csv(summary: dict) -> str:
+    buffer = io.StringIO()
+    fields = list(summary["rows"][0])
+    writer = csv.DictWriter(buffer, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(summary["rows"])
+    return buffer.getvalue()
+
+
+def _state_space_markdown(summary: dict) -> str:
+    lines = ["# State-action space per learner (paper, Section 4)", "",
+             "Learned values per learner, computed from the learners' table shapes on each map "
+             "(F free cells; per agent where the learner keeps one table per agent).", "",
+             "| map | F | il (per agent) | js (per agent) | mmdp | 2observe (per agent: Q + GLA) |",
+             "|---|---|---|---|---|---|"]
+    for name, table in summary["state_space"].items():
+        f = load_map(name).n_free
+        lines.append(f"| {name} | {f} | {table['il']['total'] // 2} ({f} x 4) | "
+                     f"{table['js']['total'] // 2} ({f}^2 x 4) | {table['mmdp']['total']} "
+                     f"({f}^2 x 16) | {table['2observe']['q'] // 2} + "
+                     f"{table['2observe']['gla'] // 2} ({f} x 4 + 2 x 2) |")
+    return "\n".join(lines) + "\n"
+
+
+def _write_all(out: Path, curves, summary, gla_panels, proto) -> None:
+    """Write every file into a temporary directory beside ``out``, then move each into place."""
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".paper.", dir=out))
+    try:
+        figure3(curves, summary["joint_optima"], proto["window"], proto["seeds"],
+                proto["episodes"], [tmp / "figure3.png", tmp / "figure3.svg"])
+        gla_distance(gla_panels, [tmp / "gla_distance.png"])
+        (tmp / "summary.md").write_text(_summary_markdown(summary))
+        (tmp / "summary.csv").write_text(_summary_csv(summary))
+        (tmp / "state_space.md").write_text(_state_space_markdown(summary))
+        (tmp / "paper.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
+        for name in OUTPUT_FILES:
+            os.replace(tmp / name, out / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(type(value))
