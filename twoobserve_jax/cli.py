@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
 from twoobserve_jax.config import ConfigError
@@ -168,9 +169,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _stop_on_sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # A scheduler's SIGTERM stops a run as cleanly as Ctrl-C: nothing half-written is left.
+    previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)
     try:
         return args.func(args)
     except (ConfigError, MapError, UsageError, OutputExistsError, FileNotFoundError) as error:
@@ -179,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ntwoobserve: interrupted; nothing was written", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
