@@ -59,6 +59,8 @@ class ExperimentResult:
     programs: list[ProgramStats]
     wall_seconds: float
     final_state: dict[str, np.ndarray] | None = None
+    shard: tuple[int, int] | None = None
+    lane_mask: np.ndarray | None = None  # [G, S] bool: the lanes this (partial) run ran
 
     @property
     def compile_seconds(self) -> float:
@@ -107,7 +109,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    grid: Mapping[str, Sequence[Any]] | None = None,
                    max_steps: int = DEFAULT_MAX_STEPS, save_tables: bool = False,
                    progress: Callable[[int, int, dict, Progress], None] | None = None,
-                   init_state: Mapping[str, np.ndarray] | None = None) -> ExperimentResult:
+                   init_state: Mapping[str, np.ndarray] | None = None,
+                   shard: tuple[int, int] | None = None) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
     Args:
@@ -123,27 +126,35 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         options, Progress).
       init_state: learner-state fields to start from instead of the learner's own
         initialisation (e.g. {"u": [n, 2, dim]} GLA parameters), broadcast to every lane.
+      shard: (I, N) runs only lanes g * S + s with (g * S + s) % N == I, a deterministic
+        1/N of the grid (merge the N partial results with ``merge_results``). Lanes not run
+        stay zero and ``lane_mask`` marks the ones that ran.
     """
     grid_map, seed_list, points, axes = prepare(map_or_path, learner, seeds, episodes, params,
                                                 grid, max_steps)
+    n_points, n_seeds = len(points), len(seed_list)
+    lane_mask = np.ones((n_points, n_seeds), bool)
+    if shard is not None:
+        index, count = check_shard(shard)
+        lane_mask = (np.arange(n_points * n_seeds) % count == index).reshape(n_points, n_seeds)
     start = time.perf_counter()
     tables = build_tables(grid_map)
     groups: dict[tuple, list[int]] = {}
     for index, point in enumerate(points):
         groups.setdefault(cfg.static_key(learner, point), []).append(index)
 
-    n_points, n_seeds = len(points), len(seed_list)
     metrics = np.zeros((n_points, n_seeds, episodes, len(METRIC_NAMES) + grid_map.n_agents),
                        np.int32)
     final: dict[str, np.ndarray] = {}
     programs = []
+    groups = {key: idx for key, idx in groups.items() if lane_mask[idx].any()}
     for number, (key, indices) in enumerate(groups.items()):
         static = dict(key)
         learner_obj = make_learner(learner, tables, **static)
-        lane_points = [points[i] for i in indices for _ in seed_list]
-        hp = HParams(**{name: jnp.asarray([p[name] for p in lane_points], jnp.float32)
+        lanes = [(i, k) for i in indices for k in range(n_seeds) if lane_mask[i, k]]
+        hp = HParams(**{name: jnp.asarray([points[i][name] for i, _ in lanes], jnp.float32)
                         for name in HPARAM_SPECS})
-        lane_seeds = np.asarray(seed_list * len(indices), np.uint32)
+        lane_seeds = np.asarray([seed_list[k] for _, k in lanes], np.uint32)
         init_learner = None
         if init_state is not None:
             init_learner = _initial_state(learner_obj, tables, hp, lane_seeds, init_state)
@@ -152,7 +163,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         report = None if progress is None else (
             lambda p, number=number, static=static: progress(number, len(groups), static, p))
         state, lane_metrics, stats = execute(program, report)
-        metrics[indices] = lane_metrics.reshape(len(indices), n_seeds, episodes, -1)
+        rows, cols = np.asarray([i for i, _ in lanes]), np.asarray([k for _, k in lanes])
+        metrics[rows, cols] = lane_metrics
         programs.append(ProgramStats(static=static, lanes=program.n_lanes,
                                      wall_seconds=stats.wall_seconds,
                                      compile_seconds=stats.compile_seconds,
@@ -161,17 +173,31 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                                      utilisation=stats.utilisation, blocks=stats.blocks))
         if save_tables:
             for field, value in state.learner._asdict().items():
-                value = np.asarray(value).reshape(len(indices), n_seeds, *value.shape[1:])
+                value = np.asarray(value)
                 per_point = final.setdefault(field, [None] * n_points)
-                for j, i in enumerate(indices):
-                    per_point[i] = value[j]
+                for j, (i, k) in enumerate(lanes):
+                    if per_point[i] is None:
+                        per_point[i] = np.zeros((n_seeds, *value.shape[1:]), value.dtype)
+                    per_point[i][k] = value[j]
     out = {name: metrics[..., i] for i, name in enumerate(METRIC_NAMES)}
     out["returns"] = metrics[..., len(METRIC_NAMES):]
     return ExperimentResult(map=grid_map, learner=learner, seeds=seed_list, episodes=episodes,
                             max_steps=max_steps, grid=axes, points=points, metrics=out,
                             programs=programs, wall_seconds=time.perf_counter() - start,
                             final_state=({k: _stack(v) for k, v in final.items()}
-                                         if save_tables else None))
+                                         if save_tables else None),
+                            shard=None if shard is None else tuple(shard), lane_mask=lane_mask)
+
+
+def check_shard(shard) -> tuple[int, int]:
+    """(I, N) with 0 <= I < N, or a ConfigError."""
+    try:
+        index, count = (int(x) for x in shard)
+    except (TypeError, ValueError):
+        raise cfg.ConfigError(f"a shard is I/N with integers, got {shard!r}") from None
+    if count < 1 or not 0 <= index < count:
+        raise cfg.ConfigError(f"shard {index}/{count}: need 0 <= I < N")
+    return index, count
 
 
 def _initial_state(learner_obj, tables, hp, lane_seeds, init_state):
@@ -194,7 +220,8 @@ def _initial_state(learner_obj, tables, hp, lane_seeds, init_state):
 
 def _stack(per_point: list[np.ndarray]):
     """One array [G, ...] when every grid point's shapes agree, else the list (e.g. a grid
-    over feature maps of different sizes)."""
+    over feature maps of different sizes). Points a shard did not run are left out."""
+    per_point = [v for v in per_point if v is not None]
     if len({v.shape for v in per_point}) == 1:
         return np.stack(per_point)
     return per_point

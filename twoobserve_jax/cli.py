@@ -4,7 +4,8 @@
     twoobserve show MAP
     twoobserve run --map MAP --learner {il,js,mmdp,2observe} [--seeds 10] [--episodes 10000]
                    [--set NAME=VALUE ...] [--grid NAME=V1,V2,... ...] [--max-steps N]
-                   [--save-tables] [--quiet] [--force] --out DIR
+                   [--save-tables] [--shard I/N] [--quiet] [--force] --out DIR
+    twoobserve merge PART_DIR... --out DIR
     twoobserve paper [--quick] [--force] --out DIR
 
 Bad input exits with status 2 and a message before anything compiles;
@@ -21,7 +22,7 @@ import sys
 from twoobserve_jax.config import ConfigError
 from twoobserve_jax.gridmap import BUNDLED_MAPS, MapError, load_map
 from twoobserve_jax.learners import LEARNERS
-from twoobserve_jax.results import OutputExistsError, check_output_dir
+from twoobserve_jax.results import MergeError, OutputExistsError, check_output_dir
 
 
 class UsageError(Exception):
@@ -90,6 +91,13 @@ def cmd_run(args) -> int:
     grid = _assignments(args.grid, "--grid", multi=True)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds)) if args.seeds >= 1 \
         else args.seeds
+    shard = None
+    if args.shard is not None:
+        index, sep, count = args.shard.partition("/")
+        if not sep:
+            raise UsageError(f"--shard {args.shard!r}: expected I/N, e.g. 0/4")
+        from twoobserve_jax.api import check_shard
+        shard = check_shard((index, count))
     # Validate everything before compiling anything.
     prepare(args.map, args.learner, seeds, args.episodes, fixed, grid, args.max_steps)
     check_output_dir(args.out, args.force)
@@ -97,12 +105,20 @@ def cmd_run(args) -> int:
     printer = None if args.quiet else ProgressPrinter(f"{args.learner} on {args.map}")
     result = run_experiment(args.map, args.learner, seeds=seeds, episodes=args.episodes,
                             params=fixed, grid=grid, max_steps=args.max_steps,
-                            save_tables=args.save_tables, progress=printer)
+                            save_tables=args.save_tables, progress=printer, shard=shard)
     path = save_result(result, args.out, force=args.force, command=sys.argv)
     if not args.quiet:
         print(f"wrote {path}: {result.useful_steps:,} steps in {result.wall_seconds:.1f}s "
               f"(compile {result.compile_seconds:.1f}s, utilisation {result.utilisation:.2f})",
               file=sys.stderr)
+    return 0
+
+
+def cmd_merge(args) -> int:
+    from twoobserve_jax.results import merge_results
+
+    path = merge_results(args.parts, args.out, force=args.force)
+    print(f"merged {len(args.parts)} parts into {path}", file=sys.stderr)
     return 0
 
 
@@ -152,8 +168,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--force", action="store_true", help="replace a non-empty --out")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.add_argument("--shard", metavar="I/N",
+                   help="run the deterministic 1/N of the lanes numbered I (0-based) and write "
+                        "a partial result for `twoobserve merge`")
     p.add_argument("--out", required=True, help="result directory")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("merge", help="join the partial results of run --shard I/N")
+    p.add_argument("parts", nargs="+", help="the partial result directories")
+    p.add_argument("--out", required=True)
+    p.add_argument("--force", action="store_true")
+    p.set_defaults(func=cmd_merge)
 
     p = sub.add_parser("paper", help="reproduce the paper: Figure 3, the tables, the GLA")
     p.add_argument("--out", default="results", help="output directory (default results/)")
@@ -180,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)
     try:
         return args.func(args)
-    except (ConfigError, MapError, UsageError, OutputExistsError, FileNotFoundError) as error:
+    except (ConfigError, MapError, UsageError, OutputExistsError, MergeError,
+            FileNotFoundError) as error:
         print(f"twoobserve: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

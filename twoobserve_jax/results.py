@@ -78,6 +78,7 @@ def result_config(result, command: list[str] | None = None) -> dict:
         "utilisation": result.utilisation,
         "programs": [vars(p) for p in result.programs],
         "block_steps": BLOCK_STEPS,
+        "shard": None if result.shard is None else list(result.shard),
         "versions": versions(),
         "command": command,
     }
@@ -86,8 +87,13 @@ def result_config(result, command: list[str] | None = None) -> dict:
 def save_result(result, out: str | os.PathLike, force: bool = False,
                 command: list[str] | None = None) -> Path:
     """Write ``metrics.npz``, ``config.json`` and, if the result kept them, ``tables.npz``."""
+    metrics = result.metrics
+    if result.shard is not None:  # a partial result keeps only its own lanes, [K, E, ...]
+        mask = result.lane_mask
+        metrics = {name: value[mask] for name, value in result.metrics.items()}
+        metrics["lane_index"] = np.flatnonzero(mask.reshape(-1))
     files = {
-        "metrics.npz": lambda p: _savez(p, result.metrics),
+        "metrics.npz": lambda p: _savez(p, metrics),
         "config.json": lambda p: p.write_text(json.dumps(result_config(result, command), indent=2)),
     }
     if result.final_state is not None:
@@ -112,3 +118,66 @@ def load_result(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray], di
     with np.load(directory / "metrics.npz") as data:
         metrics = {k: data[k] for k in data.files}
     return metrics, json.loads((directory / "config.json").read_text())
+
+
+MERGE_KEYS = ("learner", "map", "seeds", "episodes", "max_steps", "grid", "points", "block_steps")
+
+
+class MergeError(ValueError):
+    pass
+
+
+def merge_results(directories: list, out, force: bool = False) -> Path:
+    """Join the partial results of ``run --shard I/N`` (I = 0..N-1, each once) into one result
+    equal to the unsharded run."""
+    check_output_dir(out, force)
+    if not directories:
+        raise MergeError("merge needs at least one partial result")
+    parts = []
+    for directory in directories:
+        if not (Path(directory) / "config.json").exists():
+            raise MergeError(f"{directory} is not a result directory (no config.json)")
+        metrics, config = load_result(directory)
+        if config.get("shard") is None:
+            raise MergeError(f"{directory} is not a partial result (run with --shard I/N)")
+        parts.append((str(directory), metrics, config))
+    counts = {c["shard"][1] for _, _, c in parts}
+    if len(counts) != 1:
+        raise MergeError(f"the parts come from different shard counts: {sorted(counts)}")
+    count = counts.pop()
+    first = parts[0][2]
+    seen: dict[int, str] = {}
+    for directory, _, config in parts:
+        for key in MERGE_KEYS:
+            if config[key] != first[key]:
+                raise MergeError(f"{directory} does not match {parts[0][0]}: its {key} differs")
+        index = config["shard"][0]
+        if index in seen:
+            raise MergeError(f"shard {index}/{count} given twice: {seen[index]} and {directory}")
+        seen[index] = directory
+    missing = sorted(set(range(count)) - set(seen))
+    if missing:
+        raise MergeError(f"missing shard(s) {', '.join(f'{i}/{count}' for i in missing)}")
+    shape = first["metrics_shape"]  # [G, S, E]
+    lanes = shape[0] * shape[1]
+    merged = {}
+    for _, metrics, _ in parts:
+        for name, value in metrics.items():
+            if name == "lane_index":
+                continue
+            if name not in merged:
+                merged[name] = np.zeros((lanes, *value.shape[1:]), value.dtype)
+            merged[name][metrics["lane_index"]] = value
+    merged = {name: value.reshape(*shape[:2], *value.shape[1:]) for name, value in merged.items()}
+    config = dict(first)
+    config.update(
+        shard=None, merged_from=[d for d, _, _ in sorted(parts, key=lambda p: p[2]["shard"][0])],
+        wall_seconds=max(c["wall_seconds"] for _, _, c in parts),
+        compile_seconds=sum(c["compile_seconds"] for _, _, c in parts),
+        useful_steps=sum(c["useful_steps"] for _, _, c in parts),
+        executed_lane_steps=sum(c["executed_lane_steps"] for _, _, c in parts),
+        programs=[p for _, _, c in parts for p in c["programs"]])
+    config["utilisation"] = config["useful_steps"] / max(config["executed_lane_steps"], 1)
+    return write_atomically(out, {
+        "metrics.npz": lambda p: _savez(p, merged),
+        "config.json": lambda p: p.write_text(json.dumps(config, indent=2))}, force)
