@@ -110,7 +110,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    max_steps: int = DEFAULT_MAX_STEPS, save_tables: bool = False,
                    progress: Callable[[int, int, dict, Progress], None] | None = None,
                    init_state: Mapping[str, np.ndarray] | None = None,
-                   shard: tuple[int, int] | None = None) -> ExperimentResult:
+                   shard: tuple[int, int] | None = None,
+                   devices: int | str | None = None) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
     Args:
@@ -129,9 +130,12 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
       shard: (I, N) runs only lanes g * S + s with (g * S + s) % N == I, a deterministic
         1/N of the grid (merge the N partial results with ``merge_results``). Lanes not run
         stay zero and ``lane_mask`` marks the ones that ran.
+      devices: split the lanes over this many local devices ('auto': all of them); the
+        results equal the one-device run bit for bit.
     """
     grid_map, seed_list, points, axes = prepare(map_or_path, learner, seeds, episodes, params,
                                                 grid, max_steps)
+    device_list = resolve_devices(devices)
     n_points, n_seeds = len(points), len(seed_list)
     lane_mask = np.ones((n_points, n_seeds), bool)
     if shard is not None:
@@ -159,7 +163,7 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         if init_state is not None:
             init_learner = _initial_state(learner_obj, tables, hp, lane_seeds, init_state)
         program = make_program(learner_obj, tables, hp, lane_seeds, episodes, max_steps,
-                               init_learner=init_learner)
+                               init_learner=init_learner, devices=device_list)
         report = None if progress is None else (
             lambda p, number=number, static=static: progress(number, len(groups), static, p))
         state, lane_metrics, stats = execute(program, report)
@@ -187,6 +191,22 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                             final_state=({k: _stack(v) for k, v in final.items()}
                                          if save_tables else None),
                             shard=None if shard is None else tuple(shard), lane_mask=lane_mask)
+
+
+def resolve_devices(devices: int | str | None) -> list:
+    """The local devices to split lanes over: None or 1 -> the first, 'auto' -> all, N -> N."""
+    available = jax.local_devices()
+    if devices in (None, 1, "1"):
+        return available[:1]
+    if devices == "auto":
+        return available
+    try:
+        count = int(devices)
+    except (TypeError, ValueError):
+        raise cfg.ConfigError(f"devices must be 'auto' or a count, got {devices!r}") from None
+    if not 1 <= count <= len(available):
+        raise cfg.ConfigError(f"devices={count}: this process sees {len(available)} device(s)")
+    return available[:count]
 
 
 def check_shard(shard) -> tuple[int, int]:

@@ -100,12 +100,15 @@ def cmd_run(args) -> int:
         shard = check_shard((index, count))
     # Validate everything before compiling anything.
     prepare(args.map, args.learner, seeds, args.episodes, fixed, grid, args.max_steps)
+    from twoobserve_jax.api import resolve_devices
+    resolve_devices(args.devices)
     check_output_dir(args.out, args.force)
     _cache(args)
     printer = None if args.quiet else ProgressPrinter(f"{args.learner} on {args.map}")
     result = run_experiment(args.map, args.learner, seeds=seeds, episodes=args.episodes,
                             params=fixed, grid=grid, max_steps=args.max_steps,
-                            save_tables=args.save_tables, progress=printer, shard=shard)
+                            save_tables=args.save_tables, progress=printer, shard=shard,
+                            devices=args.devices)
     path = save_result(result, args.out, force=args.force, command=sys.argv)
     if not args.quiet:
         print(f"wrote {path}: {result.useful_steps:,} steps in {result.wall_seconds:.1f}s "
@@ -171,6 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shard", metavar="I/N",
                    help="run the deterministic 1/N of the lanes numbered I (0-based) and write "
                         "a partial result for `twoobserve merge`")
+    p.add_argument("--devices", default="1",
+                   help="split the lanes over 'auto' (all local devices) or N devices")
     p.add_argument("--out", required=True, help="result directory")
     p.set_defaults(func=cmd_run)
 

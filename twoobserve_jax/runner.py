@@ -87,8 +87,9 @@ def bucket_for(live: int, sizes: Sequence[int]) -> int:
 class Program:
     """One compiled experiment program and its inputs.
 
-    ``init()`` gives the first lane state and metrics buffer; ``block(...)``
-    runs one block; ``sizes`` are the buckets."""
+    ``init()`` gives the first lane state and metrics buffer; ``block(...)`` runs one
+    block on every device; ``sizes`` are the buckets of one device's ``lanes_per_device``
+    lanes (the last device's tail is padded with lanes that start finished)."""
 
     learner: Learner
     tables: environment.EnvTables
@@ -98,31 +99,48 @@ class Program:
     sizes: tuple[int, ...]
     init: Callable
     block: Callable
+    n_devices: int = 1
+    lanes_per_device: int = 0
 
 
 def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, seeds: np.ndarray,
                  episodes: int, max_steps: int = DEFAULT_MAX_STEPS,
-                 init_learner: Any = None) -> Program:
+                 init_learner: Any = None, devices: Sequence[Any] | None = None) -> Program:
     """Build the program for lanes with per-lane hyperparameters ``hp`` ([N] leaves) and seeds
     ``seeds`` ([N] ints). ``init_learner``, if given, replaces the learner's initial state
-    (a pytree with leading axis N)."""
+    (a pytree with leading axis N). With several ``devices`` the lane axis is split over them
+    (``shard_map``): each device runs its own lanes, buckets and compaction."""
     tables = environment.EnvTables(*map(jnp.asarray, tables))
     n_lanes = int(np.asarray(seeds).shape[0])
     n_agents = tables.n_agents
-    sizes = bucket_sizes(n_lanes)
+    devices = list(devices) if devices else [jax.devices()[0]]
+    n_devices = len(devices)
+    per_device = -(-n_lanes // n_devices)
+    padded = per_device * n_devices
+    sizes = bucket_sizes(per_device)
     n_metrics = len(METRIC_NAMES) + n_agents
 
+    def pad(x):
+        x = jnp.asarray(x)
+        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - n_lanes, 0)]) \
+            if padded > n_lanes else x
+
     def init():
-        base = rng.lane_keys(seeds)
+        base = rng.lane_keys(pad(seeds))
         split = jax.vmap(jax.random.split)(base)  # [N, 2, 2]
         stream, init_keys = split[:, 0], split[:, 1]
-        learner_state = learner.init(init_keys, tables, hp) if init_learner is None else init_learner
-        zeros = jnp.zeros(n_lanes, jnp.int32)
-        state = LaneState(lane=jnp.arange(n_lanes, dtype=jnp.int32), key=stream, hp=hp,
-                          learner=learner_state, env=environment.reset(tables, (n_lanes,)),
-                          episode=zeros, steps=zeros, collisions=zeros, wall_bumps=zeros,
-                          coordinations=zeros, returns=jnp.zeros((n_lanes, n_agents), jnp.int32))
-        metrics = jnp.zeros((n_lanes, episodes, n_metrics), jnp.int32)
+        lane_hp = jax.tree.map(pad, hp)
+        learner_state = (learner.init(init_keys, tables, lane_hp) if init_learner is None
+                         else jax.tree.map(pad, init_learner))
+        zeros = jnp.zeros(padded, jnp.int32)
+        # Padding lanes start with every episode done: they never act or write.
+        episode = jnp.where(jnp.arange(padded) < n_lanes, 0, episodes).astype(jnp.int32)
+        local_lane = jnp.tile(jnp.arange(per_device, dtype=jnp.int32), n_devices)
+        state = LaneState(lane=local_lane, key=stream, hp=lane_hp,
+                          learner=learner_state, env=environment.reset(tables, (padded,)),
+                          episode=episode, steps=zeros, collisions=zeros, wall_bumps=zeros,
+                          coordinations=zeros, returns=jnp.zeros((padded, n_agents), jnp.int32))
+        metrics = jnp.zeros((padded, episodes, n_metrics), jnp.int32)
         return state, metrics
 
     def lane_step(carry, words):
@@ -170,16 +188,26 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
 
     branches = [lambda s, m, b, size=size: run_bucket(size, s, m, b) for size in sizes]
 
-    # Donated: the lane state and the metrics buffer are updated in place, not copied per block.
-    @functools.partial(jax.jit, donate_argnums=(0, 1))
-    def block(state, metrics, block_index, bucket, compact):
-        state = jax.lax.cond(compact, live_first, lambda s: s, state)
-        state, metrics = jax.lax.switch(bucket, branches, state, metrics, block_index)
-        live = (state.episode < episodes).sum()
-        return state, metrics, live, state.episode.sum()
+    def device_block(state, metrics, block_index, bucket, compact):
+        """One device's block; bucket and compact are this device's, shape [1]."""
+        state = jax.lax.cond(compact[0], live_first, lambda s: s, state)
+        state, metrics = jax.lax.switch(bucket[0], branches, state, metrics, block_index)
+        live = (state.episode < episodes).sum()[None]
+        return state, metrics, live, state.episode.sum()[None]
 
+    if n_devices == 1:
+        block = device_block
+    else:
+        lanes = jax.sharding.PartitionSpec("lanes")
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("lanes",))
+        block = jax.shard_map(device_block, mesh=mesh,
+                              in_specs=(lanes, lanes, jax.sharding.PartitionSpec(), lanes, lanes),
+                              out_specs=(lanes, lanes, lanes, lanes))
+    # Donated: the lane state and the metrics buffer are updated in place, not copied per block.
+    block = jax.jit(block, donate_argnums=(0, 1))
     return Program(learner=learner, tables=tables, n_lanes=n_lanes, episodes=episodes,
-                   max_steps=max_steps, sizes=sizes, init=jax.jit(init), block=block)
+                   max_steps=max_steps, sizes=sizes, init=jax.jit(init), block=block,
+                   n_devices=n_devices, lanes_per_device=per_device)
 
 
 class RunStats(NamedTuple):
@@ -209,25 +237,34 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     as NumPy, RunStats). KeyboardInterrupt propagates after the current block."""
     start = time.perf_counter()
     state, metrics = program.init()
-    compiled = program.block.lower(state, metrics, jnp.int32(0), jnp.int32(0), False).compile()
+    devices = program.n_devices
+    bucket = np.zeros(devices, np.int32)
+    no_compact = np.zeros(devices, bool)
+    compiled = program.block.lower(state, metrics, jnp.int32(0), bucket, no_compact).compile()
     compile_seconds = time.perf_counter() - start
     running = time.perf_counter()
     sizes, total = program.sizes, program.n_lanes * program.episodes
-    live, bucket, executed, block_index = program.n_lanes, 0, 0, 0
-    while live > 0:
-        wanted = bucket_for(live, sizes)
+    padding_done = (devices * program.lanes_per_device - program.n_lanes) * program.episodes
+    live = np.full(devices, program.lanes_per_device)
+    live[-1] -= devices * program.lanes_per_device - program.n_lanes
+    executed, block_index = 0, 0
+    while live.sum() > 0:
+        wanted = np.array([bucket_for(max(int(n), 1), sizes) for n in live], np.int32)
         compact = wanted != bucket
         bucket = wanted
         state, metrics, live_arr, done_arr = compiled(state, metrics, jnp.int32(block_index),
-                                                      jnp.int32(bucket), compact)
-        executed += sizes[bucket] * BLOCK_STEPS
+                                                      bucket, compact)
+        executed += sum(sizes[b] for b in bucket) * BLOCK_STEPS
         block_index += 1
-        live = int(live_arr)
+        live = np.asarray(live_arr)
         if progress is not None:
-            progress(Progress(int(done_arr), total, executed, live, time.perf_counter() - running))
-    order = np.argsort(np.asarray(state.lane))
-    state = jax.tree.map(lambda x: x[order], state)
-    metrics = np.asarray(metrics)
+            progress(Progress(int(np.asarray(done_arr).sum()) - padding_done, total, executed,
+                              int(live.sum()), time.perf_counter() - running))
+    # Rows of the metrics buffer and the lane ids are per device; back to global lane order.
+    offsets = np.repeat(np.arange(devices) * program.lanes_per_device, program.lanes_per_device)
+    order = np.argsort(np.asarray(state.lane) + offsets)[:program.n_lanes]
+    state = jax.tree.map(lambda x: np.asarray(x)[order], state)
+    metrics = np.asarray(metrics)[:program.n_lanes]
     stats = RunStats(wall_seconds=time.perf_counter() - start, compile_seconds=compile_seconds,
                      useful_steps=int(metrics[..., 0].astype(np.int64).sum()),
                      executed_lane_steps=executed, blocks=block_index)
