@@ -108,3 +108,34 @@ def test_feature_maps():
     assert np.asarray(onehot.fn(tables, 0, 24)).argmax() == 8
     with pytest.raises(ValueError, match="unknown feature map"):
         make_feature_map("nope", tables)
+
+
+def test_optax_default_equals_eq5_over_many_steps():
+    import optax
+
+    key = jax.random.PRNGKey(7)
+    lam, K, L = 0.01, 1.0, 5.0
+    transform = gla.bounded_reinforce(lam, K, L)
+    u_hand = u_optax = jax.random.uniform(key, (2, 2), minval=-7, maxval=7)
+    state = transform.init(u_optax)
+    for step in range(300):
+        key, k1, k2, k3 = jax.random.split(key, 4)
+        x = jnp.stack([jax.random.randint(k1, (), 1, 9).astype(jnp.float32), 1.0])
+        action = jax.random.randint(k2, (), 0, 2)
+        beta = jnp.where(jax.random.bernoulli(k3), 1.0, -1.0)
+        u_hand = gla.update(u_hand, x, action, beta, lam, K, L)
+        grads = gla.reinforce_grad(u_optax, x, action, beta, L)
+        updates, state = transform.update(grads, state, u_optax)
+        u_optax = optax.apply_updates(u_optax, updates)
+    np.testing.assert_allclose(np.asarray(u_optax), np.asarray(u_hand), rtol=1e-6, atol=1e-6)
+
+
+def test_optax_chain_variant_runs_and_keeps_bounds_pressure():
+    import optax
+
+    chained = optax.chain(optax.scale_by_adam(), gla.bounded_reinforce(0.05, 1.0, 5.0))
+    u = jnp.full((2, 2), 8.0)
+    state = chained.init(u)
+    grads = gla.reinforce_grad(u, jnp.asarray([0.0, 0.0]), 0, 1.0, 5.0)  # zero gradient
+    updates, state = chained.update(grads, state, u)
+    assert (np.asarray(optax.apply_updates(u, updates)) < 8.0).all()

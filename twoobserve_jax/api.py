@@ -126,7 +126,9 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
       progress: called after every block with (program index, program count, static
         options, Progress).
       init_state: learner-state fields to start from instead of the learner's own
-        initialisation (e.g. {"u": [n, 2, dim]} GLA parameters), broadcast to every lane.
+        initialisation, e.g. {"u": GLA parameters}: one lane's shape ([n, 2, dim]),
+        broadcast to every lane, or with a leading seed axis ([S, n, 2, dim]): seed k of every
+        grid point starts from entry k.
       shard: (I, N) runs only lanes g * S + s with (g * S + s) % N == I, a deterministic
         1/N of the grid (merge the N partial results with ``merge_results``). Lanes not run
         stay zero and ``lane_mask`` marks the ones that ran.
@@ -161,7 +163,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         lane_seeds = np.asarray([seed_list[k] for _, k in lanes], np.uint32)
         init_learner = None
         if init_state is not None:
-            init_learner = _initial_state(learner_obj, tables, hp, lane_seeds, init_state)
+            init_learner = _initial_state(learner_obj, tables, hp, lane_seeds, init_state,
+                                          [k for _, k in lanes], n_seeds)
         program = make_program(learner_obj, tables, hp, lane_seeds, episodes, max_steps,
                                init_learner=init_learner, devices=device_list)
         report = None if progress is None else (
@@ -220,8 +223,9 @@ def check_shard(shard) -> tuple[int, int]:
     return index, count
 
 
-def _initial_state(learner_obj, tables, hp, lane_seeds, init_state):
-    """The learner's own initial state with the given fields replaced (broadcast over lanes)."""
+def _initial_state(learner_obj, tables, hp, lane_seeds, init_state, seed_index, n_seeds):
+    """The learner's own initial state with the given fields replaced: a lane-shaped value is
+    broadcast to every lane, a value with a leading seed axis goes to each lane by its seed."""
     keys = jax.vmap(lambda s: jax.random.split(jax.random.PRNGKey(s))[1])(
         jnp.asarray(lane_seeds))
     state = learner_obj.init(keys, jax.tree.map(jnp.asarray, tables), hp)
@@ -231,11 +235,35 @@ def _initial_state(learner_obj, tables, hp, lane_seeds, init_state):
             raise cfg.ConfigError(f"the {learner_obj.name} state has no field {name!r}; "
                                   f"it has {', '.join(fields)}")
         value = jnp.asarray(value, fields[name].dtype)
-        if value.shape != fields[name].shape[1:] and value.shape != fields[name].shape:
-            raise cfg.ConfigError(f"initial {name} has shape {value.shape}; "
-                                  f"a lane's {name} is {fields[name].shape[1:]}")
-        fields[name] = jnp.broadcast_to(value, fields[name].shape)
+        lane_shape = fields[name].shape[1:]
+        if value.shape == lane_shape:
+            value = jnp.broadcast_to(value, fields[name].shape)
+        elif value.shape == (n_seeds, *lane_shape):
+            value = value[jnp.asarray(seed_index)]
+        else:
+            raise cfg.ConfigError(f"initial {name} has shape {tuple(value.shape)}; this run needs "
+                                  f"{tuple(lane_shape)} (one lane) or {(n_seeds, *lane_shape)} "
+                                  f"(one per seed)")
+        fields[name] = value
     return type(state)(**fields)
+
+
+def load_gla(path) -> np.ndarray:
+    """GLA parameters saved by a run with save_tables: a result directory or its tables.npz.
+    Returns u [S, n, 2, dim] of the first grid point (one entry per seed)."""
+    from pathlib import Path
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "tables.npz"
+    if not path.exists():
+        raise cfg.ConfigError(f"no saved GLA parameters at {path} (run with --save-tables)")
+    with np.load(path) as data:
+        key = "u" if "u" in data.files else ("u_0" if "u_0" in data.files else None)
+        if key is None:
+            raise cfg.ConfigError(f"{path} holds no GLA parameters 'u' (a 2observe run's tables)")
+        u = data[key]
+    return u[0] if key == "u" else u
 
 
 def _stack(per_point: list[np.ndarray]):

@@ -98,6 +98,12 @@ def cmd_run(args) -> int:
             raise UsageError(f"--shard {args.shard!r}: expected I/N, e.g. 0/4")
         from twoobserve_jax.api import check_shard
         shard = check_shard((index, count))
+    init_state = None
+    if args.init_gla is not None:
+        if args.learner != "2observe":
+            raise UsageError("--init-gla needs --learner 2observe")
+        from twoobserve_jax.api import load_gla
+        init_state = {"u": load_gla(args.init_gla)}
     # Validate everything before compiling anything.
     prepare(args.map, args.learner, seeds, args.episodes, fixed, grid, args.max_steps)
     from twoobserve_jax.api import resolve_devices
@@ -108,7 +114,7 @@ def cmd_run(args) -> int:
     result = run_experiment(args.map, args.learner, seeds=seeds, episodes=args.episodes,
                             params=fixed, grid=grid, max_steps=args.max_steps,
                             save_tables=args.save_tables, progress=printer, shard=shard,
-                            devices=args.devices)
+                            devices=args.devices, init_state=init_state)
     path = save_result(result, args.out, force=args.force, command=sys.argv)
     if not args.quiet:
         print(f"wrote {path}: {result.useful_steps:,} steps in {result.wall_seconds:.1f}s "
@@ -174,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shard", metavar="I/N",
                    help="run the deterministic 1/N of the lanes numbered I (0-based) and write "
                         "a partial result for `twoobserve merge`")
+    p.add_argument("--init-gla", metavar="PATH",
+                   help="start 2observe's GLAs from a --save-tables run (its directory or "
+                        "tables.npz): seed k starts from that run's seed k")
     p.add_argument("--devices", default="1",
                    help="split the lanes over 'auto' (all local devices) or N devices")
     p.add_argument("--out", required=True, help="result directory")

@@ -83,3 +83,31 @@ def update(u, x, action, beta, lam, K, L) -> jnp.ndarray:
     """One eq. (5) step for feedback beta (+1 reward, -1 penalty)."""
     h = clip(u, L)
     return u + lam * beta * grad_log_prob(h, x, action) + lam * K * (h - u)
+
+
+def bounded_reinforce(lam, K, L):
+    """Eq. (5) as an optax ``GradientTransformation``.
+
+    Feed it the gradient of the REINFORCE loss -beta * ln g(x, a, h(u)) taken at the clipped
+    parameters h(u) (``reinforce_grad``); it returns the update
+    -lam * grad + lam * K * (h(u) - u), so that ``optax.apply_updates(u, update)`` is exactly
+    :func:`update`. It needs ``params``. Chain a transformation before it to change the
+    learning rule (``optax.chain(optax.scale_by_adam(), bounded_reinforce(lam, K, L))``); the
+    bound-restoring K term stays last."""
+    import optax
+
+    def init(params):
+        return optax.EmptyState()
+
+    def update_fn(grads, state, params=None):
+        if params is None:
+            raise ValueError("bounded_reinforce needs params (the GLA parameters)")
+        step = jax.tree.map(lambda g, u: -lam * g + lam * K * (clip(u, L) - u), grads, params)
+        return step, state
+
+    return optax.GradientTransformation(init, update_fn)
+
+
+def reinforce_grad(u, x, action, beta, L):
+    """d/du of the REINFORCE loss -beta * ln g(x, action, u), evaluated at h(u)."""
+    return -beta * grad_log_prob(clip(u, L), x, action)

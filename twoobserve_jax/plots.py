@@ -98,3 +98,40 @@ def gla_distance(panels: dict, paths: list[Path]) -> None:
     for path in paths:
         fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def transfer_figure(panels: dict, window: int, source: str, paths: list[Path]) -> None:
+    """Columns = target maps; rows = steps, collisions, coordinations over the first episodes;
+    2observe from scratch vs started from the GLAs trained on ``source``.
+
+    panels[map] = {"scratch": {metric: [S, E]}, "transfer": {metric: [S, E]}}"""
+    maps = list(panels)
+    fig, axes = plt.subplots(len(ROWS), len(maps), figsize=(5.2 * len(maps), 8.5), squeeze=False,
+                             sharex=True)
+    for col, name in enumerate(maps):
+        for row, (metric, label) in enumerate(ROWS):
+            ax = axes[row, col]
+            for run, color in (("scratch", "tab:gray"), ("transfer", "tab:red")):
+                per_seed = panels[name][run][metric]
+                mean, low, high = mean_and_band(moving_average(per_seed, window))
+                episode = np.arange(1, per_seed.shape[1] + 1)
+                legend = "from scratch" if run == "scratch" else f"GLA from {source}"
+                ax.plot(episode, mean, color=color, lw=1.4, label=legend)
+                floor = 1.0 if metric == "steps" else 0.0
+                ax.fill_between(episode, np.maximum(low, floor), high, color=color, alpha=0.2,
+                                lw=0)
+            if metric == "steps":
+                ax.set_yscale("log")
+                ax.set_title(f"{name}")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3, which="both")
+            if row == len(ROWS) - 1:
+                ax.set_xlabel("episode")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"Transfer: 2observe started from GLA parameters learned on {source} "
+                 f"(mean over seeds, 95% band, moving average over {window} episodes)",
+                 fontsize=11)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    for path in paths:
+        fig.savefig(path, dpi=110)
+    plt.close(fig)
