@@ -128,10 +128,10 @@ def transfer_figure(panels: dict, window: int, source: str, paths: list[Path]) -
             if row == len(ROWS) - 1:
                 ax.set_xlabel("episode")
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"Transfer: 2observe started from GLA parameters learned on {source} "
+    fig.suptitle(f"Transfer: 2observe started from GLA parameters learned on {source}\n"
                  f"(mean over seeds, 95% band, moving average over {window} episodes)",
                  fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
     for path in paths:
         fig.savefig(path, dpi=110)
     plt.close(fig)

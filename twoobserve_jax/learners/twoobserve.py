@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from twoobserve_jax import gla, rng
-from twoobserve_jax.env import N_ACTIONS, would_collide
+from twoobserve_jax.env import N_ACTIONS, pair_collides, would_collide
 from twoobserve_jax.features import make_feature_map
 from twoobserve_jax.learners.base import Decision, Learner
 from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy, q_rows
@@ -63,16 +63,19 @@ FALLBACKS = ("swap", "keep")
 def best_safe_action(mover, q_rows, tables, env_state, preferred, tie_field):
     """For agent ``mover`` [B] (the other agent keeps its preferred action), its highest-Q
     action among those that do not collide, ties broken by tie_field. Returns (action [B],
-    whether any action is safe [B])."""
-    batch = preferred.shape[0]
-    is_mover = jnp.arange(2)[None, :] == mover[:, None]  # [B, 2]
-    alternatives = jnp.where(is_mover[:, None, :], jnp.arange(N_ACTIONS)[None, :, None],
-                             preferred[:, None, :])  # [B, 4, 2]: the mover plays b
-    spread = lambda x: jnp.broadcast_to(x[:, None, :], (batch, N_ACTIONS, 2))  # noqa: E731
-    safe = ~would_collide(tables, env_state._replace(pos=spread(env_state.pos),
-                                                     active=spread(env_state.active)),
-                          alternatives)  # [B, 4]
-    mover_rows = jnp.where((mover == 0)[:, None], q_rows[:, 0], q_rows[:, 1])
+    whether any action is safe [B]). Both agents are active (coordination happens only
+    then), so the pair rule is applied to the mover's 4 candidate cells directly."""
+    pos = env_state.pos
+    mover_is_0 = mover == 0
+    mover_pos = jnp.where(mover_is_0, pos[:, 0], pos[:, 1])
+    keeper_pos = jnp.where(mover_is_0, pos[:, 1], pos[:, 0])
+    keeper_action = jnp.where(mover_is_0, preferred[:, 1], preferred[:, 0])
+    keeper_cell = tables.next_cell[keeper_pos, keeper_action][:, None]
+    candidates = tables.next_cell[mover_pos]  # [B, 4]: the mover's cell for each action
+    collides = pair_collides(tables.is_goal, mover_pos[:, None], keeper_pos[:, None],
+                             candidates, keeper_cell, True, True)
+    safe = ~collides
+    mover_rows = jnp.where(mover_is_0[:, None], q_rows[:, 0], q_rows[:, 1])
     best = argmax_random_ties(mover_rows, tie_field, allowed=safe)
     return best, safe[:, 0] | safe[:, 1] | safe[:, 2] | safe[:, 3]
 
