@@ -197,8 +197,11 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
 
 
 def resolve_devices(devices: int | str | None) -> list:
-    """The local devices to split lanes over: None or 1 -> the first, 'auto' -> all, N -> N."""
-    available = jax.local_devices()
+    """The devices to split lanes over: None or 1 -> the first, 'auto' -> all, N -> N.
+    In a multi-process run (jax.distributed) every process's devices are used."""
+    available = jax.devices()
+    if jax.process_count() > 1:
+        return available
     if devices in (None, 1, "1"):
         return available[:1]
     if devices == "auto":

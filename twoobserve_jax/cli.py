@@ -82,6 +82,27 @@ def cmd_show(args) -> int:
     return 0
 
 
+def start_distributed(args) -> int:
+    """Join a multi-process run (flags or TWOOBSERVE_COORDINATOR / _NUM_PROCESSES /
+    _PROCESS_ID); returns this process's index (0 for a single process)."""
+    import os
+
+    coordinator = args.coordinator or os.environ.get("TWOOBSERVE_COORDINATOR")
+    count = args.num_processes or int(os.environ.get("TWOOBSERVE_NUM_PROCESSES", "1"))
+    index = args.process_id if args.process_id is not None else int(
+        os.environ.get("TWOOBSERVE_PROCESS_ID", "0"))
+    if count <= 1:
+        return 0
+    if not coordinator:
+        raise UsageError("a multi-process run needs --coordinator HOST:PORT")
+    if not 0 <= index < count:
+        raise UsageError(f"--process-id {index} is not in [0, {count})")
+    import jax
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator, num_processes=count, process_id=index)
+    return index
+
+
 def cmd_run(args) -> int:
     from twoobserve_jax.api import prepare, run_experiment
     from twoobserve_jax.progress import ProgressPrinter
@@ -106,15 +127,19 @@ def cmd_run(args) -> int:
         init_state = {"u": load_gla(args.init_gla)}
     # Validate everything before compiling anything.
     prepare(args.map, args.learner, seeds, args.episodes, fixed, grid, args.max_steps)
+    process = start_distributed(args)
     from twoobserve_jax.api import resolve_devices
     resolve_devices(args.devices)
-    check_output_dir(args.out, args.force)
+    if process == 0:
+        check_output_dir(args.out, args.force)
     _cache(args)
-    printer = None if args.quiet else ProgressPrinter(f"{args.learner} on {args.map}")
+    printer = None if args.quiet or process else ProgressPrinter(f"{args.learner} on {args.map}")
     result = run_experiment(args.map, args.learner, seeds=seeds, episodes=args.episodes,
                             params=fixed, grid=grid, max_steps=args.max_steps,
                             save_tables=args.save_tables, progress=printer, shard=shard,
                             devices=args.devices, init_state=init_state)
+    if process != 0:  # process 0 writes the one result
+        return 0
     path = save_result(result, args.out, force=args.force, command=sys.argv)
     if not args.quiet:
         print(f"wrote {path}: {result.useful_steps:,} steps in {result.wall_seconds:.1f}s "
@@ -185,6 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "tables.npz): seed k starts from that run's seed k")
     p.add_argument("--devices", default="1",
                    help="split the lanes over 'auto' (all local devices) or N devices")
+    p.add_argument("--coordinator", metavar="HOST:PORT",
+                   help="jax.distributed coordinator of a multi-process run (process 0's host)")
+    p.add_argument("--num-processes", type=int, default=None)
+    p.add_argument("--process-id", type=int, default=None)
     p.add_argument("--out", required=True, help="result directory")
     p.set_defaults(func=cmd_run)
 

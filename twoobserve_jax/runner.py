@@ -101,6 +101,22 @@ class Program:
     block: Callable
     n_devices: int = 1
     lanes_per_device: int = 0
+    lane_sharding: Any = None
+
+    def per_device(self, values: np.ndarray):
+        """One value per device as the program's input (a lane-sharded global array)."""
+        if self.lane_sharding is None:
+            return values
+        return jax.make_array_from_callback(values.shape, self.lane_sharding,
+                                            lambda index: values[index])
+
+
+def to_host(x) -> np.ndarray:
+    """A (possibly multi-process, sharded) array as one NumPy array on every process."""
+    if jax.process_count() > 1 and not getattr(x, "is_fully_addressable", True):
+        from jax.experimental import multihost_utils
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    return np.asarray(x)
 
 
 def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, seeds: np.ndarray,
@@ -195,19 +211,24 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         live = (state.episode < episodes).sum()[None]
         return state, metrics, live, state.episode.sum()[None]
 
+    lane_sharding = None
     if n_devices == 1:
         block = device_block
+        init_fn = jax.jit(init)
     else:
         lanes = jax.sharding.PartitionSpec("lanes")
         mesh = jax.sharding.Mesh(np.asarray(devices), ("lanes",))
+        lane_sharding = jax.sharding.NamedSharding(mesh, lanes)
         block = jax.shard_map(device_block, mesh=mesh,
                               in_specs=(lanes, lanes, jax.sharding.PartitionSpec(), lanes, lanes),
                               out_specs=(lanes, lanes, lanes, lanes))
+        # Each process builds only its own devices' lanes.
+        init_fn = jax.jit(init, out_shardings=lane_sharding)
     # Donated: the lane state and the metrics buffer are updated in place, not copied per block.
     block = jax.jit(block, donate_argnums=(0, 1))
     return Program(learner=learner, tables=tables, n_lanes=n_lanes, episodes=episodes,
-                   max_steps=max_steps, sizes=sizes, init=jax.jit(init), block=block,
-                   n_devices=n_devices, lanes_per_device=per_device)
+                   max_steps=max_steps, sizes=sizes, init=init_fn, block=block,
+                   n_devices=n_devices, lanes_per_device=per_device, lane_sharding=lane_sharding)
 
 
 class RunStats(NamedTuple):
@@ -240,7 +261,8 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     devices = program.n_devices
     bucket = np.zeros(devices, np.int32)
     no_compact = np.zeros(devices, bool)
-    compiled = program.block.lower(state, metrics, jnp.int32(0), bucket, no_compact).compile()
+    compiled = program.block.lower(state, metrics, jnp.int32(0), program.per_device(bucket),
+                                   program.per_device(no_compact)).compile()
     compile_seconds = time.perf_counter() - start
     running = time.perf_counter()
     sizes, total = program.sizes, program.n_lanes * program.episodes
@@ -252,19 +274,20 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         wanted = np.array([bucket_for(max(int(n), 1), sizes) for n in live], np.int32)
         compact = wanted != bucket
         bucket = wanted
-        state, metrics, live_arr, done_arr = compiled(state, metrics, jnp.int32(block_index),
-                                                      bucket, compact)
+        state, metrics, live_arr, done_arr = compiled(
+            state, metrics, jnp.int32(block_index), program.per_device(bucket),
+            program.per_device(compact))
         executed += sum(sizes[b] for b in bucket) * BLOCK_STEPS
         block_index += 1
-        live = np.asarray(live_arr)
+        live = to_host(live_arr)
         if progress is not None:
-            progress(Progress(int(np.asarray(done_arr).sum()) - padding_done, total, executed,
+            progress(Progress(int(to_host(done_arr).sum()) - padding_done, total, executed,
                               int(live.sum()), time.perf_counter() - running))
     # Rows of the metrics buffer and the lane ids are per device; back to global lane order.
     offsets = np.repeat(np.arange(devices) * program.lanes_per_device, program.lanes_per_device)
-    order = np.argsort(np.asarray(state.lane) + offsets)[:program.n_lanes]
-    state = jax.tree.map(lambda x: np.asarray(x)[order], state)
-    metrics = np.asarray(metrics)[:program.n_lanes]
+    order = np.argsort(to_host(state.lane) + offsets)[:program.n_lanes]
+    state = jax.tree.map(lambda x: to_host(x)[order], state)
+    metrics = to_host(metrics)[:program.n_lanes]
     stats = RunStats(wall_seconds=time.perf_counter() - start, compile_seconds=compile_seconds,
                      useful_steps=int(metrics[..., 0].astype(np.int64).sum()),
                      executed_lane_steps=executed, blocks=block_index)
