@@ -8,6 +8,7 @@
    hits). Per program: compile seconds, useful steps, utilisation.
 2. sweep: a 1000-lane sweep on tunnel_to_goal (10 alphas x 10 epsilons x 10 seeds,
    2,000 episodes) for il and 2observe: useful steps per second, utilisation, peak memory.
+3. devices: a 200-lane il sweep on one device and split over two forced host devices.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
 Speed belongs here, never in a timed test: these machines are shared and noisy.
@@ -70,6 +71,23 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
+def measure_devices(devices: int, episodes: int, max_steps: int) -> dict:
+    """The same 200-lane il sweep on one device or split over ``devices`` (forced host devices
+    share the machine's cores)."""
+    from twoobserve_jax.api import run_experiment
+    from twoobserve_jax.cache import enable_compilation_cache
+
+    enable_compilation_cache()
+    result = run_experiment("tunnel_to_goal", "il", seeds=20, episodes=episodes,
+                            grid={"alpha": [0.02, 0.05, 0.1, 0.2, 0.4],
+                                  "epsilon": [0.05, 0.1]}, max_steps=max_steps,
+                            devices=devices)
+    run_seconds = result.wall_seconds - result.compile_seconds
+    return {"devices": devices, "lanes": 200, "run_seconds": run_seconds,
+            "compile_seconds": result.compile_seconds, "useful_steps": result.useful_steps,
+            "useful_steps_per_second": result.useful_steps / max(run_seconds, 1e-9)}
+
+
 def in_subprocess(args: list[str], env: dict) -> dict:
     proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
                           env=env)
@@ -81,7 +99,7 @@ def in_subprocess(args: list[str], env: dict) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", help="also write the figures to this JSON file")
-    parser.add_argument("--parts", default="grid,sweep")
+    parser.add_argument("--parts", default="grid,sweep,devices")
     parser.add_argument("--seeds", type=int, default=10, help="paper grid seeds")
     parser.add_argument("--episodes", type=int, default=10_000, help="paper grid episodes")
     parser.add_argument("--sweep-episodes", type=int, default=2_000)
@@ -92,6 +110,9 @@ def main() -> int:
 
     if args._part == "grid":
         print(json.dumps(measure_grid(args.seeds, args.episodes, args.max_steps)))
+        return 0
+    if args._part == "devices":
+        print(json.dumps(measure_devices(int(args._learner), args.sweep_episodes, args.max_steps)))
         return 0
     if args._part == "sweep":
         print(json.dumps(measure_sweep(args._learner, args.sweep_episodes, args.max_steps)))
@@ -113,6 +134,10 @@ def main() -> int:
         if "sweep" in parts:
             report["sweep"] = [in_subprocess(["--_part", "sweep", "--_learner", learner, *common],
                                              env) for learner in ("il", "2observe")]
+        if "devices" in parts:
+            forced = {**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+            report["devices"] = [in_subprocess(["--_part", "devices", "--_learner", str(d),
+                                                *common], forced) for d in (1, 2)]
     print_report(report)
     if args.json:
         with open(args.json, "w") as handle:
@@ -135,6 +160,11 @@ def print_report(report: dict) -> None:
             print(f"{c['map']:15} {c['learner']:9} {c['compile_seconds']:9.2f} "
                   f"{w['compile_seconds']:8.2f} {w['wall_seconds'] - w['compile_seconds']:7.1f} "
                   f"{c['useful_steps']:13,} {c['longest_lane_steps']:12,} {c['utilisation']:5.2f}")
+    if "devices" in report:
+        one, two = report["devices"]
+        print(f"\n200-lane il sweep: 1 device {one['useful_steps_per_second'] / 1e6:.2f}M "
+              f"useful steps/s, 2 devices {two['useful_steps_per_second'] / 1e6:.2f}M: ratio "
+              f"{two['useful_steps_per_second'] / one['useful_steps_per_second']:.2f}")
     for row in report.get("sweep", []):
         print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes: "
               f"{row['useful_steps_per_second'] / 1e6:.2f}M useful steps/s, utilisation "

@@ -14,8 +14,7 @@ def test_interrupt_writes_nothing(tmp_path, sig):
     proc = subprocess.Popen(
         [sys.executable, "-m", "twoobserve_jax", "run", "--map", "two_robot", "--learner", "il",
          "--seeds", "2", "--episodes", "100000", "--no-cache", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # Wait until it is running blocks (its progress line), then interrupt.
     deadline = time.time() + 120
     line = ""

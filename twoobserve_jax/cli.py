@@ -244,8 +244,10 @@ def _stop_on_sigterm(signum, frame):
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    # A scheduler's SIGTERM stops a run as cleanly as Ctrl-C: nothing half-written is left.
+    # Ctrl-C works even where the shell started us with SIGINT ignored (a background job),
+    # and a scheduler's SIGTERM stops a run as cleanly: nothing half-written is left.
     previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args)
     except (ConfigError, MapError, UsageError, OutputExistsError, MergeError,
@@ -257,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
 
 
 if __name__ == "__main__":
