@@ -1,6 +1,5 @@
 """Shared test fixtures: tables and batched inputs for one lane."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 

@@ -4,8 +4,6 @@ import os
 import subprocess
 import sys
 
-import numpy as np
-
 SCRIPT = """
 import sys
 import numpy as np

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from helpers import ALPHA, GAMMA, hparams, one_lane_state, tables_of, td, transition
+from helpers import hparams, one_lane_state, tables_of, td, transition
 from twoobserve_jax.env import would_collide, EnvState
 from twoobserve_jax.learners import make_learner, sizes
 from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy

@@ -1,7 +1,5 @@
 """Sweep shards: --shard I/N parts merged equal the unsharded run; bad merges are refused."""
 
-import shutil
-
 import numpy as np
 import pytest
 

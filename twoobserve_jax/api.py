@@ -23,8 +23,7 @@ from twoobserve_jax import config as cfg
 from twoobserve_jax.env import build_tables
 from twoobserve_jax.gridmap import GridMap, load_map
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
-from twoobserve_jax.runner import (BLOCK_STEPS, DEFAULT_MAX_STEPS, METRIC_NAMES, Progress,
-                                   execute, make_program)
+from twoobserve_jax.runner import DEFAULT_MAX_STEPS, METRIC_NAMES, Progress, execute, make_program
 
 
 @dataclasses.dataclass

@@ -17,7 +17,6 @@ from typing import Any, Mapping, Sequence
 from twoobserve_jax.learners import HPARAM_SPECS, LEARNERS, STATIC_OPTIONS
 
 DEFAULT_STATIC = {"danger": "possible", "features": "distance", "fallback": "swap"}
-RUN_OPTIONS = ("max_steps",)
 
 
 class ConfigError(ValueError):
@@ -50,7 +49,7 @@ def coerce(learner: str, name: str, value: Any) -> Any:
             raise ConfigError(f"{name}={value!r}: use one of {', '.join(allowed)}")
         return value
     others = [n for lr, opts in STATIC_OPTIONS.items() if lr != learner for n in opts]
-    hint = f" (an option of another learner)" if name in others else ""
+    hint = " (an option of another learner)" if name in others else ""
     raise ConfigError(f"unknown hyperparameter {name!r} for learner {learner!r}{hint}: "
                       f"known are {', '.join(known_names(learner))}")
 

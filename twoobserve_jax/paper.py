@@ -152,7 +152,7 @@ def danger_by_distance(tables) -> dict:
 
 def _summary_markdown(summary: dict) -> str:
     proto = summary["protocol"]
-    lines = [f"# Reproduction summary",
+    lines = ["# Reproduction summary",
              "",
              f"Protocol: {proto['seeds']} seeds x {proto['episodes']:,} episodes per map and "
              f"learner, step cap {proto['max_steps']:,}; statistics over the last "

@@ -21,7 +21,6 @@ Data flow: tables (env) + learner -> LaneState -> metrics [lanes, E, M].
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from typing import Any, Callable, NamedTuple, Sequence
 
