@@ -94,7 +94,8 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
         metrics["lane_index"] = np.flatnonzero(mask.reshape(-1))
     files = {
         "metrics.npz": lambda p: _savez(p, metrics),
-        "config.json": lambda p: p.write_text(json.dumps(result_config(result, command), indent=2)),
+        "config.json": lambda p: p.write_text(json.dumps(result_config(result, command), indent=2,
+                                                         default=_describe)),
     }
     if result.final_state is not None:
         tables = {}
@@ -105,6 +106,11 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
                 tables[field] = value
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_atomically(out, files, force)
+
+
+def _describe(value):
+    """JSON for options that are objects (a user's FeatureMap): its name, else its repr."""
+    return getattr(value, "name", None) or repr(value)
 
 
 def _savez(path: Path, arrays: dict) -> None:
