@@ -68,8 +68,8 @@ def result_config(result, command: list[str] | None = None) -> dict:
         "seeds": result.seeds,
         "episodes": result.episodes,
         "max_steps": result.max_steps,
-        "grid": result.grid,
-        "points": result.points,
+        "grid": {k: [_describe(v) for v in values] for k, values in result.grid.items()},
+        "points": [{k: _describe(v) for k, v in point.items()} for point in result.points],
         "metrics_shape": list(result.metrics["steps"].shape),
         "wall_seconds": result.wall_seconds,
         "compile_seconds": result.compile_seconds,
@@ -94,8 +94,7 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
         metrics["lane_index"] = np.flatnonzero(mask.reshape(-1))
     files = {
         "metrics.npz": lambda p: _savez(p, metrics),
-        "config.json": lambda p: p.write_text(json.dumps(result_config(result, command), indent=2,
-                                                         default=_describe)),
+        "config.json": lambda p: p.write_text(json.dumps(result_config(result, command), indent=2)),
     }
     if result.final_state is not None:
         tables = {}
@@ -109,7 +108,10 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
 
 
 def _describe(value):
-    """JSON for options that are objects (a user's FeatureMap): its name, else its repr."""
+    """An option as JSON: numbers and strings as they are, an object (a user's FeatureMap) by
+    its name, else its repr."""
+    if isinstance(value, (int, float, str, bool)) or value is None:
+        return value
     return getattr(value, "name", None) or repr(value)
 
 
