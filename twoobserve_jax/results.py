@@ -76,7 +76,8 @@ def result_config(result, command: list[str] | None = None) -> dict:
         "useful_steps": result.useful_steps,
         "executed_lane_steps": result.executed_lane_steps,
         "utilisation": result.utilisation,
-        "programs": [vars(p) for p in result.programs],
+        "programs": [{**vars(p), "static": {k: _describe(v) for k, v in p.static.items()}}
+                     for p in result.programs],
         "block_steps": BLOCK_STEPS,
         "shard": None if result.shard is None else list(result.shard),
         "versions": versions(),
