@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from twoobserve_jax import config as cfg
+from twoobserve_jax import rng
 from twoobserve_jax.env import build_tables
 from twoobserve_jax.gridmap import GridMap, load_map
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
@@ -228,8 +229,7 @@ def check_shard(shard) -> tuple[int, int]:
 def _initial_state(learner_obj, tables, hp, lane_seeds, init_state, seed_index, n_seeds):
     """The learner's own initial state with the given fields replaced: a lane-shaped value is
     broadcast to every lane, a value with a leading seed axis goes to each lane by its seed."""
-    keys = jax.vmap(lambda s: jax.random.split(jax.random.PRNGKey(s))[1])(
-        jnp.asarray(lane_seeds))
+    _, keys = rng.split_lane_keys(lane_seeds)
     state = learner_obj.init(keys, jax.tree.map(jnp.asarray, tables), hp)
     fields = state._asdict()
     for name, value in init_state.items():

@@ -19,6 +19,13 @@ def lane_keys(seeds) -> jax.Array:
     return jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
 
 
+def split_lane_keys(seeds) -> tuple[jax.Array, jax.Array]:
+    """(stream keys, learner-initialisation keys), [S, 2] each, both derived from the seeds
+    alone: the stream feeds ``block_words``, the other the learner's ``init``."""
+    split = jax.vmap(jax.random.split)(lane_keys(seeds))  # [S, 2, 2]
+    return split[:, 0], split[:, 1]
+
+
 def block_words(keys: jax.Array, block: jax.Array, steps: int, words: int) -> jax.Array:
     """[steps, lanes, words] uint32: lane l's words for block ``block`` of its run.
 

@@ -141,9 +141,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
             if padded > n_lanes else x
 
     def init():
-        base = rng.lane_keys(pad(seeds))
-        split = jax.vmap(jax.random.split)(base)  # [N, 2, 2]
-        stream, init_keys = split[:, 0], split[:, 1]
+        stream, init_keys = rng.split_lane_keys(pad(seeds))
         lane_hp = jax.tree.map(pad, hp)
         learner_state = (learner.init(init_keys, tables, lane_hp) if init_learner is None
                          else jax.tree.map(pad, init_learner))
