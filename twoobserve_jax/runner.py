@@ -263,9 +263,10 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     compile_seconds = time.perf_counter() - start
     running = time.perf_counter()
     sizes, total = program.sizes, program.n_lanes * program.episodes
-    padding_done = (devices * program.lanes_per_device - program.n_lanes) * program.episodes
-    live = np.full(devices, program.lanes_per_device)
-    live[-1] -= devices * program.lanes_per_device - program.n_lanes
+    per_device = program.lanes_per_device
+    # Real lanes fill the devices in order; the padding may span several trailing devices.
+    live = np.clip(program.n_lanes - np.arange(devices) * per_device, 0, per_device)
+    padding_done = (devices * per_device - program.n_lanes) * program.episodes
     executed, block_index = 0, 0
     while live.sum() > 0:
         wanted = np.array([bucket_for(max(int(n), 1), sizes) for n in live], np.int32)
