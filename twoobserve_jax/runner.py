@@ -161,16 +161,16 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         live = state.episode < episodes
         actions, decision = learner.act(state.learner, tables, state.env, words, state.hp)
         next_env, result = environment.step(tables, state.env, actions)
-        learner_state = learner.update(state.learner, tables, state.env, actions, decision,
-                                       next_env, result, state.hp, live)
         steps = state.steps + 1
+        truncated = ~result.done & (steps >= max_steps)
+        ended = (result.done | truncated) & live
+        learner_state = learner.update(state.learner, tables, state.env, actions, decision,
+                                       next_env, result, state.hp, live, ended)
         collisions = state.collisions + result.collisions
         wall_bumps = state.wall_bumps + sum(result.bumped[:, i].astype(jnp.int32)
                                              for i in range(n_agents))
         coordinations = state.coordinations + decision.coordinated.astype(jnp.int32)
         returns = state.returns + result.reward
-        truncated = ~result.done & (steps >= max_steps)
-        ended = (result.done | truncated) & live
         row = jnp.concatenate([jnp.stack([steps, collisions, wall_bumps, coordinations,
                                           truncated.astype(jnp.int32)], -1), returns], -1)
         # Lanes whose episode goes on write to index E, which mode="drop" discards.

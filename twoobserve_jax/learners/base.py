@@ -8,8 +8,10 @@ into a select over tables):
 - ``act(state, tables, env_state, words, hp) -> (actions [B, n], Decision)``:
   ``words`` are the lanes' random 32-bit words for this step, [B, n_words].
 - ``update(state, tables, env_state, actions, decision, next_env_state,
-  result, hp, live) -> state``: learn from the executed transition; a lane
-  with ``live`` False (it has finished all its episodes) keeps its state.
+  result, hp, live, ended=None) -> state``: learn from the executed transition; a lane
+  with ``live`` False (it has finished all its episodes) keeps its state. ``ended`` [B]:
+  the step ends the lane's episode (terminal or truncated at the step cap; None: terminal
+  only), for learners that close something at an episode's end.
 
 Array hyperparameters (:class:`HParams`, [B] leaves) may differ per lane;
 what changes shapes or code (danger mode, feature map) is static and fixed

@@ -63,7 +63,8 @@ def _make_per_agent(name: str, tables, joint: bool) -> Learner:
         actions = epsilon_greedy(rows, hp.epsilon[:, None], words)
         return actions, no_coordination(words.shape[0])
 
-    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live):
+    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
+               ended=None):
         return QState(q=independent_update(state.q, states_of(env_state.pos), actions,
                                            states_of(next_env_state.pos), env_state, result, hp,
                                            live))
@@ -97,7 +98,8 @@ def make_mmdp(tables) -> Learner:
                              for i in range(n)], -1)
         return actions.astype(jnp.int32), no_coordination(words.shape[0])
 
-    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live):
+    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
+               ended=None):
         s = joint_index(env_state.pos, n_cells)[:, None]
         a = joint_index(actions, N_ACTIONS)[:, None]
         reward = sum(result.reward[:, i] for i in range(n))[:, None]
