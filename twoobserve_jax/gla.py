@@ -81,8 +81,7 @@ grad_log_prob = jax.grad(log_prob)
 
 def update(u, x, action, beta, lam, K, L) -> jnp.ndarray:
     """One eq. (5) step for feedback beta (+1 reward, -1 penalty)."""
-    h = clip(u, L)
-    return u + lam * beta * grad_log_prob(h, x, action) + lam * K * (h - u)
+    return eq5_step(u, beta * grad_log_prob(clip(u, L), x, action), lam, K, L)
 
 
 def bounded_reinforce(lam, K, L):
@@ -111,3 +110,60 @@ def bounded_reinforce(lam, K, L):
 def reinforce_grad(u, x, action, beta, L):
     """d/du of the REINFORCE loss -beta * ln g(x, action, u), evaluated at h(u)."""
     return -beta * grad_log_prob(clip(u, L), x, action)
+
+
+# The learning rules a run may select (``gla_optimizer``): what is chained before eq. (5)'s
+# bounded step, so that lam stays the step size and the K term keeps the bounds.
+def _optimizer_prefixes():
+    import optax
+
+    return {
+        "eq5": optax.identity,
+        "momentum": lambda: optax.trace(decay=0.9),
+        "nesterov": lambda: optax.trace(decay=0.9, nesterov=True),
+        "adam": optax.scale_by_adam,
+        "rmsprop": optax.scale_by_rms,
+        # lam_t = lam / (1 + t / 1000): a harmonic schedule over the GLA's own updates
+        "decay": lambda: optax.scale_by_schedule(lambda count: 1.0 / (1.0 + count / 1000.0)),
+    }
+
+
+OPTIMIZERS = ("eq5", "momentum", "nesterov", "adam", "rmsprop", "decay")
+
+
+def make_optimizer(spec, lam, K, L):
+    """The GLA's learning rule as an optax ``GradientTransformation`` for the REINFORCE
+    gradient (``reinforce_grad``): ``spec`` a name in OPTIMIZERS, or a user's optax
+    transformation, chained before :func:`bounded_reinforce`. ``eq5`` is eq. (5) itself."""
+    import optax
+
+    if isinstance(spec, str):
+        prefixes = _optimizer_prefixes()
+        if spec not in prefixes:
+            raise ValueError(f"unknown gla_optimizer {spec!r}: use one of {', '.join(OPTIMIZERS)}"
+                             f" or an optax GradientTransformation")
+        if spec == "eq5":
+            return bounded_reinforce(lam, K, L)
+        prefix = prefixes[spec]()
+    elif isinstance(spec, optax.GradientTransformation):
+        prefix = spec
+    else:
+        raise ValueError(f"gla_optimizer must be a name ({', '.join(OPTIMIZERS)}) or an optax "
+                         f"GradientTransformation, got {type(spec).__name__}")
+    return optax.chain(prefix, bounded_reinforce(lam, K, L))
+
+
+def describe_optimizer(spec) -> str:
+    """A gla_optimizer as text: its name, or 'optax:' and a user transformation's update
+    function (no addresses, so config files stay comparable)."""
+    if isinstance(spec, str):
+        return spec
+    update_fn = getattr(spec, "update", None)
+    return "optax:" + getattr(update_fn, "__qualname__", type(spec).__name__)
+
+
+def eq5_step(u, direction, lam, K, L):
+    """Eq. (5) given the ascent direction (beta * d ln g / du at h(u), or a sum of such
+    terms): u + lam * direction + lam * K * (h(u) - u). The same arithmetic as :func:`update`."""
+    h = clip(u, L)
+    return u + lam * direction + lam * K * (h - u)
