@@ -179,8 +179,7 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                                      executed_lane_steps=stats.executed_lane_steps,
                                      utilisation=stats.utilisation, blocks=stats.blocks))
         if save_tables:
-            for field, value in state.learner._asdict().items():
-                value = np.asarray(value)
+            for field, value in learner_arrays(state.learner).items():
                 per_point = final.setdefault(field, [None] * n_points)
                 for j, (i, k) in enumerate(lanes):
                     if per_point[i] is None:
@@ -194,6 +193,17 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                             final_state=({k: _stack(v) for k, v in final.items()}
                                          if save_tables else None),
                             shard=None if shard is None else tuple(shard), lane_mask=lane_mask)
+
+
+def learner_arrays(state) -> dict[str, np.ndarray]:
+    """A learner state's arrays by name, [N, ...] each: a field that is one array by its name
+    (``q``, ``u``), the leaves of a nested field by path (a network's ``u[0]``, ``u[1]``;
+    an optimizer's ``opt[1][0].mu``); empty fields are left out."""
+    out = {}
+    for field, value in state._asdict().items():
+        for path, leaf in jax.tree_util.tree_flatten_with_path(value)[0]:
+            out[field + jax.tree_util.keystr(path)] = np.asarray(leaf)
+    return out
 
 
 def resolve_devices(devices: int | str | None) -> list:
@@ -236,23 +246,37 @@ def _initial_state(learner_obj, tables, hp, lane_seeds, init_state, seed_index, 
         if name not in fields:
             raise cfg.ConfigError(f"the {learner_obj.name} state has no field {name!r}; "
                                   f"it has {', '.join(fields)}")
-        value = jnp.asarray(value, fields[name].dtype)
-        lane_shape = fields[name].shape[1:]
-        if value.shape == lane_shape:
-            value = jnp.broadcast_to(value, fields[name].shape)
-        elif value.shape == (n_seeds, *lane_shape):
-            value = value[jnp.asarray(seed_index)]
-        else:
-            raise cfg.ConfigError(f"initial {name} has shape {tuple(value.shape)}; this run needs "
-                                  f"{tuple(lane_shape)} (one lane) or {(n_seeds, *lane_shape)} "
-                                  f"(one per seed)")
-        fields[name] = value
+        ours = jax.tree_util.tree_structure(fields[name])
+        if not isinstance(value, (tuple, list)):
+            value = jax.tree_util.tree_unflatten(ours, [value]) if ours.num_leaves == 1 else value
+        leaves = jax.tree_util.tree_leaves(value)
+        if len(leaves) != ours.num_leaves:
+            raise cfg.ConfigError(f"initial {name} has {len(leaves)} arrays; this run's has "
+                                  f"{ours.num_leaves} (a different GLA network?)")
+        fields[name] = jax.tree_util.tree_unflatten(ours, [
+            _lane_values(name, jnp.asarray(v, current.dtype), current, seed_index, n_seeds)
+            for v, current in zip(leaves, jax.tree_util.tree_leaves(fields[name]))])
     return type(state)(**fields)
 
 
-def load_gla(path) -> np.ndarray:
+def _lane_values(name, value, current, seed_index, n_seeds):
+    """One lane's value broadcast to every lane, or per-seed values [S, ...] sent to each
+    lane by its seed."""
+    lane_shape = current.shape[1:]
+    if value.shape == lane_shape:
+        return jnp.broadcast_to(value, current.shape)
+    if value.shape == (n_seeds, *lane_shape):
+        return value[jnp.asarray(seed_index)]
+    raise cfg.ConfigError(f"initial {name} has shape {tuple(value.shape)}; this run needs "
+                          f"{tuple(lane_shape)} (one lane) or {(n_seeds, *lane_shape)} "
+                          f"(one per seed)")
+
+
+def load_gla(path):
     """GLA parameters saved by a run with save_tables: a result directory or its tables.npz.
-    Returns u [S, n, 2, dim] of the first grid point (one entry per seed)."""
+    Returns the first grid point's u, one entry per seed: [S, n, 2, dim] for the single GLA,
+    a tuple of [S, n, width, 2, inputs] per layer for a network."""
+    import re
     from pathlib import Path
 
     path = Path(path)
@@ -261,11 +285,16 @@ def load_gla(path) -> np.ndarray:
     if not path.exists():
         raise cfg.ConfigError(f"no saved GLA parameters at {path} (run with --save-tables)")
     with np.load(path) as data:
-        key = "u" if "u" in data.files else ("u_0" if "u_0" in data.files else None)
-        if key is None:
-            raise cfg.ConfigError(f"{path} holds no GLA parameters 'u' (a 2observe run's tables)")
-        u = data[key]
-    return u[0] if key == "u" else u
+        files = set(data.files)
+        for suffix in ("", "_0"):  # one stacked array, or a list over grid points
+            if "u" + suffix in files:
+                u = data["u" + suffix]
+                return u[0] if suffix == "" else u
+            layers = sorted((int(m.group(1)), f) for f in files
+                            if (m := re.fullmatch(r"u\[(\d+)\]" + suffix, f)))
+            if layers:
+                return tuple(data[f][0] if suffix == "" else data[f] for _, f in layers)
+    raise cfg.ConfigError(f"{path} holds no GLA parameters 'u' (a 2observe run's tables)")
 
 
 def _stack(per_point: list[np.ndarray]):

@@ -16,7 +16,8 @@ from typing import Any, Mapping, Sequence
 
 from twoobserve_jax.learners import HPARAM_SPECS, LEARNERS, STATIC_OPTIONS
 
-DEFAULT_STATIC = {"danger": "possible", "features": "distance", "fallback": "swap"}
+DEFAULT_STATIC = {"danger": "possible", "features": "distance", "fallback": "swap",
+                  "gla_network": "single", "gla_optimizer": "eq5", "gla_feedback": "danger"}
 
 
 class ConfigError(ValueError):
@@ -45,7 +46,12 @@ def coerce(learner: str, name: str, value: Any) -> Any:
         return number
     if name in STATIC_OPTIONS[learner]:
         allowed = STATIC_OPTIONS[learner][name]
-        if isinstance(value, str) and allowed is not None and value not in allowed:
+        if callable(allowed):
+            try:
+                return allowed(value)
+            except ValueError as err:
+                raise ConfigError(str(err)) from None
+        if isinstance(value, str) and value not in allowed:
             raise ConfigError(f"{name}={value!r}: use one of {', '.join(allowed)}")
         return value
     others = [n for lr, opts in STATIC_OPTIONS.items() if lr != learner for n in opts]
@@ -72,7 +78,12 @@ def resolve_points(learner: str, fixed: Mapping[str, Any] | None = None,
             raise ConfigError(f"the grid over {name} is empty")
         grid[name] = [coerce(learner, name, v) for v in values]
     names = list(grid)
-    return [{**base, **dict(zip(names, combo))} for combo in itertools.product(*grid.values())]
+    points = [{**base, **dict(zip(names, combo))} for combo in itertools.product(*grid.values())]
+    for point in points:
+        if point.get("gla_feedback") == "return" and point["gamma"] >= 1.0:
+            raise ConfigError("gla_feedback=return needs gamma < 1: the return is scaled by "
+                              f"(1 - gamma) / 20 into [-1, 1]; got gamma={point['gamma']}")
+    return points
 
 
 def static_key(learner: str, point: Mapping[str, Any]) -> tuple:

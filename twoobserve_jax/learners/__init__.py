@@ -8,17 +8,34 @@ from __future__ import annotations
 
 from twoobserve_jax.learners.base import HPARAM_SPECS, Decision, HParams, Learner
 from twoobserve_jax.learners.tabular import make_il, make_js, make_mmdp
-from twoobserve_jax.learners.twoobserve import DANGER_MODES, FALLBACKS, make_twoobserve
+from twoobserve_jax.learners.twoobserve import (DANGER_MODES, FALLBACKS, FEEDBACKS,
+                                                make_twoobserve)
+from twoobserve_jax import gla, glanet
+
+
+def _network(value):
+    """'single' or canonical layer widths ('4-1'); raises ValueError with the rule."""
+    if isinstance(value, glanet.GlaModel) or value == "single":
+        return value
+    return "-".join(str(w) for w in glanet.parse_widths(value))
+
+
+def _optimizer(value):
+    gla.make_optimizer(value, 0.01, 1.0, 5.0)
+    return value
 
 LEARNERS = {"il": make_il, "js": make_js, "mmdp": make_mmdp, "2observe": make_twoobserve}
 
-# Static options per learner: name -> allowed values (None: any object the API accepts).
+# Static options per learner: name -> the allowed strings (other objects, e.g. a user's
+# FeatureMap, pass through the API), or a function that returns the option's canonical
+# value or raises ValueError.
 STATIC_OPTIONS = {
     "il": {},
     "js": {},
     "mmdp": {},
     "2observe": {"danger": DANGER_MODES, "features": ("distance", "onehot"),
-                 "fallback": FALLBACKS},
+                 "fallback": FALLBACKS, "gla_network": _network, "gla_optimizer": _optimizer,
+                 "gla_feedback": FEEDBACKS},
 }
 
 

@@ -18,20 +18,33 @@ Per step (SPEC, "Learners", 4):
    (``fallback="keep"`` is SPEC's literal rule);
 4. the Q tables learn from the executed actions.
 
+Extensions (static options, SPEC's rule the default): ``gla_network`` (a network of GLA
+units instead of one, :mod:`twoobserve_jax.glanet`), ``gla_optimizer`` (the learning rule, an
+optax chain ending in eq. (5)'s bounded step, :func:`twoobserve_jax.gla.make_optimizer`) and
+``gla_feedback``: ``danger`` (SPEC's immediate +-1) or ``return``: every GLA decision is
+reinforced by its agent's discounted return from that step until the GLA stops being
+consulted (out of sight, an agent absorbed) or the episode ends, scaled by
+(1 - gamma) / 20 into [-1, 1] (20 bounds a step's |reward|). The returns are accumulated
+online with an eligibility trace (sum_t G_t e_t = sum_k r_k z_k, z_k = gamma z_{k-1} + e_k,
+e the decision's GLA gradient), and the GLA is updated once, when its window closes, so
+every decision's gradient is taken at the same parameters.
+
 Random words per agent per step: word 0 for epsilon-greedy; word 1 low 16
-bits for the GLA's draw, high 16 bits for the keeper (agent 0's) and the
-tie among safe actions (agent 1's).
+bits for the GLA's (decision unit's) draw, high 16 bits for the keeper (agent 0's) and the
+tie among safe actions (agent 1's); a network's hidden units use 16 bits each of further
+words.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from twoobserve_jax import gla, rng
-from twoobserve_jax.env import N_ACTIONS, pair_collides, would_collide
+from twoobserve_jax import gla, glanet, rng
+from twoobserve_jax.env import (N_ACTIONS, REWARD_COLLISION, REWARD_GOAL, REWARD_WALL,
+                                pair_collides, would_collide)
 from twoobserve_jax.features import make_feature_map
 from twoobserve_jax.learners.base import Decision, Learner
 from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy, q_rows
@@ -40,21 +53,39 @@ from twoobserve_jax.learners.tabular import independent_update
 DANGER_MODES = ("possible", "imminent")
 
 
+FEEDBACKS = ("danger", "return")
+# The largest |reward| of one step (a goal; a collision plus a wall bump is 11).
+MAX_STEP_REWARD = float(max(abs(REWARD_GOAL), abs(REWARD_COLLISION) + abs(REWARD_WALL)))
+
+
 class TwoObserveState(NamedTuple):
-    """q: [B, n, F, 4] own-cell Q tables; u: [B, n, 2, dim] GLA parameters."""
+    """q: [B, n, F, 4] own-cell Q tables; u: GLA parameters with leading [B, n] (the single
+    GLA's [B, n, 2, dim]; a network's tuple of [B, n, width, 2, inputs] per layer);
+    opt: the optax learning rule's state per lane and agent (() for eq. (5) itself);
+    trace, gain: like u, the open window's eligibility trace and sum of r_k * trace
+    (``gla_feedback="return"`` only, else ())."""
 
     q: jnp.ndarray
-    u: jnp.ndarray
+    u: Any
+    opt: Any = ()
+    trace: Any = ()
+    gain: Any = ()
 
 
 class GlaStep(NamedTuple):
-    """consulted: [B] bool, the GLAs were asked this step; choice: [B, n] int32 their
-    samples; beta: [B, n] float32 their feedback; x: [B, n, dim] their inputs."""
+    """consulted: [B] bool, the GLAs were asked this step; record: [B, n, units] int32 their
+    units' samples (the decision first; 0 when not consulted); beta: [B, n] float32 the danger
+    feedback; x: [B, n, dim] their inputs."""
 
     consulted: jnp.ndarray
-    choice: jnp.ndarray
+    record: jnp.ndarray
     beta: jnp.ndarray
     x: jnp.ndarray
+
+    @property
+    def choice(self) -> jnp.ndarray:
+        """[B, n] int32 the decisions (1: coordinate)."""
+        return self.record[..., 0]
 
 
 FALLBACKS = ("swap", "keep")
@@ -106,37 +137,75 @@ def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field,
 
 
 def make_twoobserve(tables, danger: str = "possible", features="distance",
-                    fallback: str = "swap") -> Learner:
+                    fallback: str = "swap", gla_network="single", gla_optimizer="eq5",
+                    gla_feedback: str = "danger") -> Learner:
     """2observe for two agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
     :class:`~twoobserve_jax.features.FeatureMap`, ``fallback`` in FALLBACKS (see
-    :func:`coordinate`)."""
+    :func:`coordinate`), ``gla_network`` 'single' or layer widths ('4-1'), ``gla_optimizer`` a
+    name in :data:`twoobserve_jax.gla.OPTIMIZERS` or an optax transformation, ``gla_feedback``
+    in FEEDBACKS."""
     if tables.n_agents != 2:
         raise ValueError(f"2observe is defined for two agents; this map has {tables.n_agents}")
     if danger not in DANGER_MODES:
         raise ValueError(f"unknown danger mode {danger!r}: use one of {', '.join(DANGER_MODES)}")
     if fallback not in FALLBACKS:
         raise ValueError(f"unknown fallback {fallback!r}: use one of {', '.join(FALLBACKS)}")
+    if gla_feedback not in FEEDBACKS:
+        raise ValueError(f"unknown gla_feedback {gla_feedback!r}: use one of "
+                         f"{', '.join(FEEDBACKS)}")
     feature_map = make_feature_map(features, tables)
+    model = glanet.make_gla_model(gla_network, feature_map.dim)
+    gla.make_optimizer(gla_optimizer, 0.01, 1.0, 5.0)  # a bad name fails here, not in a trace
+    fused_eq5 = isinstance(gla_optimizer, str) and gla_optimizer == "eq5"
+    delayed = gla_feedback == "return"
     n, n_cells = 2, tables.n_cells
+    extra_words = model.n_units // 2  # 16-bit fields for the hidden units, two per word
+    words_per_agent = 2 + extra_words
     per_agent = lambda f, *axes: jax.vmap(jax.vmap(f, *axes), *axes)  # noqa: E731  [B, n, ...]
 
+    def per_agent_hp(f, n_args):
+        """f(*args, *hp) over [B, n] args and [B] hyperparameters."""
+        def with_hp(*values):
+            return jax.vmap(jax.vmap(f, (0,) * n_args + (None,) * (len(values) - n_args)),
+                            (0,) * len(values))(*values)
+        return with_hp
+
+    def optimizer_init(u, lam, K, L):
+        return gla.make_optimizer(gla_optimizer, lam, K, L).init(u)
+
+    def optimizer_step(u, opt, direction, lam, K, L):
+        import optax
+
+        tx = gla.make_optimizer(gla_optimizer, lam, K, L)
+        updates, opt = tx.update(jax.tree.map(jnp.negative, direction), opt, u)
+        return optax.apply_updates(u, updates), opt
+
     def init(keys, tables, hp):
-        def lane(key):
-            return jax.vmap(lambda k: gla.init(k, 2, feature_map.dim))(jax.random.split(key, n))
-        u = jax.vmap(lane)(keys)
+        u = jax.vmap(lambda key: jax.vmap(model.init)(jax.random.split(key, n)))(keys)
+        opt = () if fused_eq5 else per_agent_hp(optimizer_init, 1)(u, hp.lam, hp.K, hp.L)
+        zeros = (lambda: jax.tree.map(jnp.zeros_like, u)) if delayed else (lambda: ())
         return TwoObserveState(q=jnp.zeros((keys.shape[0], n, n_cells, N_ACTIONS), jnp.float32),
-                               u=u)
+                               u=u, opt=opt, trace=zeros(), gain=zeros())
+
+    def gla_fields(words):
+        """[B, n, units] 16-bit fields: word 1's low half for the decision unit, then the
+        extra words' halves for hidden units."""
+        fields = [rng.low16(words[..., 1])]
+        for w in range(extra_words):
+            fields += [rng.low16(words[..., 2 + w]), rng.high16(words[..., 2 + w])]
+        return jnp.stack(fields[:model.n_units], -1)
 
     def act(state, tables, env_state, words, hp):
         pos = env_state.pos
-        words = words.reshape(pos.shape[0], n, 2)
+        words = words.reshape(pos.shape[0], n, words_per_agent)
         rows = q_rows(state.q, pos)
         preferred = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
         consulted = env_state.active[:, 0] & env_state.active[:, 1] & tables.sight[pos[:, 0],
                                                                                     pos[:, 1]]
         x = per_agent(feature_map.fn, (None, 0, 0))(tables, pos, pos[:, ::-1])
-        p_coordinate = per_agent(gla.probabilities)(state.u, x)[..., gla.COORDINATE]
-        choice = rng.below(rng.low16(words[..., 1]), p_coordinate) & consulted[:, None]
+        record = per_agent(model.sample)(state.u, x, gla_fields(words)) * consulted[:, None,
+                                                                                    None]
+        choice = record[..., 0] == 1
         clash = would_collide(tables, env_state, preferred)
         if danger == "possible":
             in_danger = tables.collision_possible[pos[:, 0], pos[:, 1]]
@@ -147,19 +216,63 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         resolved = coordinate(rows, tables, env_state, preferred, rng.high16(words[:, 0, 1]),
                               rng.high16(words[:, 1, 1]), fallback)
         actions = jnp.where((coordinated & clash)[:, None], resolved, preferred)
-        step = GlaStep(consulted=consulted, choice=choice.astype(jnp.int32), beta=beta, x=x)
+        step = GlaStep(consulted=consulted, record=record, beta=beta, x=x)
         return actions, Decision(coordinated=coordinated, extra=step)
 
-    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live):
+    def lanes(mask, leaf):
+        """A [B] value shaped to broadcast against a [B, ...] leaf."""
+        return mask.reshape(mask.shape + (1,) * (leaf.ndim - 1))
+
+    def learn(state, direction, mask, hp):
+        """Apply the learning rule with ascent ``direction`` (like u) where ``mask`` [B]."""
+        if fused_eq5:
+            new_u = jax.tree.map(lambda u, d: gla.eq5_step(u, d, lanes(hp.lam, u),
+                                                           lanes(hp.K, u), lanes(hp.L, u)),
+                                 state.u, direction)
+            new_opt = ()
+        else:
+            new_u, new_opt = per_agent_hp(optimizer_step, 3)(state.u, state.opt, direction,
+                                                             hp.lam, hp.K, hp.L)
+        keep = lambda new, old: jnp.where(lanes(mask, old), new, old)  # noqa: E731
+        return jax.tree.map(keep, new_u, state.u), jax.tree.map(keep, new_opt, state.opt)
+
+    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
+               ended=None):
         q = independent_update(state.q, env_state.pos, actions, next_env_state.pos, env_state,
                                result, hp, live)
         step = decision.extra
-        lane_update = jax.vmap(gla.update, (0, 0, 0, 0, None, None, None))
-        learned = jax.vmap(lane_update)(state.u, step.x, step.choice, step.beta, hp.lam, hp.K,
-                                        hp.L)
-        u = jnp.where((step.consulted & live)[:, None, None, None], learned, state.u)
-        return TwoObserveState(q=q, u=u)
+        in_window = step.consulted & live
+        elig = per_agent_hp(lambda u, x, r, L: glanet.eligibility(model, u, x, r, L), 3)(
+            state.u, step.x, step.record, hp.L)
+        if not delayed:
+            direction = jax.tree.map(lambda e: step.beta.reshape(step.beta.shape + (1,) * (
+                e.ndim - 2)) * e, elig)
+            u, opt = learn(state, direction, in_window, hp)
+            return TwoObserveState(q=q, u=u, opt=opt)
+        ended = result.done if ended is None else ended
+        reward = result.reward.astype(jnp.float32)
+        gamma = hp.gamma
+        agents = lambda v, leaf: v.reshape(v.shape + (1,) * (leaf.ndim - 2))  # noqa: E731
+        trace = jax.tree.map(lambda z, e: jnp.where(lanes(in_window, z),
+                                                    lanes(gamma, z) * z + e, 0.0),
+                             state.trace, elig)
+        gain = jax.tree.map(lambda g, z: jnp.where(lanes(in_window, g),
+                                                   g + agents(reward, z) * z, 0.0),
+                            state.gain, trace)
+        nxt = next_env_state.pos
+        consulted_next = (next_env_state.active[:, 0] & next_env_state.active[:, 1]
+                          & tables.sight[nxt[:, 0], nxt[:, 1]])
+        close = in_window & (ended | ~consulted_next)
+        scale = (1.0 - gamma) / MAX_STEP_REWARD
+        direction = jax.tree.map(lambda g: lanes(scale, g) * g, gain)
+        u, opt = learn(state, direction, close, hp)
+        reset = lambda v: jnp.where(lanes(close, v), 0.0, v)  # noqa: E731
+        return TwoObserveState(q=q, u=u, opt=opt, trace=jax.tree.map(reset, trace),
+                               gain=jax.tree.map(reset, gain))
 
-    return Learner(name="2observe", n_words=2 * n, init=init, act=act, update=update,
-                   static={"danger": danger, "features": feature_map.name, "fallback": fallback},
-                   value_counts={"q": n * n_cells * N_ACTIONS, "gla": n * 2 * feature_map.dim})
+    static = {"danger": danger, "features": feature_map.name, "fallback": fallback,
+              "gla_network": model.name, "gla_optimizer": gla.describe_optimizer(gla_optimizer),
+              "gla_feedback": gla_feedback}
+    return Learner(name="2observe", n_words=words_per_agent * n, init=init, act=act,
+                   update=update, static=static,
+                   value_counts={"q": n * n_cells * N_ACTIONS, "gla": n * model.n_params})
