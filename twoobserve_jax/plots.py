@@ -26,22 +26,25 @@ def _thin(x: np.ndarray) -> slice:
     return slice(None, None, max(1, len(x) // MAX_POINTS))
 
 
-def figure3(curves: dict, optima: dict, window: int, seeds: int, episodes: int,
-            paths: list[Path]) -> None:
-    """Columns = maps, rows = steps, collisions, coordinations; one line per learner: the
-    moving average of the seed mean, with the 95% interval over seeds as a band."""
-    maps = list(curves)
-    fig, axes = plt.subplots(len(ROWS), len(maps), figsize=(5.2 * len(maps), 9.5), squeeze=False,
-                             sharex=True)
-    episode = np.arange(1, episodes + 1)
-    thin = _thin(episode)
+def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths: list[Path],
+                      optima: dict | None = None, height: float = 9.5) -> None:
+    """Columns = maps, rows = steps, collisions, coordinations; one line per run: the moving
+    average of the seed mean, with the 95% interval over seeds as a band.
+
+    panels[map][run][metric] = [S, E]; styles[run] = (color, legend label); optima[map]: the
+    joint optimum, drawn on the steps axis."""
+    maps = list(panels)
+    fig, axes = plt.subplots(len(ROWS), len(maps), figsize=(5.2 * len(maps), height),
+                             squeeze=False, sharex=True)
     for col, name in enumerate(maps):
         for row, (metric, label) in enumerate(ROWS):
             ax = axes[row, col]
-            for learner, per_metric in curves[name].items():
-                color, legend = LEARNER_STYLE.get(learner, ("black", learner))
+            for run, per_metric in panels[name].items():
+                color, legend = styles.get(run, ("black", run))
                 smoothed = moving_average(per_metric[metric], window)
                 mean, low, high = mean_and_band(smoothed)
+                episode = np.arange(1, smoothed.shape[-1] + 1)
+                thin = _thin(episode)
                 ax.plot(episode[thin], mean[thin], color=color, lw=1.4, label=legend)
                 # Steps are >= 1; on the log axis a band reaching below that says nothing.
                 floor = 1.0 if metric == "steps" else 0.0
@@ -49,20 +52,28 @@ def figure3(curves: dict, optima: dict, window: int, seeds: int, episodes: int,
                                 color=color, alpha=0.18, lw=0)
             if metric == "steps":
                 ax.set_yscale("log")
-                ax.axhline(optima[name], color="black", ls="--", lw=1,
-                           label=f"joint optimum ({optima[name]})")
+                if optima is not None:
+                    ax.axhline(optima[name], color="black", ls="--", lw=1,
+                               label=f"joint optimum ({optima[name]})")
                 ax.set_title(name)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3, which="both")
             if row == len(ROWS) - 1:
                 ax.set_xlabel("episode")
     axes[0, 0].legend(fontsize=8, loc="upper right")
-    fig.suptitle(f"Figure 3 reproduced: mean over {seeds} seeds (band: 95% interval over seeds), "
-                 f"moving average over {window} episodes", fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0, 1, 0.97 if height >= 9 else 0.94))
     for path in paths:
         fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def figure3(curves: dict, optima: dict, window: int, seeds: int, episodes: int,
+            paths: list[Path]) -> None:
+    """Figure 3: curves[map][learner][metric] = [S, E], one line per learner."""
+    comparison_figure(curves, LEARNER_STYLE, window,
+                      f"Figure 3 reproduced: mean over {seeds} seeds (band: 95% interval over "
+                      f"seeds), moving average over {window} episodes", paths, optima=optima)
 
 
 def gla_distance(panels: dict, paths: list[Path]) -> None:
@@ -105,33 +116,9 @@ def transfer_figure(panels: dict, window: int, source: str, paths: list[Path]) -
     2observe from scratch vs started from the GLAs trained on ``source``.
 
     panels[map] = {"scratch": {metric: [S, E]}, "transfer": {metric: [S, E]}}"""
-    maps = list(panels)
-    fig, axes = plt.subplots(len(ROWS), len(maps), figsize=(5.2 * len(maps), 8.5), squeeze=False,
-                             sharex=True)
-    for col, name in enumerate(maps):
-        for row, (metric, label) in enumerate(ROWS):
-            ax = axes[row, col]
-            for run, color in (("scratch", "tab:gray"), ("transfer", "tab:red")):
-                per_seed = panels[name][run][metric]
-                mean, low, high = mean_and_band(moving_average(per_seed, window))
-                episode = np.arange(1, per_seed.shape[1] + 1)
-                legend = "from scratch" if run == "scratch" else f"GLA from {source}"
-                ax.plot(episode, mean, color=color, lw=1.4, label=legend)
-                floor = 1.0 if metric == "steps" else 0.0
-                ax.fill_between(episode, np.maximum(low, floor), high, color=color, alpha=0.2,
-                                lw=0)
-            if metric == "steps":
-                ax.set_yscale("log")
-                ax.set_title(f"{name}")
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3, which="both")
-            if row == len(ROWS) - 1:
-                ax.set_xlabel("episode")
-    axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"Transfer: 2observe started from GLA parameters learned on {source}\n"
-                 f"(mean over seeds, 95% band, moving average over {window} episodes)",
-                 fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.94))
-    for path in paths:
-        fig.savefig(path, dpi=110)
-    plt.close(fig)
+    styles = {"scratch": ("tab:gray", "from scratch"),
+              "transfer": ("tab:red", f"GLA from {source}")}
+    comparison_figure(panels, styles, window,
+                      f"Transfer: 2observe started from GLA parameters learned on {source}\n"
+                      f"(mean over seeds, 95% band, moving average over {window} episodes)",
+                      paths, height=8.5)

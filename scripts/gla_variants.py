@@ -1,0 +1,116 @@
+#!/usr/bin/env python
+"""The GLA layer's variants on the three maps: SPEC's immediate danger feedback against the
+paper's suggested delayed feedback (``gla_feedback=return``), and, as extensions, a network of
+GLA units and an Adam learning rule.
+
+    python scripts/gla_variants.py [--seeds 10] [--episodes 10000] [--max-steps 10000]
+                                   [--variants danger,return,network,adam] [--out results]
+
+Writes OUT/gla_variants.md, OUT/gla_variants.json and OUT/gla_variants.png (steps,
+collisions and coordinations over episodes, mean over seeds with 95% bands).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from twoobserve_jax.analysis import summarise
+from twoobserve_jax.api import run_experiment
+from twoobserve_jax.cache import enable_compilation_cache
+from twoobserve_jax.env import build_tables, joint_optimum
+from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.plots import comparison_figure
+from twoobserve_jax.results import versions
+
+# name: (2observe options, what it is)
+VARIANTS = {
+    "danger": ({}, "SPEC: immediate +-1 danger feedback, eq. (5)"),
+    "return": ({"gla_feedback": "return"},
+               "delayed: the agent's discounted return while in sight, scaled into [-1, 1]"),
+    "network": ({"gla_network": "4-1"}, "a network of 4 hidden GLA units and a decision unit"),
+    "adam": ({"gla_optimizer": "adam"}, "eq. (5) with Adam's scaling of the REINFORCE gradient"),
+}
+COLORS = {"danger": "tab:red", "return": "tab:blue", "network": "tab:green",
+          "adam": "tab:purple"}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=10_000)
+    parser.add_argument("--max-steps", type=int, default=10_000)
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--window", type=int, default=100)
+    parser.add_argument("--out", default="results")
+    args = parser.parse_args()
+    chosen = [v for v in args.variants.split(",") if v]
+    unknown = [v for v in chosen if v not in VARIANTS]
+    if unknown or not chosen:
+        parser.error(f"--variants: unknown {', '.join(unknown) or '(none given)'}; "
+                     f"use {', '.join(VARIANTS)}")
+    enable_compilation_cache()
+    tail = min(1000, args.episodes)
+    start = time.perf_counter()
+    panels, rows = {}, []
+    for name in BUNDLED_MAPS:
+        panels[name] = {}
+        for variant in chosen:
+            options, _ = VARIANTS[variant]
+            result = run_experiment(name, "2observe", seeds=args.seeds, episodes=args.episodes,
+                                    max_steps=args.max_steps, params=options)
+            metrics = {k: v[0] for k, v in result.metrics.items()}
+            panels[name][variant] = metrics
+            row = {"map": name, "variant": variant, **summarise(metrics, tail, args.window),
+                   "wall_seconds": result.wall_seconds}
+            rows.append(row)
+            print(f"{name:15s} {variant:8s} steps {row['steps']:7.2f} collisions "
+                  f"{row['collisions']:.4f} coordinations {row['coordinations']:5.2f} "
+                  f"({row['wall_seconds']:.0f} s)", flush=True)
+    optima = {name: joint_optimum(build_tables(load_map(name))) for name in BUNDLED_MAPS}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    comparison_figure(panels, {v: (COLORS[v], v) for v in chosen}, args.window,
+                      f"2observe's GLA variants (mean over {args.seeds} seeds, 95% band, "
+                      f"moving average over {args.window} episodes)",
+                      [out / "gla_variants.png"], optima=optima)
+    record = {"command": sys.argv, "seeds": args.seeds, "episodes": args.episodes,
+              "max_steps": args.max_steps, "tail": tail,
+              "variants": {v: {"options": VARIANTS[v][0], "what": VARIANTS[v][1]}
+                           for v in chosen},
+              "joint_optima": optima, "rows": rows,
+              "wall_seconds": time.perf_counter() - start, "versions": versions()}
+    (out / "gla_variants.json").write_text(json.dumps(record, indent=2))
+    (out / "gla_variants.md").write_text(table(rows, chosen, optima, args, tail))
+    print(f"wrote {out}/gla_variants.md, .json and .png in "
+          f"{time.perf_counter() - start:.0f} s")
+    return 0
+
+
+def table(rows, chosen, optima, args, tail) -> str:
+    lines = [f"# 2observe's GLA variants: {args.seeds} seeds x {args.episodes} episodes, "
+             f"{args.max_steps}-step cap",
+             "",
+             f"Means over the last {tail} episodes and over seeds (min-max over seeds in "
+             "brackets). settle: the first episode from which the moving average of steps "
+             "stays within 10% of its final value.",
+             "",
+             *[f"- `{v}`: {VARIANTS[v][1]} (`{json.dumps(VARIANTS[v][0])}`)" for v in chosen],
+             "",
+             "| map (joint optimum) | variant | steps | collisions | coordinations | settle |",
+             "|---|---|---|---|---|---|"]
+    for row in rows:
+        lines.append(
+            f"| {row['map']} ({optima[row['map']]}) | {row['variant']} | "
+            f"{row['steps']:.2f} [{row['steps_min']:.2f}-{row['steps_max']:.2f}] | "
+            f"{row['collisions']:.4f} [{row['collisions_min']:.3f}-{row['collisions_max']:.3f}] | "
+            f"{row['coordinations']:.2f} [{row['coordinations_min']:.2f}-"
+            f"{row['coordinations_max']:.2f}] | {row['settle_episode']} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
