@@ -23,8 +23,9 @@ from twoobserve_jax.api import run_experiment
 from twoobserve_jax.cache import enable_compilation_cache
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.paper import protocol
 from twoobserve_jax.plots import comparison_figure
-from twoobserve_jax.results import versions
+from twoobserve_jax.results import replace_files, versions
 
 # name: (2observe options, what it is)
 VARIANTS = {
@@ -34,6 +35,7 @@ VARIANTS = {
     "network": ({"gla_network": "4-1"}, "a network of 4 hidden GLA units and a decision unit"),
     "adam": ({"gla_optimizer": "adam"}, "eq. (5) with Adam's scaling of the REINFORCE gradient"),
 }
+OUTPUT_FILES = ("gla_variants.png", "gla_variants.json", "gla_variants.md")
 COLORS = {"danger": "tab:red", "return": "tab:blue", "network": "tab:green",
           "adam": "tab:purple"}
 
@@ -44,7 +46,6 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=10_000)
     parser.add_argument("--max-steps", type=int, default=10_000)
     parser.add_argument("--variants", default=",".join(VARIANTS))
-    parser.add_argument("--window", type=int, default=100)
     parser.add_argument("--out", default="results")
     args = parser.parse_args()
     chosen = [v for v in args.variants.split(",") if v]
@@ -53,7 +54,9 @@ def main() -> int:
         parser.error(f"--variants: unknown {', '.join(unknown) or '(none given)'}; "
                      f"use {', '.join(VARIANTS)}")
     enable_compilation_cache()
-    tail = min(1000, args.episodes)
+    # The paper protocol's window and tail, so that the danger rows equal summary.md's 2observe.
+    proto = protocol(False, args.seeds, args.episodes, args.max_steps)
+    args.window, tail = proto["window"], proto["tail"]
     start = time.perf_counter()
     panels, rows = {}, []
     for name in BUNDLED_MAPS:
@@ -71,20 +74,22 @@ def main() -> int:
                   f"{row['collisions']:.4f} coordinations {row['coordinations']:5.2f} "
                   f"({row['wall_seconds']:.0f} s)", flush=True)
     optima = {name: joint_optimum(build_tables(load_map(name))) for name in BUNDLED_MAPS}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    comparison_figure(panels, {v: (COLORS[v], v) for v in chosen}, args.window,
-                      f"2observe's GLA variants (mean over {args.seeds} seeds, 95% band, "
-                      f"moving average over {args.window} episodes)",
-                      [out / "gla_variants.png"], optima=optima)
     record = {"command": sys.argv, "seeds": args.seeds, "episodes": args.episodes,
-              "max_steps": args.max_steps, "tail": tail,
+              "max_steps": args.max_steps, "window": args.window, "tail": tail,
               "variants": {v: {"options": VARIANTS[v][0], "what": VARIANTS[v][1]}
                            for v in chosen},
               "joint_optima": optima, "rows": rows,
               "wall_seconds": time.perf_counter() - start, "versions": versions()}
-    (out / "gla_variants.json").write_text(json.dumps(record, indent=2))
-    (out / "gla_variants.md").write_text(table(rows, chosen, optima, args, tail))
+
+    def write(tmp: Path) -> None:
+        comparison_figure(panels, {v: (COLORS[v], v) for v in chosen}, args.window,
+                          f"2observe's GLA variants (mean over {args.seeds} seeds, 95% band, "
+                          f"moving average over {args.window} episodes)",
+                          [tmp / "gla_variants.png"], optima=optima, log_episodes=True)
+        (tmp / "gla_variants.json").write_text(json.dumps(record, indent=2))
+        (tmp / "gla_variants.md").write_text(table(rows, chosen, optima, args, tail))
+
+    out = replace_files(args.out, OUTPUT_FILES, write)
     print(f"wrote {out}/gla_variants.md, .json and .png in "
           f"{time.perf_counter() - start:.0f} s")
     return 0

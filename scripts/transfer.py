@@ -21,6 +21,7 @@ from twoobserve_jax.api import run_experiment
 from twoobserve_jax.cache import enable_compilation_cache
 from twoobserve_jax.gridmap import BUNDLED_MAPS
 from twoobserve_jax.plots import transfer_figure
+from twoobserve_jax.results import replace_files
 
 
 def main() -> int:
@@ -57,10 +58,11 @@ def main() -> int:
                     for metric in ("steps", "collisions", "coordinations")}
             for label in runs}
         print(target, json.dumps(numbers["targets"][target]))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    transfer_figure(panels, args.window, args.source, [out / "transfer.png"])
-    (out / "transfer.json").write_text(json.dumps(numbers, indent=2))
+    def write(tmp: Path) -> None:
+        transfer_figure(panels, args.window, args.source, [tmp / "transfer.png"])
+        (tmp / "transfer.json").write_text(json.dumps(numbers, indent=2))
+
+    out = replace_files(args.out, ("transfer.png", "transfer.json"), write)
     print(f"wrote {out / 'transfer.png'} and {out / 'transfer.json'}")
     return 0
 

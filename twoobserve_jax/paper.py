@@ -19,8 +19,6 @@ import csv
 import io
 import json
 import os
-import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -36,7 +34,7 @@ from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS, sizes
 from twoobserve_jax.plots import figure3, gla_distance
 from twoobserve_jax.progress import ProgressPrinter
-from twoobserve_jax.results import OutputExistsError, versions
+from twoobserve_jax.results import OutputExistsError, replace_files, versions
 
 OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
                 "gla_distance.png", "paper.json")
@@ -202,10 +200,8 @@ def _state_space_markdown(summary: dict) -> str:
 
 
 def _write_all(out: Path, curves, summary, gla_panels, proto) -> None:
-    """Write every file into a temporary directory beside ``out``, then move each into place."""
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".paper.", dir=out))
-    try:
+    """Write every file into a temporary directory inside ``out``, then move each into place."""
+    def write(tmp: Path) -> None:
         figure3(curves, summary["joint_optima"], proto["window"], proto["seeds"],
                 proto["episodes"], [tmp / "figure3.png", tmp / "figure3.svg"])
         gla_distance(gla_panels, [tmp / "gla_distance.png"])
@@ -213,10 +209,8 @@ def _write_all(out: Path, curves, summary, gla_panels, proto) -> None:
         (tmp / "summary.csv").write_text(_summary_csv(summary))
         (tmp / "state_space.md").write_text(_state_space_markdown(summary))
         (tmp / "paper.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
-        for name in OUTPUT_FILES:
-            os.replace(tmp / name, out / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+
+    replace_files(out, OUTPUT_FILES, write)
 
 
 def _jsonable(value):

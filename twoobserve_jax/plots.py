@@ -22,17 +22,22 @@ ROWS = (("steps", "steps per episode"), ("collisions", "collisions per episode")
 MAX_POINTS = 600
 
 
-def _thin(x: np.ndarray) -> slice:
+def _thin(x: np.ndarray, log: bool = False):
+    """At most about MAX_POINTS indices of x: evenly spaced, or evenly on a log axis."""
+    if log:
+        return np.unique(np.geomspace(1, len(x), MAX_POINTS).astype(int)) - 1
     return slice(None, None, max(1, len(x) // MAX_POINTS))
 
 
 def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths: list[Path],
-                      optima: dict | None = None, height: float = 9.5) -> None:
+                      optima: dict | None = None, height: float = 9.5,
+                      log_episodes: bool = False) -> None:
     """Columns = maps, rows = steps, collisions, coordinations; one line per run: the moving
     average of the seed mean, with the 95% interval over seeds as a band.
 
     panels[map][run][metric] = [S, E]; styles[run] = (color, legend label); optima[map]: the
-    joint optimum, drawn on the steps axis."""
+    joint optimum, drawn on the steps axis. ``log_episodes``: a log episode axis, which gives
+    the first episodes, where runs differ most, room."""
     maps = list(panels)
     fig, axes = plt.subplots(len(ROWS), len(maps), figsize=(5.2 * len(maps), height),
                              squeeze=False, sharex=True)
@@ -44,7 +49,7 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
                 smoothed = moving_average(per_metric[metric], window)
                 mean, low, high = mean_and_band(smoothed)
                 episode = np.arange(1, smoothed.shape[-1] + 1)
-                thin = _thin(episode)
+                thin = _thin(episode, log_episodes)
                 ax.plot(episode[thin], mean[thin], color=color, lw=1.4, label=legend)
                 # Steps are >= 1; on the log axis a band reaching below that says nothing.
                 floor = 1.0 if metric == "steps" else 0.0
@@ -56,6 +61,8 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
                     ax.axhline(optima[name], color="black", ls="--", lw=1,
                                label=f"joint optimum ({optima[name]})")
                 ax.set_title(name)
+            if log_episodes:
+                ax.set_xscale("log")
             ax.set_ylabel(label)
             ax.grid(alpha=0.3, which="both")
             if row == len(ROWS) - 1:

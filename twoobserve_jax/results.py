@@ -51,6 +51,22 @@ def write_atomically(out: str | os.PathLike, files: dict[str, callable], force: 
     return path
 
 
+def replace_files(out: str | os.PathLike, names, write) -> Path:
+    """Call ``write(tmp)`` to write the files ``names`` into a temporary directory inside
+    ``out`` (which may hold other files, like results/), then move each into place: a reader
+    never sees a half-written file, and an error leaves the old files as they were."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".writing.", dir=out))
+    try:
+        write(tmp)
+        for name in names:
+            os.replace(tmp / name, out / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
 def versions() -> dict:
     import jax
     import jaxlib
