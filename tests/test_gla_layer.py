@@ -19,6 +19,7 @@ from twoobserve_jax.features import make_feature_map
 from twoobserve_jax.learners import make_learner
 from twoobserve_jax.learners.base import Decision
 from twoobserve_jax.learners.twoobserve import MAX_STEP_REWARD, GlaStep
+from twoobserve_jax.results import result_config
 
 LIVE = jnp.ones(1, bool)
 
@@ -180,7 +181,9 @@ def test_the_optimizer_is_selected_by_configuration():
     # and a user's optax transformation through the API, recorded by name
     result = run_experiment("tunnel_to_goal", "2observe", seeds=1, episodes=20,
                             params={"gla_optimizer": optax.scale_by_rms()})
-    assert result.points[0]["gla_optimizer"] is not None
+    config = result_config(result)
+    described = config["points"][0]["gla_optimizer"]
+    assert described.startswith("optax:") and "scale_by_rms" in described and "0x" not in described
 
 
 def test_the_fused_default_equals_its_optax_form():

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import twoobserve_jax
+from twoobserve_jax.gla import describe_optimizer
 from twoobserve_jax.runner import BLOCK_STEPS
 
 
@@ -126,9 +127,11 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
 
 def _describe(value):
     """An option as JSON: numbers and strings as they are, an object (a user's FeatureMap) by
-    its name, else its repr."""
+    its name, an optax transformation by its update function, else its repr."""
     if isinstance(value, (int, float, str, bool)) or value is None:
         return value
+    if callable(getattr(value, "init", None)) and callable(getattr(value, "update", None)):
+        return describe_optimizer(value)
     return getattr(value, "name", None) or repr(value)
 
 
