@@ -1,10 +1,11 @@
 #!/usr/bin/env python
 """The GLA layer's variants on the three maps: SPEC's immediate danger feedback against the
-paper's suggested delayed feedback (``gla_feedback=return``), and, as extensions, a network of
-GLA units and an Adam learning rule.
+paper's suggested delayed feedback (``gla_feedback=return``, with or without a baseline), and,
+as extensions, a network of GLA units and an Adam learning rule.
 
     python scripts/gla_variants.py [--seeds 10] [--episodes 10000] [--max-steps 10000]
-                                   [--variants danger,return,network,adam] [--out results]
+                                   [--variants danger,return,baseline,network,adam]
+                                   [--out results]
 
 Writes OUT/gla_variants.md, OUT/gla_variants.json and OUT/gla_variants.png (steps,
 collisions and coordinations over episodes, mean over seeds with 95% bands).
@@ -32,12 +33,14 @@ VARIANTS = {
     "danger": ({}, "SPEC: immediate +-1 danger feedback, eq. (5)"),
     "return": ({"gla_feedback": "return"},
                "delayed: the agent's discounted return while in sight, scaled into [-1, 1]"),
+    "baseline": ({"gla_feedback": "return_baseline"},
+                 "delayed, minus a baseline: the mean scaled return of earlier decisions"),
     "network": ({"gla_network": "4-1"}, "a network of 4 hidden GLA units and a decision unit"),
     "adam": ({"gla_optimizer": "adam"}, "eq. (5) with Adam's scaling of the REINFORCE gradient"),
 }
 OUTPUT_FILES = ("gla_variants.png", "gla_variants.json", "gla_variants.md")
-COLORS = {"danger": "tab:red", "return": "tab:blue", "network": "tab:green",
-          "adam": "tab:purple"}
+COLORS = {"danger": "tab:red", "return": "tab:blue", "baseline": "tab:cyan",
+          "network": "tab:green", "adam": "tab:purple"}
 
 
 def main() -> int:

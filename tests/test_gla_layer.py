@@ -255,3 +255,40 @@ def test_return_feedback_closes_when_the_agents_lose_sight():
     moved = np.asarray(new.u != state.u).any(axis=(2, 3))[0]
     assert list(np.asarray(result.reward[0])) == [0, -1]
     assert list(moved) == [False, True]
+
+
+def test_return_feedback_with_a_baseline():
+    """The same two-step episode with a baseline b already learned from 3 decisions: each
+    decision gets its scaled return minus b, and b becomes the mean over all 5 decisions."""
+    grid, tables = tables_of("tunnel_to_goal")
+    learner = make_learner("2observe", tables, gla_feedback="return_baseline")
+    hp = hparams(lam=1.0)
+    state = learner.init(jax.random.split(jax.random.PRNGKey(5), 1), tables, hp)
+    b0 = np.array([[-0.02, 0.01]], np.float32)
+    state = state._replace(baseline=state.baseline._replace(value=jnp.asarray(b0),
+                                                            seen=jnp.full((1, 2), 3.0)))
+    u0 = state.u
+    steps = [([(0, 0), (0, 3)], [1, 0], [0, 3]), ([(0, 0), (0, 2)], [0, 1], [1, 3])]
+    rewards, xs = [], []
+    for t, (cells, record, actions) in enumerate(steps):
+        env_state, acts, decision, nxt, result = one_decision_step(
+            learner, tables, grid, state, cells, record, [1.0, 1.0], actions)
+        state = learner.update(state, tables, env_state, acts, decision, nxt, result, hp,
+                               LIVE, jnp.asarray([t == 1]))
+        rewards.append(np.asarray(result.reward[0], np.float64))
+        xs.append(decision.extra.x[0])
+    scale = (1 - GAMMA) / MAX_STEP_REWARD
+    for agent in range(2):
+        returns = [scale * (rewards[0][agent] + GAMMA * rewards[1][agent]),
+                   scale * rewards[1][agent]]
+        e = [np.asarray(gla.grad_log_prob(u0[0, agent], xs[t][agent], steps[t][1][agent]))
+             for t in range(2)]
+        delta = np.asarray(state.u[0, agent]) - np.asarray(u0[0, agent])
+        feedback, *_ = np.linalg.lstsq(np.stack([e[0].ravel(), e[1].ravel()], 1),
+                                       delta.ravel(), rcond=None)
+        np.testing.assert_allclose(feedback, np.array(returns) - b0[0, agent], rtol=1e-4,
+                                   atol=1e-7)
+        np.testing.assert_allclose(float(state.baseline.value[0, agent]),
+                                   (3 * b0[0, agent] + sum(returns)) / 5, rtol=1e-5)
+    assert np.asarray(state.baseline.seen).tolist() == [[5.0, 5.0]]
+    assert not np.asarray(state.baseline.decisions).any()

@@ -80,9 +80,10 @@ def resolve_points(learner: str, fixed: Mapping[str, Any] | None = None,
     names = list(grid)
     points = [{**base, **dict(zip(names, combo))} for combo in itertools.product(*grid.values())]
     for point in points:
-        if point.get("gla_feedback") == "return" and point["gamma"] >= 1.0:
-            raise ConfigError("gla_feedback=return needs gamma < 1: the return is scaled by "
-                              f"(1 - gamma) / 20 into [-1, 1]; got gamma={point['gamma']}")
+        feedback = point.get("gla_feedback")
+        if feedback in ("return", "return_baseline") and point["gamma"] >= 1.0:
+            raise ConfigError(f"gla_feedback={feedback} needs gamma < 1: the return is scaled "
+                              f"by (1 - gamma) / 20 into [-1, 1]; got gamma={point['gamma']}")
     return points
 
 

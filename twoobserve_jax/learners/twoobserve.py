@@ -27,7 +27,9 @@ consulted (out of sight, an agent absorbed) or the episode ends, scaled by
 (1 - gamma) / 20 into [-1, 1] (20 bounds a step's |reward|). The returns are accumulated
 online with an eligibility trace (sum_t G_t e_t = sum_k r_k z_k, z_k = gamma z_{k-1} + e_k,
 e the decision's GLA gradient), and the GLA is updated once, when its window closes, so
-every decision's gradient is taken at the same parameters.
+every decision's gradient is taken at the same parameters. ``return_baseline`` subtracts a
+baseline from each decision's scaled return (REINFORCE's variance reduction): the mean scaled
+return of all the agent's decisions in earlier windows.
 
 Random words per agent per step: word 0 for epsilon-greedy; word 1 low 16
 bits for the GLA's (decision unit's) draw, high 16 bits for the keeper (agent 0's) and the
@@ -53,7 +55,7 @@ from twoobserve_jax.learners.tabular import independent_update
 DANGER_MODES = ("possible", "imminent")
 
 
-FEEDBACKS = ("danger", "return")
+FEEDBACKS = ("danger", "return", "return_baseline")
 # The largest |reward| of one step (a goal; a collision plus a wall bump is 11).
 MAX_STEP_REWARD = float(max(abs(REWARD_GOAL), abs(REWARD_COLLISION) + abs(REWARD_WALL)))
 
@@ -70,6 +72,22 @@ class TwoObserveState(NamedTuple):
     opt: Any = ()
     trace: Any = ()
     gain: Any = ()
+    baseline: Any = ()
+
+
+class Baseline(NamedTuple):
+    """``gla_feedback="return_baseline"``: the open window's sums for the baseline, and the
+    baseline itself, per lane and agent. elig_sum: like u, sum_t e_t; discount: [B, n]
+    c_k = gamma c_{k-1} + 1; return_sum: [B, n] sum_t G_t = sum_k r_k c_k (unscaled);
+    decisions: [B, n] decisions in the window; value: [B, n] the baseline b, the mean scaled
+    return of all decisions in earlier windows; seen: [B, n] how many those were."""
+
+    elig_sum: Any
+    discount: jnp.ndarray
+    return_sum: jnp.ndarray
+    decisions: jnp.ndarray
+    value: jnp.ndarray
+    seen: jnp.ndarray
 
 
 class GlaStep(NamedTuple):
@@ -157,7 +175,8 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
     model = glanet.make_gla_model(gla_network, feature_map.dim)
     gla.make_optimizer(gla_optimizer, 0.01, 1.0, 5.0)  # a bad name fails here, not in a trace
     fused_eq5 = isinstance(gla_optimizer, str) and gla_optimizer == "eq5"
-    delayed = gla_feedback == "return"
+    delayed = gla_feedback in ("return", "return_baseline")
+    with_baseline = gla_feedback == "return_baseline"
     n, n_cells = 2, tables.n_cells
     extra_words = model.n_units // 2  # 16-bit fields for the hidden units, two per word
     words_per_agent = 2 + extra_words
@@ -184,8 +203,11 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         u = jax.vmap(lambda key: jax.vmap(model.init)(jax.random.split(key, n)))(keys)
         opt = () if fused_eq5 else per_agent_hp(optimizer_init, 1)(u, hp.lam, hp.K, hp.L)
         zeros = (lambda: jax.tree.map(jnp.zeros_like, u)) if delayed else (lambda: ())
+        per_agent_zeros = lambda: jnp.zeros((keys.shape[0], n), jnp.float32)  # noqa: E731
+        baseline = Baseline(zeros(), *(per_agent_zeros() for _ in range(5))) \
+            if with_baseline else ()
         return TwoObserveState(q=jnp.zeros((keys.shape[0], n, n_cells, N_ACTIONS), jnp.float32),
-                               u=u, opt=opt, trace=zeros(), gain=zeros())
+                               u=u, opt=opt, trace=zeros(), gain=zeros(), baseline=baseline)
 
     def gla_fields(words):
         """[B, n, units] 16-bit fields: word 1's low half for the decision unit, then the
@@ -265,10 +287,27 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         close = in_window & (ended | ~consulted_next)
         scale = (1.0 - gamma) / MAX_STEP_REWARD
         direction = jax.tree.map(lambda g: lanes(scale, g) * g, gain)
-        u, opt = learn(state, direction, close, hp)
         reset = lambda v: jnp.where(lanes(close, v), 0.0, v)  # noqa: E731
+        baseline = ()
+        if with_baseline:
+            # sum_t (s G_t - b) e_t = s * gain - b * sum_t e_t
+            old = state.baseline
+            window = in_window[:, None]
+            elig_sum = jax.tree.map(lambda a, e: jnp.where(lanes(in_window, a), a + e, 0.0),
+                                    old.elig_sum, elig)
+            discount = jnp.where(window, gamma[:, None] * old.discount + 1.0, 0.0)
+            return_sum = jnp.where(window, old.return_sum + reward * discount, 0.0)
+            decisions = jnp.where(window, old.decisions + 1.0, 0.0)
+            direction = jax.tree.map(lambda d, a: d - agents(old.value, a) * a, direction,
+                                     elig_sum)
+            seen = old.seen + decisions * close[:, None]
+            mean = (old.value * old.seen + scale[:, None] * return_sum) / jnp.maximum(seen, 1.0)
+            value = jnp.where(close[:, None], mean, old.value)
+            baseline = Baseline(jax.tree.map(reset, elig_sum), reset(discount),
+                                reset(return_sum), reset(decisions), value, seen)
+        u, opt = learn(state, direction, close, hp)
         return TwoObserveState(q=q, u=u, opt=opt, trace=jax.tree.map(reset, trace),
-                               gain=jax.tree.map(reset, gain))
+                               gain=jax.tree.map(reset, gain), baseline=baseline)
 
     static = {"danger": danger, "features": feature_map.name, "fallback": fallback,
               "gla_network": model.name, "gla_optimizer": gla.describe_optimizer(gla_optimizer),
