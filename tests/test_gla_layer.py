@@ -292,3 +292,19 @@ def test_return_feedback_with_a_baseline():
                                    (3 * b0[0, agent] + sum(returns)) / 5, rtol=1e-5)
     assert np.asarray(state.baseline.seen).tolist() == [[5.0, 5.0]]
     assert not np.asarray(state.baseline.decisions).any()
+
+
+def test_a_grid_over_networks_keeps_each_points_parameters(tmp_path):
+    from twoobserve_jax.results import save_result
+
+    result = run_experiment("isr", "2observe", seeds=2, episodes=20,
+                            grid={"gla_network": ["2-1", "single"]}, save_tables=True)
+    u, layer0 = result.final_state["u"], result.final_state["u[0]"]
+    assert u[0] is None and u[1].shape == (2, 2, 2, 2)
+    assert layer0[0].shape == (2, 2, 2, 2, 2) and layer0[1] is None
+    path = save_result(result, tmp_path / "grid")
+    with np.load(path / "tables.npz") as data:
+        assert sorted(f for f in data.files if f.startswith("u")) == ["u[0]_0", "u[1]_0", "u_1"]
+    loaded = load_gla(path)  # the first grid point: the network
+    np.testing.assert_array_equal(loaded[0], layer0[0])
+    np.testing.assert_array_equal(loaded[1], result.final_state["u[1]"][0])

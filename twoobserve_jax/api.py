@@ -274,8 +274,8 @@ def _lane_values(name, value, current, seed_index, n_seeds):
 
 def load_gla(path):
     """GLA parameters saved by a run with save_tables: a result directory or its tables.npz.
-    Returns the first grid point's u, one entry per seed: [S, n, 2, dim] for the single GLA,
-    a tuple of [S, n, width, 2, inputs] per layer for a network."""
+    Returns the first grid point's u that has them, one entry per seed: [S, n, 2, dim] for the
+    single GLA, a tuple of [S, n, width, 2, inputs] per layer for a network."""
     import re
     from pathlib import Path
 
@@ -285,22 +285,29 @@ def load_gla(path):
     if not path.exists():
         raise cfg.ConfigError(f"no saved GLA parameters at {path} (run with --save-tables)")
     with np.load(path) as data:
-        files = set(data.files)
-        for suffix in ("", "_0"):  # one stacked array, or a list over grid points
-            if "u" + suffix in files:
-                u = data["u" + suffix]
-                return u[0] if suffix == "" else u
-            layers = sorted((int(m.group(1)), f) for f in files
-                            if (m := re.fullmatch(r"u\[(\d+)\]" + suffix, f)))
-            if layers:
-                return tuple(data[f][0] if suffix == "" else data[f] for _, f in layers)
-    raise cfg.ConfigError(f"{path} holds no GLA parameters 'u' (a 2observe run's tables)")
+        # u or u[layer], stacked over grid points, or per point with the suffix _point
+        found = {}
+        for name in data.files:
+            match = re.fullmatch(r"u(?:\[(\d+)\])?(?:_(\d+))?", name)
+            if match:
+                layer, point = match.groups()
+                key = -1 if point is None else int(point)
+                found.setdefault(key, {})[None if layer is None else int(layer)] = name
+        if not found:
+            raise cfg.ConfigError(f"{path} holds no GLA parameters 'u' (a 2observe run's "
+                                  f"tables)")
+        point = min(found)
+        names = found[point]
+        take = (lambda name: data[name][0]) if point == -1 else (lambda name: data[name])
+        if None in names:
+            return take(names[None])
+        return tuple(take(names[layer]) for layer in sorted(names))
 
 
-def _stack(per_point: list[np.ndarray]):
-    """One array [G, ...] when every grid point's shapes agree, else the list (e.g. a grid
-    over feature maps of different sizes). Points a shard did not run are left out."""
-    per_point = [v for v in per_point if v is not None]
-    if len({v.shape for v in per_point}) == 1:
+def _stack(per_point: list):
+    """One array [G, ...] when every grid point has the field with one shape, else the list
+    over grid points, None where a point has no such field (a grid over GLA networks, a
+    shard that did not run the point) or shapes differ (a grid over feature maps)."""
+    if all(v is not None for v in per_point) and len({v.shape for v in per_point}) == 1:
         return np.stack(per_point)
     return per_point

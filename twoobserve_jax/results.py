@@ -118,7 +118,7 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
         tables = {}
         for field, value in result.final_state.items():
             if isinstance(value, list):
-                tables.update({f"{field}_{g}": v for g, v in enumerate(value)})
+                tables.update({f"{field}_{g}": v for g, v in enumerate(value) if v is not None})
             else:
                 tables[field] = value
         files["tables.npz"] = lambda p: _savez(p, tables)
