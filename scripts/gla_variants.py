@@ -4,7 +4,7 @@ paper's suggested delayed feedback (``gla_feedback=return``, with or without a b
 as extensions, a network of GLA units and an Adam learning rule.
 
     python scripts/gla_variants.py [--seeds 10] [--episodes 10000] [--max-steps 10000]
-                                   [--variants danger,return,baseline,network,adam]
+                                   [--variants danger,return,baseline,return_lam2,network,adam]
                                    [--out results]
 
 Writes OUT/gla_variants.md, OUT/gla_variants.json and OUT/gla_variants.png (steps,
@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from twoobserve_jax import glanet
 from twoobserve_jax.analysis import summarise
 from twoobserve_jax.api import run_experiment
 from twoobserve_jax.cache import enable_compilation_cache
@@ -35,12 +36,15 @@ VARIANTS = {
                "delayed: the agent's discounted return while in sight, scaled into [-1, 1]"),
     "baseline": ({"gla_feedback": "return_baseline"},
                  "delayed, minus a baseline: the mean scaled return of earlier decisions"),
+    "return_lam2": ({"gla_feedback": "return", "lam": 2.0},
+                    "delayed, with lam = 2: the scaled return is 20-200x smaller than +-1"),
     "network": ({"gla_network": "4-1"}, "a network of 4 hidden GLA units and a decision unit"),
     "adam": ({"gla_optimizer": "adam"}, "eq. (5) with Adam's scaling of the REINFORCE gradient"),
 }
+DISTANCES = (1, 2, 3, 4, 5, 6)
 OUTPUT_FILES = ("gla_variants.png", "gla_variants.json", "gla_variants.md")
 COLORS = {"danger": "tab:red", "return": "tab:blue", "baseline": "tab:cyan",
-          "network": "tab:green", "adam": "tab:purple"}
+          "return_lam2": "tab:olive", "network": "tab:green", "adam": "tab:purple"}
 
 
 def main() -> int:
@@ -67,13 +71,14 @@ def main() -> int:
         for variant in chosen:
             options, _ = VARIANTS[variant]
             result = run_experiment(name, "2observe", seeds=args.seeds, episodes=args.episodes,
-                                    max_steps=args.max_steps, params=options)
+                                    max_steps=args.max_steps, params=options, save_tables=True)
             metrics = {k: v[0] for k, v in result.metrics.items()}
             panels[name][variant] = metrics
             row = {"map": name, "variant": variant, **summarise(metrics, tail, args.window),
+                   "p_coordinate": learned_p_coordinate(result, options),
                    "wall_seconds": result.wall_seconds}
             rows.append(row)
-            print(f"{name:15s} {variant:8s} steps {row['steps']:7.2f} collisions "
+            print(f"{name:15s} {variant:11s} steps {row['steps']:7.2f} collisions "
                   f"{row['collisions']:.4f} coordinations {row['coordinations']:5.2f} "
                   f"({row['wall_seconds']:.0f} s)", flush=True)
     optima = {name: joint_optimum(build_tables(load_map(name))) for name in BUNDLED_MAPS}
@@ -98,6 +103,20 @@ def main() -> int:
     return 0
 
 
+def learned_p_coordinate(result, options) -> list[float]:
+    """The final GLAs' P(coordinate | distance d) for d = 1..6 with x = [d, 1], mean over
+    seeds and agents."""
+    import jax
+    import jax.numpy as jnp
+
+    model = glanet.make_gla_model(options.get("gla_network", "single"), 2)
+    u = result.final_state["u"] if "u" in result.final_state else tuple(
+        result.final_state[f"u[{i}]"] for i in range(len(glanet.parse_widths(model.name))))
+    per_lane = jax.tree.map(lambda a: jnp.asarray(a[0]).reshape(-1, *a.shape[3:]), u)
+    return [float(jax.vmap(glanet.p_coordinate, (None, 0, None))(
+        model, per_lane, jnp.asarray([d, 1.0])).mean()) for d in DISTANCES]
+
+
 def table(rows, chosen, optima, args, tail) -> str:
     lines = [f"# 2observe's GLA variants: {args.seeds} seeds x {args.episodes} episodes, "
              f"{args.max_steps}-step cap",
@@ -117,6 +136,14 @@ def table(rows, chosen, optima, args, tail) -> str:
             f"{row['collisions']:.4f} [{row['collisions_min']:.3f}-{row['collisions_max']:.3f}] | "
             f"{row['coordinations']:.2f} [{row['coordinations_min']:.2f}-"
             f"{row['coordinations_max']:.2f}] | {row['settle_episode']} |")
+    lines += ["",
+              "What the final GLAs learned: P(coordinate | Manhattan distance d), mean over seeds "
+              "and agents.", "",
+              "| map | variant | " + " | ".join(f"d={d}" for d in DISTANCES) + " |",
+              "|---|---|" + "---|" * len(DISTANCES)]
+    for row in rows:
+        lines.append(f"| {row['map']} | {row['variant']} | "
+                     + " | ".join(f"{p:.2f}" for p in row["p_coordinate"]) + " |")
     return "\n".join(lines) + "\n"
 
 

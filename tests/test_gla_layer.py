@@ -82,6 +82,8 @@ def test_network_probabilities_sum_to_one_and_sampling_follows_them():
     records = list(itertools.product((0, 1), repeat=3))
     p = np.array([float(jnp.exp(model.log_prob(params, x, jnp.asarray(r)))) for r in records])
     assert abs(p.sum() - 1) < 1e-5
+    marginal = sum(q for q, r in zip(p, records) if r[0] == 1)
+    assert abs(float(glanet.p_coordinate(model, params, x)) - marginal) < 1e-6
     fields = rng.low16(jax.random.bits(jax.random.PRNGKey(4), (40000, 3), jnp.uint32))
     drawn = np.asarray(jax.vmap(model.sample, (None, None, 0))(params, x, fields))
     counts = np.array([(drawn == r).all(1).sum() for r in records])
@@ -104,6 +106,8 @@ def test_a_one_unit_network_is_the_single_gla():
             record = jnp.asarray([r])
             assert float(single.log_prob(u, x, record)) == float(network.log_prob(params, x,
                                                                                 record))
+        assert abs(float(glanet.p_coordinate(single, u, x))
+                   - float(gla.probabilities(u, x)[gla.COORDINATE])) < 1e-6
     # Through the learner and runner: the same metrics and parameters, bit for bit.
     one = run_experiment("tunnel_to_goal", "2observe", seeds=2, episodes=120,
                          params={"gla_network": "1"}, save_tables=True)

@@ -150,3 +150,13 @@ def eligibility(model: GlaModel, params, x, record, L):
     """d ln P(record | x, h(params)) / d params: every unit's GLA gradient, at the clipped
     parameters (eq. 5)."""
     return jax.grad(model.log_prob)(clip_tree(params, L), x, record)
+
+
+def p_coordinate(model: GlaModel, params, x) -> jnp.ndarray:
+    """P(decision = coordinate | x): exact, summed over every record of the hidden units
+    (2**n_units of them; the single GLA's is its own probability)."""
+    import itertools
+
+    records = jnp.asarray(list(itertools.product((0, 1), repeat=model.n_units)), jnp.int32)
+    p = jnp.exp(jax.vmap(model.log_prob, (None, None, 0))(params, x, records))
+    return jnp.sum(jnp.where(records[:, 0] == 1, p, 0.0))
