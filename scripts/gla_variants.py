@@ -43,8 +43,11 @@ VARIANTS = {
 }
 DISTANCES = (1, 2, 3, 4, 5, 6)
 OUTPUT_FILES = ("gla_variants.png", "gla_variants.json", "gla_variants.md")
-COLORS = {"danger": "tab:red", "return": "tab:blue", "baseline": "tab:cyan",
-          "return_lam2": "tab:olive", "network": "tab:green", "adam": "tab:purple"}
+# return and baseline end up close together: the dashes keep both visible
+STYLES = {"danger": ("tab:red", "danger"), "return": ("tab:blue", "return"),
+          "baseline": ("tab:cyan", "return_baseline", "--"),
+          "return_lam2": ("tab:olive", "return, lam = 2"), "network": ("tab:green", "network 4-1"),
+          "adam": ("tab:purple", "adam")}
 
 
 def main() -> int:
@@ -90,7 +93,7 @@ def main() -> int:
               "wall_seconds": time.perf_counter() - start, "versions": versions()}
 
     def write(tmp: Path) -> None:
-        comparison_figure(panels, {v: (COLORS[v], v) for v in chosen}, args.window,
+        comparison_figure(panels, {v: STYLES[v] for v in chosen}, args.window,
                           f"2observe's GLA variants (mean over {args.seeds} seeds, 95% band, "
                           f"moving average over {args.window} episodes)",
                           [tmp / "gla_variants.png"], optima=optima, log_episodes=True)

@@ -35,9 +35,9 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
     """Columns = maps, rows = steps, collisions, coordinations; one line per run: the moving
     average of the seed mean, with the 95% interval over seeds as a band.
 
-    panels[map][run][metric] = [S, E]; styles[run] = (color, legend label); optima[map]: the
-    joint optimum, drawn on the steps axis. ``log_episodes``: a log episode axis, which gives
-    the first episodes, where runs differ most, room."""
+    panels[map][run][metric] = [S, E]; styles[run] = (color, legend label[, line style]);
+    optima[map]: the joint optimum, drawn on the steps axis. ``log_episodes``: a log episode
+    axis, which gives the first episodes, where runs differ most, room."""
     maps = list(panels)
     fig, axes = plt.subplots(len(ROWS), len(maps), figsize=(5.2 * len(maps), height),
                              squeeze=False, sharex=True)
@@ -45,12 +45,13 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
         for row, (metric, label) in enumerate(ROWS):
             ax = axes[row, col]
             for run, per_metric in panels[name].items():
-                color, legend = styles.get(run, ("black", run))
+                color, legend, *dashes = styles.get(run, ("black", run))
                 smoothed = moving_average(per_metric[metric], window)
                 mean, low, high = mean_and_band(smoothed)
                 episode = np.arange(1, smoothed.shape[-1] + 1)
                 thin = _thin(episode, log_episodes)
-                ax.plot(episode[thin], mean[thin], color=color, lw=1.4, label=legend)
+                ax.plot(episode[thin], mean[thin], color=color, lw=1.4, label=legend,
+                        ls=dashes[0] if dashes else "-")
                 # Steps are >= 1; on the log axis a band reaching below that says nothing.
                 floor = 1.0 if metric == "steps" else 0.0
                 ax.fill_between(episode[thin], np.maximum(low[thin], floor), high[thin],
