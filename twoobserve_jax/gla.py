@@ -118,7 +118,6 @@ def _optimizer_prefixes():
     import optax
 
     return {
-        "eq5": optax.identity,
         "momentum": lambda: optax.trace(decay=0.9),
         "nesterov": lambda: optax.trace(decay=0.9, nesterov=True),
         "adam": optax.scale_by_adam,
@@ -138,19 +137,24 @@ def make_optimizer(spec, lam, K, L):
     import optax
 
     if isinstance(spec, str):
-        prefixes = _optimizer_prefixes()
-        if spec not in prefixes:
+        if spec not in OPTIMIZERS:
             raise ValueError(f"unknown gla_optimizer {spec!r}: use one of {', '.join(OPTIMIZERS)}"
                              f" or an optax GradientTransformation")
         if spec == "eq5":
             return bounded_reinforce(lam, K, L)
-        prefix = prefixes[spec]()
+        prefix = _optimizer_prefixes()[spec]()
     elif isinstance(spec, optax.GradientTransformation):
         prefix = spec
     else:
         raise ValueError(f"gla_optimizer must be a name ({', '.join(OPTIMIZERS)}) or an optax "
                          f"GradientTransformation, got {type(spec).__name__}")
     return optax.chain(prefix, bounded_reinforce(lam, K, L))
+
+
+def check_optimizer(spec):
+    """``spec`` itself if :func:`make_optimizer` accepts it, else its ValueError."""
+    make_optimizer(spec, 0.01, 1.0, 5.0)
+    return spec
 
 
 def describe_optimizer(spec) -> str:

@@ -91,8 +91,12 @@ def gla_network(widths: Sequence[int], dim: int) -> GlaModel:
     widths = tuple(widths)
     inputs = layer_inputs(widths, dim)
     n_layers = len(widths)
-    # Hidden units take fields 1.., layer by layer; the decision unit takes field 0.
-    offsets = [1 + sum(widths[:i]) for i in range(n_layers)]
+    # The layout of fields and records: the decision unit at 0, hidden layer i's units from
+    # 1 + (units of the layers before it).
+    offsets = [1 + sum(widths[:i]) for i in range(n_layers - 1)] + [0]
+
+    def layer_slice(values, i):
+        return values[offsets[i]:offsets[i] + widths[i]]
 
     def init(key):
         # The decision layer draws from the key itself, like the single GLA.
@@ -109,23 +113,17 @@ def gla_network(widths: Sequence[int], dim: int) -> GlaModel:
     def sample(params, x, fields):
         inp, records = x, []
         for i, u in enumerate(params):
-            layer_fields = fields[:1] if i == n_layers - 1 else fields[offsets[i]:offsets[i]
-                                                                        + widths[i]]
-            outputs = _decide(unit_probabilities(u, inp), layer_fields)
+            outputs = _decide(unit_probabilities(u, inp), layer_slice(fields, i))
             records.append(outputs)
             inp = next_input(outputs)
-        hidden = records[:-1]
-        return jnp.concatenate([records[-1], *hidden])
+        return jnp.concatenate([records[-1], *records[:-1]])
 
     def log_prob(params, x, record):
-        hidden = record[1:]
-        inp, total, start = x, 0.0, 0
+        inp, total = x, 0.0
         for i, u in enumerate(params):
-            outputs = record[:1] if i == n_layers - 1 else hidden[start:start + widths[i]]
+            outputs = layer_slice(record, i)
             total = total + sum(gla.log_prob(u[j], inp, outputs[j]) for j in range(widths[i]))
-            if i < n_layers - 1:
-                start += widths[i]
-                inp = next_input(outputs)
+            inp = next_input(outputs)
         return total
 
     n_params = sum(2 * w * d for w, d in zip(widths, inputs))

@@ -20,10 +20,6 @@ def _network(value):
     return "-".join(str(w) for w in glanet.parse_widths(value))
 
 
-def _optimizer(value):
-    gla.make_optimizer(value, 0.01, 1.0, 5.0)
-    return value
-
 LEARNERS = {"il": make_il, "js": make_js, "mmdp": make_mmdp, "2observe": make_twoobserve}
 
 # Static options per learner: name -> the allowed strings (other objects, e.g. a user's
@@ -34,7 +30,7 @@ STATIC_OPTIONS = {
     "js": {},
     "mmdp": {},
     "2observe": {"danger": DANGER_MODES, "features": ("distance", "onehot"),
-                 "fallback": FALLBACKS, "gla_network": _network, "gla_optimizer": _optimizer,
+                 "fallback": FALLBACKS, "gla_network": _network, "gla_optimizer": gla.check_optimizer,
                  "gla_feedback": FEEDBACKS},
 }
 

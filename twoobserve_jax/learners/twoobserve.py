@@ -154,6 +154,12 @@ def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field,
     return actions
 
 
+def consulted_at(tables, env_state) -> jnp.ndarray:
+    """[B] bool: the GLAs are consulted in this state (both agents active and in sight)."""
+    pos = env_state.pos
+    return env_state.active[:, 0] & env_state.active[:, 1] & tables.sight[pos[:, 0], pos[:, 1]]
+
+
 def make_twoobserve(tables, danger: str = "possible", features="distance",
                     fallback: str = "swap", gla_network="single", gla_optimizer="eq5",
                     gla_feedback: str = "danger") -> Learner:
@@ -173,7 +179,7 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
                          f"{', '.join(FEEDBACKS)}")
     feature_map = make_feature_map(features, tables)
     model = glanet.make_gla_model(gla_network, feature_map.dim)
-    gla.make_optimizer(gla_optimizer, 0.01, 1.0, 5.0)  # a bad name fails here, not in a trace
+    gla.check_optimizer(gla_optimizer)  # a bad name fails here, not in a trace
     fused_eq5 = isinstance(gla_optimizer, str) and gla_optimizer == "eq5"
     delayed = gla_feedback in ("return", "return_baseline")
     with_baseline = gla_feedback == "return_baseline"
@@ -222,8 +228,7 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         words = words.reshape(pos.shape[0], n, words_per_agent)
         rows = q_rows(state.q, pos)
         preferred = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
-        consulted = env_state.active[:, 0] & env_state.active[:, 1] & tables.sight[pos[:, 0],
-                                                                                    pos[:, 1]]
+        consulted = consulted_at(tables, env_state)
         x = per_agent(feature_map.fn, (None, 0, 0))(tables, pos, pos[:, ::-1])
         record = per_agent(model.sample)(state.u, x, gla_fields(words)) * consulted[:, None,
                                                                                     None]
@@ -244,6 +249,10 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
     def lanes(mask, leaf):
         """A [B] value shaped to broadcast against a [B, ...] leaf."""
         return mask.reshape(mask.shape + (1,) * (leaf.ndim - 1))
+
+    def agents(value, leaf):
+        """A [B, n] value shaped to broadcast against a [B, n, ...] leaf."""
+        return value.reshape(value.shape + (1,) * (leaf.ndim - 2))
 
     def learn(state, direction, mask, hp):
         """Apply the learning rule with ascent ``direction`` (like u) where ``mask`` [B]."""
@@ -267,24 +276,19 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         elig = per_agent_hp(lambda u, x, r, L: glanet.eligibility(model, u, x, r, L), 3)(
             state.u, step.x, step.record, hp.L)
         if not delayed:
-            direction = jax.tree.map(lambda e: step.beta.reshape(step.beta.shape + (1,) * (
-                e.ndim - 2)) * e, elig)
+            direction = jax.tree.map(lambda e: agents(step.beta, e) * e, elig)
             u, opt = learn(state, direction, in_window, hp)
             return TwoObserveState(q=q, u=u, opt=opt)
         ended = result.done if ended is None else ended
         reward = result.reward.astype(jnp.float32)
         gamma = hp.gamma
-        agents = lambda v, leaf: v.reshape(v.shape + (1,) * (leaf.ndim - 2))  # noqa: E731
         trace = jax.tree.map(lambda z, e: jnp.where(lanes(in_window, z),
                                                     lanes(gamma, z) * z + e, 0.0),
                              state.trace, elig)
         gain = jax.tree.map(lambda g, z: jnp.where(lanes(in_window, g),
                                                    g + agents(reward, z) * z, 0.0),
                             state.gain, trace)
-        nxt = next_env_state.pos
-        consulted_next = (next_env_state.active[:, 0] & next_env_state.active[:, 1]
-                          & tables.sight[nxt[:, 0], nxt[:, 1]])
-        close = in_window & (ended | ~consulted_next)
+        close = in_window & (ended | ~consulted_at(tables, next_env_state))
         scale = (1.0 - gamma) / MAX_STEP_REWARD
         direction = jax.tree.map(lambda g: lanes(scale, g) * g, gain)
         reset = lambda v: jnp.where(lanes(close, v), 0.0, v)  # noqa: E731
