@@ -30,7 +30,7 @@ def il_update(grid, tables, q, cells, actions, active=(True, True)):
     learner = make_learner("il", tables)
     state = one_lane_state(grid, cells, active)
     acts, nxt, result = transition(tables, state, actions)
-    new = learner.update(QState(q=jnp.asarray(q)[None]), tables, state, acts,
+    new = learner.update(learner.sync(QState(q=jnp.asarray(q)[None]), tables, state), tables, state, acts,
                          no_coordination(1), nxt, result, hparams(), LIVE)
     return np.asarray(new.q[0]), result
 
@@ -90,7 +90,7 @@ def test_js_update_uses_joint_state():
     q = q_with((2, 625, 4), {(0, s, E): 1.5, (0, s_next, N): 2.5, (1, s, S): -1.0,
                              (1, s_next, W): 7.0})
     acts, nxt, result = transition(tables, state, [E, S])
-    new = np.asarray(learner.update(QState(q=jnp.asarray(q)[None]), tables, state, acts,
+    new = np.asarray(learner.update(learner.sync(QState(q=jnp.asarray(q)[None]), tables, state), tables, state, acts,
                                     no_coordination(1), nxt, result, hparams(), LIVE).q[0])
     assert int(joint_index(nxt.pos, 25)[0]) == s_next
     assert new[0, s, E] == td(1.5, 0, 2.5, False)
@@ -105,7 +105,7 @@ def test_mmdp_sums_rewards_and_terminates_when_all_done():
     s = joint_index(state.pos, 25)[0]
     q = q_with((1, 625, 16), {(0, int(s), 2 * 4 + W): 4.0})
     acts, nxt, result = transition(tables, state, [S, W])
-    new = np.asarray(learner.update(QState(q=jnp.asarray(q)[None]), tables, state, acts,
+    new = np.asarray(learner.update(learner.sync(QState(q=jnp.asarray(q)[None]), tables, state), tables, state, acts,
                                     no_coordination(1), nxt, result, hparams(), LIVE).q[0])
     assert bool(result.done[0])
     assert new[0, int(s), 2 * 4 + W] == td(4.0, 20, 0.0, True)
@@ -115,7 +115,7 @@ def test_mmdp_sums_rewards_and_terminates_when_all_done():
     acts, nxt, result = transition(tables, state, [N, E])
     s2 = int(joint_index(nxt.pos, 25)[0])
     q = q_with((1, 625, 16), {(0, s, N * 4 + E): 1.0, (0, s2, 5): 3.0})
-    new = np.asarray(learner.update(QState(q=jnp.asarray(q)[None]), tables, state, acts,
+    new = np.asarray(learner.update(learner.sync(QState(q=jnp.asarray(q)[None]), tables, state), tables, state, acts,
                                     no_coordination(1), nxt, result, hparams(), LIVE).q[0])
     assert new[0, s, N * 4 + E] == td(1.0, -1, 3.0, False)
 
@@ -126,7 +126,7 @@ def test_mmdp_action_decoding():
     state = one_lane_state(grid, [(0, 0), (4, 0)])
     s = int(joint_index(state.pos, 25)[0])
     q = q_with((1, 625, 16), {(0, s, 2 * 4 + 1): 1.0})  # (S, E)
-    actions, _ = learner.act(QState(q=jnp.asarray(q)[None]), tables, state,
+    actions, _ = learner.act(learner.sync(QState(q=jnp.asarray(q)[None]), tables, state), tables, state,
                              jnp.full((1, 1), 0xFFFF_FFFF, jnp.uint32), hparams(epsilon=0.0))
     assert list(np.asarray(actions[0])) == [S, E]
 
@@ -245,3 +245,49 @@ def test_sizes_equal_the_papers():
         assert table["js"]["total"] == 2 * f * f * 4
         assert table["mmdp"]["total"] == f * f * 16
         assert table["2observe"] == {"q": 2 * f * 4, "gla": 2 * 2 * 2, "total": 2 * f * 4 + 8}
+
+
+@pytest.mark.parametrize("name", ["il", "js", "mmdp", "2observe"])
+def test_cached_q_rows_stay_exact(name):
+    """The rows a learner caches (current and start state) equal its tables' rows after every
+    step of a run with collisions, goals and resets, so reading the cache is reading Q."""
+    from twoobserve_jax import env as environment
+    from twoobserve_jax.learners.qlearning import q_rows
+    from twoobserve_jax.learners.tabular import joint_index
+
+    grid, tables = tables_of("isr")
+    learner = make_learner(name, tables)
+    batch = 8
+    hp = hparams(batch, epsilon=0.5, alpha=0.5)
+    state = learner.init(jax.random.split(jax.random.PRNGKey(0), batch), tables, hp)
+    env_state = environment.reset(tables, (batch,))
+    state = learner.sync(state, tables, env_state)
+    live = jnp.ones(batch, bool)
+
+    def states(pos):
+        if name in ("il", "2observe"):
+            return pos
+        joint = joint_index(pos, tables.n_cells)
+        return jnp.broadcast_to(joint[:, None], (batch, 1 if name == "mmdp" else 2))
+
+    @jax.jit
+    def one(state, env_state, key):
+        words = jax.random.bits(key, (batch, learner.n_words), jnp.uint32)
+        actions, decision = learner.act(state, tables, env_state, words, hp)
+        nxt, result = environment.step(tables, env_state, actions)
+        ended = result.done | (jax.random.uniform(key, (batch,)) < 0.02)
+        state = learner.update(state, tables, env_state, actions, decision, nxt, result, hp,
+                               live, ended)
+        fresh = environment.reset(tables, (batch,))
+        nxt = environment.EnvState(pos=jnp.where(ended[:, None], fresh.pos, nxt.pos),
+                                   active=jnp.where(ended[:, None], fresh.active, nxt.active))
+        return state, nxt
+
+    changed = False
+    for key in jax.random.split(jax.random.PRNGKey(1), 300):
+        state, env_state = one(state, env_state, key)
+        assert np.array_equal(state.rows, q_rows(state.q, states(env_state.pos)))
+        assert np.array_equal(state.start_rows, q_rows(state.q, states(environment.reset(
+            tables, (batch,)).pos)))
+        changed = changed or bool(np.any(state.start_rows != 0))
+    assert changed

@@ -24,6 +24,7 @@ from twoobserve_jax import rng
 from twoobserve_jax.env import build_tables
 from twoobserve_jax.gridmap import GridMap, load_map
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
+from twoobserve_jax.learners.qlearning import CACHE_FIELDS
 from twoobserve_jax.runner import DEFAULT_MAX_STEPS, METRIC_NAMES, Progress, execute, make_program
 
 
@@ -201,6 +202,8 @@ def learner_arrays(state) -> dict[str, np.ndarray]:
     an optimizer's ``opt[1][0].mu``); empty fields are left out."""
     out = {}
     for field, value in state._asdict().items():
+        if field in CACHE_FIELDS:  # derived from the tables
+            continue
         for path, leaf in jax.tree_util.tree_flatten_with_path(value)[0]:
             out[field + jax.tree_util.keystr(path)] = np.asarray(leaf)
     return out

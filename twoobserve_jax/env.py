@@ -36,6 +36,38 @@ REWARD_GOAL = 20
 REWARD_COLLISION = -10
 REWARD_WALL = -1
 
+# Bit fields of EnvTables.move (cell numbers fit in 16 bits) and EnvTables.pair.
+MOVE_CELL_MASK = 0xFFFF
+MOVE_BUMP, MOVE_GOAL_NEXT, MOVE_GOAL_OWN = 1 << 16, 1 << 17, 1 << 18
+PAIR_SIGHT, PAIR_DANGER, PAIR_DISTANCE_SHIFT = 1, 2, 2
+
+
+class Move(NamedTuple):
+    """A decoded ``EnvTables.move`` word ([...] each): the cell the move leads to, whether it
+    bumps, whether that cell and the own cell are goals."""
+
+    cell: jnp.ndarray
+    bump: jnp.ndarray
+    goal_next: jnp.ndarray
+    goal_own: jnp.ndarray
+
+
+def decode_move(code: jnp.ndarray) -> Move:
+    return Move(code & MOVE_CELL_MASK, (code & MOVE_BUMP) != 0, (code & MOVE_GOAL_NEXT) != 0,
+                (code & MOVE_GOAL_OWN) != 0)
+
+
+class Pair(NamedTuple):
+    """A decoded ``EnvTables.pair`` word: distance, sight, collision_possible."""
+
+    distance: jnp.ndarray
+    sight: jnp.ndarray
+    danger: jnp.ndarray
+
+
+def decode_pair(code: jnp.ndarray) -> Pair:
+    return Pair(code >> PAIR_DISTANCE_SHIFT, (code & PAIR_SIGHT) != 0, (code & PAIR_DANGER) != 0)
+
 
 class EnvTables(NamedTuple):
     """Per-map constants (F free cells, n agents).
@@ -50,6 +82,10 @@ class EnvTables(NamedTuple):
     start: [n] int32, each agent's start cell.
     goal: [n] int32, each agent's goal cell.
     coords: [F, 2] int32, (row, column) of each cell.
+    move: [F, 4] int32, next_cell, bump and both cells' is_goal packed in one word
+      (``MOVE_*``), so that a step reads one table once per agent.
+    pair: [F, F] int32, distance, sight and collision_possible packed in one word
+      (``PAIR_*``), read once per step by 2observe.
     """
 
     next_cell: jnp.ndarray
@@ -61,6 +97,8 @@ class EnvTables(NamedTuple):
     start: jnp.ndarray
     goal: jnp.ndarray
     coords: jnp.ndarray
+    move: jnp.ndarray
+    pair: jnp.ndarray
 
     @property
     def n_cells(self) -> int:
@@ -103,38 +141,53 @@ def reset(tables: EnvTables, batch_shape: tuple[int, ...] = ()) -> EnvState:
     return EnvState(pos=pos, active=jnp.ones(pos.shape, bool))
 
 
+def proposed_moves(tables: EnvTables, state: EnvState, actions: jnp.ndarray):
+    """Each agent's proposed cell ([..., n]), its wall bump, and whether its proposed and own
+    cells are goals, from one read of the move table; absorbed agents stay, never bump."""
+    move = decode_move(tables.move[state.pos, actions])
+    prop = jnp.where(state.active, move.cell, state.pos)
+    return prop, move.bump & state.active, move.goal_next, move.goal_own
+
+
 def proposed_cells(tables: EnvTables, state: EnvState, actions: jnp.ndarray):
     """Each agent's proposed cell ([..., n]) and its wall bump; absorbed agents stay, never bump."""
-    prop = tables.next_cell[state.pos, actions]
-    bumped = tables.bump[state.pos, actions] & state.active
-    return jnp.where(state.active, prop, state.pos), bumped
+    prop, bumped, _, _ = proposed_moves(tables, state, actions)
+    return prop, bumped
 
 
 def pair_collides(is_goal, pos_i, pos_j, prop_i, prop_j, active_i, active_j):
     """[...] bool: agents i and j, both active, collide (SPEC's rule on proposed cells):
     the same proposed cell that is no goal, or a swap of two cells neither of which is a goal."""
-    same_cell = (prop_i == prop_j) & ~is_goal[prop_i]
-    swap = (prop_i == pos_j) & (prop_j == pos_i) & ~is_goal[pos_i] & ~is_goal[pos_j]
+    return goal_flags_collide(pos_i, pos_j, prop_i, prop_j, is_goal[prop_i], is_goal[pos_i],
+                              is_goal[pos_j], active_i, active_j)
+
+
+def goal_flags_collide(pos_i, pos_j, prop_i, prop_j, goal_prop_i, goal_pos_i, goal_pos_j,
+                       active_i, active_j):
+    """``pair_collides`` with the goal flags of i's proposed cell and of both own cells given."""
+    same_cell = (prop_i == prop_j) & ~goal_prop_i
+    swap = (prop_i == pos_j) & (prop_j == pos_i) & ~goal_pos_i & ~goal_pos_j
     return active_i & active_j & (same_cell | swap)
 
 
-def collision_pairs(is_goal: jnp.ndarray, pos: jnp.ndarray, prop: jnp.ndarray,
-                    active: jnp.ndarray) -> dict[tuple[int, int], jnp.ndarray]:
-    """{(i, j): [...] bool} for every pair i < j of agents.
+def collision_pairs(pos, prop, goal_prop, goal_pos, active) -> dict[tuple[int, int], jnp.ndarray]:
+    """{(i, j): [...] bool} for every pair i < j of agents ([..., n] inputs; goal_prop and
+    goal_pos: whether each agent's proposed and own cell is a goal).
 
     Written as a Python loop over pairs rather than [n, n] reductions: the
     agent axis is tiny, and elementwise code fuses into one kernel."""
     n = pos.shape[-1]
-    return {(i, j): pair_collides(is_goal, pos[..., i], pos[..., j], prop[..., i], prop[..., j],
-                                  active[..., i], active[..., j])
+    return {(i, j): goal_flags_collide(pos[..., i], pos[..., j], prop[..., i], prop[..., j],
+                                       goal_prop[..., i], goal_pos[..., i], goal_pos[..., j],
+                                       active[..., i], active[..., j])
             for i in range(n) for j in range(i + 1, n)}
 
 
 def step(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> tuple[EnvState, StepResult]:
     """Advance every lane one joint step. actions: [..., n] int32 in 0..3 (N, E, S, W)."""
     n = tables.n_agents
-    prop, bumped = proposed_cells(tables, state, actions)
-    pairs = collision_pairs(tables.is_goal, state.pos, prop, state.active)
+    prop, bumped, goal_prop, goal_pos = proposed_moves(tables, state, actions)
+    pairs = collision_pairs(state.pos, prop, goal_prop, goal_pos, state.active)
     hits = [sum((pairs[tuple(sorted((i, j)))].astype(jnp.int32) for j in range(n) if j != i),
                 jnp.zeros(state.pos.shape[:-1], jnp.int32)) for i in range(n)]
     hits = jnp.stack(hits, -1)
@@ -155,8 +208,8 @@ def step(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> tuple[EnvS
 
 def would_collide(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> jnp.ndarray:
     """[...] bool: the joint action would make some pair of active agents collide."""
-    prop, _ = proposed_cells(tables, state, actions)
-    pairs = collision_pairs(tables.is_goal, state.pos, prop, state.active)
+    prop, _, goal_prop, goal_pos = proposed_moves(tables, state, actions)
+    pairs = collision_pairs(state.pos, prop, goal_prop, goal_pos, state.active)
     out = jnp.zeros(state.pos.shape[:-1], bool)
     for collides in pairs.values():
         out = out | collides
@@ -224,6 +277,9 @@ def build_tables(grid: GridMap) -> EnvTables:
     cells = grid.free_cells
     index = {cell: i for i, cell in enumerate(cells)}
     n_cells = len(cells)
+    if n_cells > MOVE_CELL_MASK:
+        raise ValueError(f"{grid.name}: {n_cells} free cells; at most {MOVE_CELL_MASK} fit the "
+                         f"move table's cell field")
     next_cell = np.zeros((n_cells, N_ACTIONS), np.int32)
     bump = np.zeros((n_cells, N_ACTIONS), bool)
     for i, cell in enumerate(cells):
@@ -246,9 +302,13 @@ def build_tables(grid: GridMap) -> EnvTables:
     collides = pair_collides(is_goal, pos[..., 0], pos[..., 1], prop[..., 0], prop[..., 1],
                              True, True)
     collision_possible = np.asarray(collides).any((-1, -2))
+    move = (next_cell | bump * MOVE_BUMP | is_goal[next_cell] * MOVE_GOAL_NEXT
+            | is_goal[:, None] * MOVE_GOAL_OWN).astype(np.int32)
+    pair = ((distance << PAIR_DISTANCE_SHIFT) | sight * PAIR_SIGHT
+            | collision_possible * PAIR_DANGER).astype(np.int32)
     return EnvTables(next_cell=next_cell, bump=bump, distance=distance, sight=sight,
                      collision_possible=collision_possible, is_goal=is_goal, start=start,
-                     goal=goal, coords=coords)
+                     goal=goal, coords=coords, move=move, pair=pair)
 
 
 def joint_optimum(tables: EnvTables, max_depth: int = 10_000) -> int:

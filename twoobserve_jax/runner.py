@@ -145,12 +145,14 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         lane_hp = jax.tree.map(pad, hp)
         learner_state = (learner.init(init_keys, tables, lane_hp) if init_learner is None
                          else jax.tree.map(pad, init_learner))
+        start = environment.reset(tables, (padded,))
+        learner_state = learner.sync(learner_state, tables, start)
         zeros = jnp.zeros(padded, jnp.int32)
         # Padding lanes start with every episode done: they never act or write.
         episode = jnp.where(jnp.arange(padded) < n_lanes, 0, episodes).astype(jnp.int32)
         local_lane = jnp.tile(jnp.arange(per_device, dtype=jnp.int32), n_devices)
         state = LaneState(lane=local_lane, key=stream, hp=lane_hp,
-                          learner=learner_state, env=environment.reset(tables, (padded,)),
+                          learner=learner_state, env=start,
                           episode=episode, steps=zeros, collisions=zeros, wall_bumps=zeros,
                           coordinations=zeros, returns=jnp.zeros((padded, n_agents), jnp.int32))
         metrics = jnp.zeros((padded, episodes, n_metrics), jnp.int32)

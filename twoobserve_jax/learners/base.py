@@ -11,7 +11,10 @@ into a select over tables):
   result, hp, live, ended=None) -> state``: learn from the executed transition; a lane
   with ``live`` False (it has finished all its episodes) keeps its state. ``ended`` [B]:
   the step ends the lane's episode (terminal or truncated at the step cap; None: terminal
-  only), for learners that close something at an episode's end.
+  only): the runner then resets the lane to its start state.
+- ``sync(state, tables, env_state) -> state``: recompute what the state caches from its
+  tables (the Q rows at the current and start states), after its tables were replaced
+  (a user's initial Q tables); the identity for a learner without caches.
 
 Array hyperparameters (:class:`HParams`, [B] leaves) may differ per lane;
 what changes shapes or code (danger mode, feature map) is static and fixed
@@ -78,6 +81,9 @@ class Learner:
     init: Callable
     act: Callable
     update: Callable
+    # sync(state, tables, env_state) -> state: recompute what the state caches from its tables
+    # (Q rows at the current and start states) after the tables were set from outside.
+    sync: Callable = lambda state, tables, env_state: state
     static: dict = dataclasses.field(default_factory=dict)
     value_counts: dict = dataclasses.field(default_factory=dict)
 

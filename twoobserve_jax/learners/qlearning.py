@@ -8,6 +8,8 @@ only one of the two is used in any step, so they can share bits.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax.numpy as jnp
 
 from twoobserve_jax import rng
@@ -86,6 +88,56 @@ def q_add(q: jnp.ndarray, states: jnp.ndarray, actions: jnp.ndarray,
     """q with delta [B, K] added at each table's (state, action)."""
     index = (_flat_rows(q, states) * q.shape[-1] + actions).reshape(-1)
     return q.reshape(-1).at[index].add(delta.reshape(-1), unique_indices=True).reshape(q.shape)
+
+
+class CachedQ(NamedTuple):
+    """Q tables with their rows at the lanes' current and start states cached.
+
+    q: [B, K, S, A]; rows: [B, K, A], each table's row at the current state; start_rows:
+    [B, K, A], at the start state. The caches hold exactly the tables' values, so a step reads
+    the table once (at the next state) instead of three times, and an episode's reset needs no
+    read at all. ``cached_update`` keeps them exact."""
+
+    q: jnp.ndarray
+    rows: jnp.ndarray = ()
+    start_rows: jnp.ndarray = ()
+
+
+# Fields that are derived from the tables (not saved, recomputed by ``sync``).
+CACHE_FIELDS = ("rows", "start_rows")
+
+
+def cache_rows(q: jnp.ndarray, states: jnp.ndarray, start_states: jnp.ndarray) -> CachedQ:
+    """CachedQ of tables q at states and start_states ([B, K] each)."""
+    return CachedQ(q=q, rows=q_rows(q, states), start_rows=q_rows(q, start_states))
+
+
+def pick(values: jnp.ndarray, index: jnp.ndarray) -> jnp.ndarray:
+    """values[..., index] for a tiny last axis, unrolled into selects."""
+    out = values[..., 0]
+    for a in range(1, values.shape[-1]):
+        out = jnp.where(index == a, values[..., a], out)
+    return out
+
+
+def cached_update(cached: CachedQ, states, actions, rewards, next_states, start_states,
+                  terminal, mask, alpha, gamma, reset) -> CachedQ:
+    """``q_learning_update`` that keeps the row caches exact: states, actions, rewards,
+    next_states, start_states, terminal, mask, reset: [B, K]; alpha, gamma: [B]. ``reset``:
+    the lane's episode ends, so the next state is the start state."""
+    q, rows, start_rows = cached
+    next_rows = q_rows(q, next_states)  # before the update, as the target needs
+    delta = td_delta(pick(rows, actions), rewards.astype(q.dtype), row_max(next_rows),
+                     terminal, alpha[:, None], gamma[:, None])
+    delta = jnp.where(mask, delta, 0.0)
+    q = q_add(q, states, actions, delta)
+    # The one changed entry, patched into any cached row of the same state.
+    hit = jnp.arange(q.shape[-1])[None, None, :] == actions[..., None]
+    patched = lambda row, same: jnp.where(hit & same[..., None], row + delta[..., None], row)  # noqa: E731
+    next_rows = patched(next_rows, next_states == states)
+    start_rows = patched(start_rows, start_states == states)
+    rows = jnp.where(reset[..., None], start_rows, next_rows)
+    return CachedQ(q=q, rows=rows, start_rows=start_rows)
 
 
 def q_learning_update(q, states, actions, rewards, next_states, terminal, mask, alpha, gamma):

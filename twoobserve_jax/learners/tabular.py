@@ -18,13 +18,10 @@ import jax.numpy as jnp
 
 from twoobserve_jax.env import N_ACTIONS
 from twoobserve_jax.learners.base import Decision, Learner
-from twoobserve_jax.learners.qlearning import epsilon_greedy, q_learning_update, q_rows
+from twoobserve_jax.learners.qlearning import CachedQ, cache_rows, cached_update, epsilon_greedy
 
-
-class QState(NamedTuple):
-    """q: [B, K, S, A] float32 Q tables."""
-
-    q: jnp.ndarray
+QState = CachedQ
+"""Q tables [B, K, S, A] and their rows at the current and start states (``CachedQ``)."""
 
 
 def joint_index(pos: jnp.ndarray, n_cells: int) -> jnp.ndarray:
@@ -40,10 +37,14 @@ def no_coordination(batch: int) -> Decision:
     return Decision(coordinated=jnp.zeros((batch,), bool))
 
 
-def independent_update(q, states, actions, next_states, env_state, result, hp, live):
-    """Every active agent's Q-learning step on its own table (states [B, n])."""
-    return q_learning_update(q, states, actions, result.reward, next_states, result.reached,
-                             env_state.active & live[:, None], hp.alpha, hp.gamma)
+def independent_update(cached, states, actions, next_states, start_states, env_state, result,
+                       hp, live, ended):
+    """Every active agent's Q-learning step on its own table (states [B, n]); ``ended`` [B]
+    (None: terminal only) resets the row caches to the start states."""
+    ended = result.done if ended is None else ended
+    return cached_update(cached, states, actions, result.reward, next_states, start_states,
+                         result.reached, env_state.active & live[:, None], hp.alpha, hp.gamma,
+                         jnp.broadcast_to(ended[:, None], states.shape))
 
 
 def _make_per_agent(name: str, tables, joint: bool) -> Learner:
@@ -55,21 +56,30 @@ def _make_per_agent(name: str, tables, joint: bool) -> Learner:
             return pos
         return jnp.broadcast_to(joint_index(pos, n_cells)[:, None], pos.shape)
 
+    def start_states(tables, batch):
+        return states_of(jnp.broadcast_to(tables.start, (batch, n)))
+
     def init(keys, tables, hp):
-        return QState(q=jnp.zeros((keys.shape[0], n, n_states, N_ACTIONS), jnp.float32))
+        q = jnp.zeros((keys.shape[0], n, n_states, N_ACTIONS), jnp.float32)
+        return cache_rows(q, start_states(tables, keys.shape[0]),
+                          start_states(tables, keys.shape[0]))
+
+    def sync(state, tables, env_state):
+        batch = env_state.pos.shape[0]
+        return cache_rows(state.q, states_of(env_state.pos), start_states(tables, batch))
 
     def act(state, tables, env_state, words, hp):
-        rows = q_rows(state.q, states_of(env_state.pos))
-        actions = epsilon_greedy(rows, hp.epsilon[:, None], words)
+        actions = epsilon_greedy(state.rows, hp.epsilon[:, None], words)
         return actions, no_coordination(words.shape[0])
 
     def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
                ended=None):
-        return QState(q=independent_update(state.q, states_of(env_state.pos), actions,
-                                           states_of(next_env_state.pos), env_state, result, hp,
-                                           live))
+        return independent_update(state, states_of(env_state.pos), actions,
+                                  states_of(next_env_state.pos),
+                                  start_states(tables, actions.shape[0]), env_state, result, hp,
+                                  live, ended)
 
-    return Learner(name=name, n_words=n, init=init, act=act, update=update,
+    return Learner(name=name, n_words=n, init=init, act=act, update=update, sync=sync,
                    value_counts={"q": n * n_states * N_ACTIONS})
 
 
@@ -88,12 +98,21 @@ def make_mmdp(tables) -> Learner:
     n, n_cells = tables.n_agents, tables.n_cells
     n_states, n_joint = n_cells ** n, N_ACTIONS ** n
 
+    def start_state(tables, batch):
+        return jnp.broadcast_to(joint_index(tables.start, n_cells), (batch, 1))
+
     def init(keys, tables, hp):
-        return QState(q=jnp.zeros((keys.shape[0], 1, n_states, n_joint), jnp.float32))
+        q = jnp.zeros((keys.shape[0], 1, n_states, n_joint), jnp.float32)
+        start = start_state(tables, keys.shape[0])
+        return cache_rows(q, start, start)
+
+    def sync(state, tables, env_state):
+        batch = env_state.pos.shape[0]
+        return cache_rows(state.q, joint_index(env_state.pos, n_cells)[:, None],
+                          start_state(tables, batch))
 
     def act(state, tables, env_state, words, hp):
-        s = joint_index(env_state.pos, n_cells)[:, None]
-        joint_action = epsilon_greedy(q_rows(state.q, s), hp.epsilon[:, None], words)[:, 0]
+        joint_action = epsilon_greedy(state.rows, hp.epsilon[:, None], words)[:, 0]
         actions = jnp.stack([(joint_action // N_ACTIONS ** (n - 1 - i)) % N_ACTIONS
                              for i in range(n)], -1)
         return actions.astype(jnp.int32), no_coordination(words.shape[0])
@@ -103,9 +122,10 @@ def make_mmdp(tables) -> Learner:
         s = joint_index(env_state.pos, n_cells)[:, None]
         a = joint_index(actions, N_ACTIONS)[:, None]
         reward = sum(result.reward[:, i] for i in range(n))[:, None]
-        q = q_learning_update(state.q, s, a, reward, joint_index(next_env_state.pos, n_cells)[:, None],
-                              result.done[:, None], live[:, None], hp.alpha, hp.gamma)
-        return QState(q=q)
+        ended = result.done if ended is None else ended
+        return cached_update(state, s, a, reward, joint_index(next_env_state.pos, n_cells)[:, None],
+                             start_state(tables, s.shape[0]), result.done[:, None],
+                             live[:, None], hp.alpha, hp.gamma, ended[:, None])
 
-    return Learner(name="mmdp", n_words=1, init=init, act=act, update=update,
+    return Learner(name="mmdp", n_words=1, init=init, act=act, update=update, sync=sync,
                    value_counts={"q": n_states * n_joint})

@@ -49,7 +49,8 @@ from twoobserve_jax.env import (N_ACTIONS, REWARD_COLLISION, REWARD_GOAL, REWARD
                                 pair_collides, would_collide)
 from twoobserve_jax.features import make_feature_map
 from twoobserve_jax.learners.base import Decision, Learner
-from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy, q_rows
+from twoobserve_jax.learners.qlearning import (CachedQ, argmax_random_ties, cache_rows,
+                                                epsilon_greedy)
 from twoobserve_jax.learners.tabular import independent_update
 
 DANGER_MODES = ("possible", "imminent")
@@ -65,7 +66,8 @@ class TwoObserveState(NamedTuple):
     GLA's [B, n, 2, dim]; a network's tuple of [B, n, width, 2, inputs] per layer);
     opt: the optax learning rule's state per lane and agent (() for eq. (5) itself);
     trace, gain: like u, the open window's eligibility trace and sum of r_k * trace
-    (``gla_feedback="return"`` only, else ())."""
+    (``gla_feedback="return"`` only, else ()); rows, start_rows: the Q rows at the current
+    and start cells (``CachedQ``)."""
 
     q: jnp.ndarray
     u: Any
@@ -73,6 +75,12 @@ class TwoObserveState(NamedTuple):
     trace: Any = ()
     gain: Any = ()
     baseline: Any = ()
+    rows: Any = ()
+    start_rows: Any = ()
+
+    @property
+    def cached_q(self) -> CachedQ:
+        return CachedQ(self.q, self.rows, self.start_rows)
 
 
 class Baseline(NamedTuple):
@@ -212,8 +220,16 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         per_agent_zeros = lambda: jnp.zeros((keys.shape[0], n), jnp.float32)  # noqa: E731
         baseline = Baseline(zeros(), *(per_agent_zeros() for _ in range(5))) \
             if with_baseline else ()
-        return TwoObserveState(q=jnp.zeros((keys.shape[0], n, n_cells, N_ACTIONS), jnp.float32),
-                               u=u, opt=opt, trace=zeros(), gain=zeros(), baseline=baseline)
+        q = jnp.zeros((keys.shape[0], n, n_cells, N_ACTIONS), jnp.float32)
+        start = jnp.broadcast_to(tables.start, (keys.shape[0], n))
+        cached = cache_rows(q, start, start)
+        return TwoObserveState(q=q, u=u, opt=opt, trace=zeros(), gain=zeros(), baseline=baseline,
+                               rows=cached.rows, start_rows=cached.start_rows)
+
+    def sync(state, tables, env_state):
+        start = jnp.broadcast_to(tables.start, env_state.pos.shape)
+        cached = cache_rows(state.q, env_state.pos, start)
+        return state._replace(rows=cached.rows, start_rows=cached.start_rows)
 
     def gla_fields(words):
         """[B, n, units] 16-bit fields: word 1's low half for the decision unit, then the
@@ -226,7 +242,7 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
     def act(state, tables, env_state, words, hp):
         pos = env_state.pos
         words = words.reshape(pos.shape[0], n, words_per_agent)
-        rows = q_rows(state.q, pos)
+        rows = state.rows
         preferred = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
         consulted = consulted_at(tables, env_state)
         x = per_agent(feature_map.fn, (None, 0, 0))(tables, pos, pos[:, ::-1])
@@ -269,8 +285,10 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
 
     def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
                ended=None):
-        q = independent_update(state.q, env_state.pos, actions, next_env_state.pos, env_state,
-                               result, hp, live)
+        cached = independent_update(state.cached_q, env_state.pos, actions, next_env_state.pos,
+                                    jnp.broadcast_to(tables.start, actions.shape), env_state,
+                                    result, hp, live, ended)
+        q = dict(q=cached.q, rows=cached.rows, start_rows=cached.start_rows)
         step = decision.extra
         in_window = step.consulted & live
         elig = per_agent_hp(lambda u, x, r, L: glanet.eligibility(model, u, x, r, L), 3)(
@@ -278,7 +296,7 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         if not delayed:
             direction = jax.tree.map(lambda e: agents(step.beta, e) * e, elig)
             u, opt = learn(state, direction, in_window, hp)
-            return TwoObserveState(q=q, u=u, opt=opt)
+            return TwoObserveState(**q, u=u, opt=opt)
         ended = result.done if ended is None else ended
         reward = result.reward.astype(jnp.float32)
         gamma = hp.gamma
@@ -310,12 +328,12 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
             baseline = Baseline(jax.tree.map(reset, elig_sum), reset(discount),
                                 reset(return_sum), reset(decisions), value, seen)
         u, opt = learn(state, direction, close, hp)
-        return TwoObserveState(q=q, u=u, opt=opt, trace=jax.tree.map(reset, trace),
+        return TwoObserveState(**q, u=u, opt=opt, trace=jax.tree.map(reset, trace),
                                gain=jax.tree.map(reset, gain), baseline=baseline)
 
     static = {"danger": danger, "features": feature_map.name, "fallback": fallback,
               "gla_network": model.name, "gla_optimizer": gla.describe_optimizer(gla_optimizer),
               "gla_feedback": gla_feedback}
     return Learner(name="2observe", n_words=words_per_agent * n, init=init, act=act,
-                   update=update, static=static,
+                   update=update, sync=sync, static=static,
                    value_counts={"q": n * n_cells * N_ACTIONS, "gla": n * model.n_params})
