@@ -166,7 +166,10 @@ def test_truncated_step_bootstraps():
 
 def test_buckets_shrink_and_cover():
     sizes = bucket_sizes(1000)
-    assert sizes[0] == 1000 and sizes[-1] <= 16 and list(sizes) == sorted(sizes, reverse=True)
-    for live in [1, 15, 16, 17, 300, 999, 1000]:
+    assert sizes[0] == 1000 and sizes[-1] == 1 and list(sizes) == sorted(sizes, reverse=True)
+    assert len(set(sizes)) == len(sizes)
+    for live in [1, 2, 4, 5, 15, 16, 17, 300, 999, 1000]:
         assert sizes[bucket_for(live, sizes)] >= live
-    assert bucket_sizes(10) == (10,)
+    assert sizes[bucket_for(1, sizes)] == 1  # a last trapped lane runs alone
+    assert bucket_sizes(10) == (10, 1)
+    assert bucket_sizes(1) == (1,)

@@ -53,7 +53,7 @@ class ExperimentResult:
     learner: str
     seeds: list[int]
     episodes: int
-    max_steps: int
+    max_steps: int | None
     grid: dict[str, list]
     points: list[dict]
     metrics: dict[str, np.ndarray]
@@ -62,6 +62,7 @@ class ExperimentResult:
     final_state: dict[str, np.ndarray] | None = None
     shard: tuple[int, int] | None = None
     lane_mask: np.ndarray | None = None  # [G, S] bool: the lanes this (partial) run ran
+    dtype: str = cfg.DEFAULT_DTYPE
 
     @property
     def compile_seconds(self) -> float:
@@ -91,14 +92,16 @@ def _seed_list(seeds: int | Sequence[int]) -> list[int]:
 def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes: int = 10_000,
             params: Mapping[str, Any] | None = None,
             grid: Mapping[str, Sequence[Any]] | None = None,
-            max_steps: int = DEFAULT_MAX_STEPS):
+            max_steps: int | None = DEFAULT_MAX_STEPS, dtype: str = cfg.DEFAULT_DTYPE):
     """Validate everything and resolve the grid, before any compile. Returns
     (GridMap, seeds list, grid points, grid axes)."""
     cfg.check_learner(learner)
+    cfg.check_dtype(dtype)
     seed_list = _seed_list(seeds)
     cfg.check_counts(seed_list, episodes, max_steps)
     grid_map = load_map(map_or_path)
     points = cfg.resolve_points(learner, params, grid)
+    cfg.check_episodes_end(points, max_steps)
     axes = {name: list(dict.fromkeys(p[name] for p in points)) for name in (grid or {})}
     if learner == "2observe" and grid_map.n_agents != 2:
         raise cfg.ConfigError(f"2observe needs two agents; {grid_map.name} has {grid_map.n_agents}")
@@ -108,12 +111,17 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
 def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    episodes: int = 10_000, params: Mapping[str, Any] | None = None,
                    grid: Mapping[str, Sequence[Any]] | None = None,
-                   max_steps: int = DEFAULT_MAX_STEPS, save_tables: bool = False,
+                   max_steps: int | None = DEFAULT_MAX_STEPS, save_tables: bool = False,
                    progress: Callable[[int, int, dict, Progress], None] | None = None,
                    init_state: Mapping[str, np.ndarray] | None = None,
                    shard: tuple[int, int] | None = None,
-                   devices: int | str | None = None) -> ExperimentResult:
+                   devices: int | str | None = None,
+                   dtype: str = cfg.DEFAULT_DTYPE) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
+
+    The run enables 64-bit JAX types for its own duration only (``jax.enable_x64(True)`` as a
+    context: its counters are 64-bit, and ``dtype='float64'`` needs it); a caller's setting is
+    restored when it returns, so importing or calling this changes nothing global.
 
     Args:
       map_or_path: a bundled map name, a map file path or a GridMap.
@@ -122,7 +130,11 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
       episodes: episodes per lane.
       params: fixed hyperparameters (alpha, epsilon, gamma, lam, K, L, danger, features).
       grid: name -> values; the Cartesian product, row-major in the order given.
-      max_steps: the per-episode step cap (capped episodes count as truncated).
+      max_steps: the per-episode step cap (capped episodes count as truncated); None (the
+        default, as in the paper) for unbounded episodes. Epsilon = 0 without a cap can loop
+        forever and is refused.
+      dtype: 'float64' (default) or 'float32', the arithmetic of the Q tables, the GLA and the
+        hyperparameters.
       save_tables: keep the final learner state (Q tables, GLA parameters) per lane.
       progress: called after every block with (program index, program count, static
         options, Progress).
@@ -137,7 +149,15 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         results equal the one-device run bit for bit.
     """
     grid_map, seed_list, points, axes = prepare(map_or_path, learner, seeds, episodes, params,
-                                                grid, max_steps)
+                                                grid, max_steps, dtype)
+    with jax.enable_x64(True):
+        return _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables,
+                    progress, init_state, shard, devices, dtype)
+
+
+def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables, progress,
+         init_state, shard, devices, dtype) -> ExperimentResult:
+    float_dtype = jnp.dtype(dtype)
     device_list = resolve_devices(devices)
     n_points, n_seeds = len(points), len(seed_list)
     lane_mask = np.ones((n_points, n_seeds), bool)
@@ -151,15 +171,15 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         groups.setdefault(cfg.static_key(learner, point), []).append(index)
 
     metrics = np.zeros((n_points, n_seeds, episodes, len(METRIC_NAMES) + grid_map.n_agents),
-                       np.int32)
+                       np.int64)
     final: dict[str, np.ndarray] = {}
     programs = []
     groups = {key: idx for key, idx in groups.items() if lane_mask[idx].any()}
     for number, (key, indices) in enumerate(groups.items()):
         static = dict(key)
-        learner_obj = make_learner(learner, tables, **static)
+        learner_obj = make_learner(learner, tables, dtype=float_dtype, **static)
         lanes = [(i, k) for i in indices for k in range(n_seeds) if lane_mask[i, k]]
-        hp = HParams(**{name: jnp.asarray([points[i][name] for i, _ in lanes], jnp.float32)
+        hp = HParams(**{name: jnp.asarray([points[i][name] for i, _ in lanes], float_dtype)
                         for name in HPARAM_SPECS})
         lane_seeds = np.asarray([seed_list[k] for _, k in lanes], np.uint32)
         init_learner = None
@@ -193,7 +213,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                             programs=programs, wall_seconds=time.perf_counter() - start,
                             final_state=({k: _stack(v) for k, v in final.items()}
                                          if save_tables else None),
-                            shard=None if shard is None else tuple(shard), lane_mask=lane_mask)
+                            shard=None if shard is None else tuple(shard), lane_mask=lane_mask,
+                            dtype=dtype)
 
 
 def learner_arrays(state) -> dict[str, np.ndarray]:

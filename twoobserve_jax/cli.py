@@ -4,7 +4,8 @@
     twoobserve show MAP
     twoobserve run --map MAP --learner {il,js,mmdp,2observe} [--seeds 10] [--episodes 10000]
                    [--set NAME=VALUE ...] [--grid NAME=V1,V2,... ...] [--max-steps N]
-                   [--save-tables] [--shard I/N] [--quiet] [--force] --out DIR
+                   [--dtype float64|float32] [--save-tables] [--shard I/N] [--quiet]
+                   [--force] --out DIR
     twoobserve merge PART_DIR... --out DIR
     twoobserve paper [--quick] [--force] --out DIR
 
@@ -19,7 +20,7 @@ import json
 import signal
 import sys
 
-from twoobserve_jax.config import ConfigError
+from twoobserve_jax.config import DEFAULT_DTYPE, DTYPES, ConfigError
 from twoobserve_jax.gridmap import BUNDLED_MAPS, MapError, load_map
 from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax.results import MergeError, OutputExistsError, check_output_dir
@@ -126,7 +127,7 @@ def cmd_run(args) -> int:
         from twoobserve_jax.api import load_gla
         init_state = {"u": load_gla(args.init_gla)}
     # Validate everything before compiling anything.
-    prepare(args.map, args.learner, seeds, args.episodes, fixed, grid, args.max_steps)
+    prepare(args.map, args.learner, seeds, args.episodes, fixed, grid, args.max_steps, args.dtype)
     process = start_distributed(args)
     from twoobserve_jax.api import resolve_devices
     resolve_devices(args.devices)
@@ -137,7 +138,7 @@ def cmd_run(args) -> int:
     result = run_experiment(args.map, args.learner, seeds=seeds, episodes=args.episodes,
                             params=fixed, grid=grid, max_steps=args.max_steps,
                             save_tables=args.save_tables, progress=printer, shard=shard,
-                            devices=args.devices, init_state=init_state)
+                            devices=args.devices, init_state=init_state, dtype=args.dtype)
     if process != 0:  # process 0 writes the one result
         return 0
     path = save_result(result, args.out, force=args.force, command=sys.argv)
@@ -163,7 +164,7 @@ def cmd_paper(args) -> int:
     _cache(args)
     run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
               seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
-              command=" ".join(["twoobserve", *sys.argv[1:]]))
+              dtype=args.dtype, workers=args.workers, command=" ".join(["twoobserve", *sys.argv[1:]]))
     return 0
 
 
@@ -196,7 +197,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "features)")
     p.add_argument("--grid", action="append", metavar="NAME=V1,V2,...",
                    help="a grid axis; several --grid options form their Cartesian product")
-    p.add_argument("--max-steps", type=int, default=100_000, help="per-episode step cap")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="per-episode step cap for sweeps (default: none, episodes are unbounded "
+                        "as in the paper; epsilon=0 then is refused)")
+    p.add_argument("--dtype", choices=DTYPES, default=DEFAULT_DTYPE,
+                   help="arithmetic of the Q tables, the GLA and the hyperparameters "
+                        "(default float64)")
     p.add_argument("--save-tables", action="store_true",
                    help="also write tables.npz with the final Q tables and GLA parameters")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -229,7 +235,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=None, help="override the number of seeds")
     p.add_argument("--episodes", type=int, default=None, help="override the episodes")
     p.add_argument("--max-steps", type=int, default=None,
-                   help="override the per-episode step cap (default 100,000; --quick: 5,000)")
+                   help="set a per-episode step cap (default: none, as in the paper; "
+                        "--quick: 5,000)")
+    p.add_argument("--dtype", choices=DTYPES, default=DEFAULT_DTYPE,
+                   help="arithmetic of the Q tables and the GLA (default float64)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="programs run at once, one process each (default: one per core)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--force", action="store_true", help="replace files in a non-empty --out")
     p.add_argument("--no-cache", action="store_true")

@@ -20,6 +20,13 @@ DEFAULT_STATIC = {"danger": "possible", "features": "distance", "fallback": "swa
                   "gla_network": "single", "gla_optimizer": "eq5", "gla_feedback": "danger"}
 
 
+# The arithmetic of Q tables, GLA parameters and hyperparameters. float64 is the default: SPEC's
+# arithmetic is real arithmetic, and XLA:CPU flushes float32 subnormals to zero, which can make
+# il's traps much longer (results/traps.md).
+DTYPES = ("float64", "float32")
+DEFAULT_DTYPE = "float64"
+
+
 class ConfigError(ValueError):
     """Bad experiment input, found before any compute starts."""
 
@@ -92,7 +99,24 @@ def static_key(learner: str, point: Mapping[str, Any]) -> tuple:
     return tuple((name, point[name]) for name in STATIC_OPTIONS[learner])
 
 
-def check_counts(seeds: Sequence[int], episodes: int, max_steps: int) -> None:
+def check_dtype(dtype) -> None:
+    if str(dtype) not in DTYPES:
+        raise ConfigError(f"dtype={dtype!r}: use one of {', '.join(DTYPES)}")
+
+
+def check_episodes_end(points: Sequence[Mapping[str, Any]], max_steps: int | None) -> None:
+    """Without a step cap every lane must be able to reach its goal: a greedy policy
+    (epsilon = 0) can cycle forever, so that is refused."""
+    if max_steps is not None:
+        return
+    greedy = sorted({p["epsilon"] for p in points if p["epsilon"] <= 0.0})
+    if greedy:
+        raise ConfigError("epsilon=0 with unbounded episodes (no --max-steps) can loop forever: "
+                          "a greedy policy may never reach the goal; set a step cap "
+                          "(--max-steps N / max_steps=N) or epsilon > 0")
+
+
+def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> None:
     if len(seeds) < 1:
         raise ConfigError("seeds must be >= 1")
     if any(int(s) < 0 or int(s) >= 2**32 for s in seeds):
@@ -101,5 +125,6 @@ def check_counts(seeds: Sequence[int], episodes: int, max_steps: int) -> None:
         raise ConfigError("seeds must be distinct")
     if int(episodes) < 1:
         raise ConfigError(f"episodes must be >= 1, got {episodes}")
-    if int(max_steps) < 1:
-        raise ConfigError(f"max_steps must be >= 1, got {max_steps}")
+    if max_steps is not None and int(max_steps) < 1:
+        raise ConfigError(f"max_steps must be >= 1 (or absent: unbounded episodes), got "
+                          f"{max_steps}")

@@ -1,8 +1,9 @@
 """`twoobserve paper`: the paper's protocol end to end, and the files a reader looks at.
 
 Runs SPEC's protocol (3 maps x 4 learners x 10 seeds x 10,000 episodes, alpha 0.05,
-epsilon 0.1, gamma 0.9, GLA lam 0.01, K 1, L 5, a 100,000-step cap) plus a 2observe
-ablation (features=onehot, danger=imminent), then writes into the output directory:
+epsilon 0.1, gamma 0.9, GLA lam 0.01, K 1, L 5, unbounded episodes as in the paper, float64)
+plus a 2observe ablation (features=onehot, danger=imminent), then writes into the output
+directory:
 
 - figure3.png / figure3.svg: steps, collisions, coordinations per episode;
 - summary.md / summary.csv: last-episode statistics per map x learner (ablation included);
@@ -10,7 +11,11 @@ ablation (features=onehot, danger=imminent), then writes into the output directo
 - gla_distance.png: what 2observe's GLAs learned, p(coordinate) per distance;
 - paper.json: the same numbers, the protocol and the timings, machine-readable.
 
-``--quick`` runs 3 seeds x 1,000 episodes with a 5,000-step cap: the same files, fast.
+``--quick`` runs 3 seeds x 1,000 episodes with a 5,000-step cap: the same files, fast (a
+smoke test, not the paper's protocol: the cap keeps trapped lanes short).
+
+The programs are independent, so they run in ``workers`` processes at once (default: one
+per core), the slowest kinds first; each program's results are the same as when run alone.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import numpy as np
 
 from twoobserve_jax import gla
 from twoobserve_jax.analysis import summarise
+from twoobserve_jax.config import DEFAULT_DTYPE, check_dtype
 from twoobserve_jax.api import run_experiment
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.features import make_feature_map
@@ -40,13 +46,13 @@ OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "stat
                 "gla_distance.png", "paper.json")
 ABLATIONS = {"2observe (features=onehot)": {"features": "onehot"},
              "2observe (danger=imminent)": {"danger": "imminent"}}
-FULL = {"seeds": 10, "episodes": 10_000, "max_steps": 100_000, "window": 100, "tail": 500}
+FULL = {"seeds": 10, "episodes": 10_000, "max_steps": None, "window": 100, "tail": 500}
 QUICK = {"seeds": 3, "episodes": 1_000, "max_steps": 5_000, "window": 20, "tail": 200}
 
 
 def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
-             max_steps: int | None = None) -> dict:
-    chosen = dict(QUICK if quick else FULL)
+             max_steps: int | None = None, dtype: str = DEFAULT_DTYPE) -> dict:
+    chosen = dict(QUICK if quick else FULL, dtype=dtype)
     if max_steps is not None:
         chosen["max_steps"] = max_steps
     if seeds is not None:
@@ -61,60 +67,105 @@ def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
 def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
               max_steps: int | None = None, maps=BUNDLED_MAPS,
-              command: str | None = None) -> dict:
+              command: str | None = None, dtype: str = DEFAULT_DTYPE,
+              workers: int | None = None) -> dict:
     """Run the protocol and write the files; returns the machine-readable summary."""
     out = Path(out)
     existing = [name for name in OUTPUT_FILES if (out / name).exists()]
     if existing and not force:
         raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
-    proto = protocol(quick, seeds, episodes, max_steps)
+    check_dtype(dtype)
+    proto = protocol(quick, seeds, episodes, max_steps, dtype)
     from twoobserve_jax.config import check_counts
     check_counts(list(range(proto["seeds"])), proto["episodes"], proto["max_steps"])
     start = time.perf_counter()
+    configs = [(label, learner, params) for label, learner, params in PROGRAMS]
+    jobs = [(map_name, label, learner, params) for map_name in maps
+            for label, learner, params in configs]
+    outcomes = run_programs(jobs, proto, quiet, workers)
     curves, rows, runs, gla_panels, optima = {}, [], [], {}, {}
     for map_name in maps:
-        grid = load_map(map_name)
-        tables = build_tables(grid)
+        tables = build_tables(load_map(map_name))
         optima[map_name] = joint_optimum(tables)
         curves[map_name] = {}
         gla_curves = {}
-        configs = [(learner, learner, {}) for learner in LEARNERS]
-        configs += [(label, "2observe", params) for label, params in ABLATIONS.items()]
         for label, learner, params in configs:
-            printer = None if quiet else ProgressPrinter(f"{map_name} {label}")
-            result = run_experiment(grid, learner, seeds=proto["seeds"],
-                                    episodes=proto["episodes"], params=params,
-                                    max_steps=proto["max_steps"],
-                                    save_tables=learner == "2observe", progress=printer)
-            metrics = {k: v[0] for k, v in result.metrics.items()}
+            result = outcomes[(map_name, label)]
+            metrics = result["metrics"]
             if label in LEARNERS:
                 curves[map_name][label] = metrics
             row = {"map": map_name, "learner": label,
                    **summarise(metrics, proto["tail"], proto["window"]),
-                   "wall_seconds": result.wall_seconds,
-                   "compile_seconds": result.compile_seconds,
-                   "utilisation": result.utilisation}
+                   "wall_seconds": result["wall_seconds"],
+                   "compile_seconds": result["compile_seconds"],
+                   "utilisation": result["utilisation"],
+                   "longest_episode": int(metrics["steps"].max()),
+                   "longest_lane_steps": int(metrics["steps"].sum(1).max())}
             rows.append(row)
             runs.append({"map": map_name, "learner": label, "params": params,
-                         "wall_seconds": result.wall_seconds,
-                         "compile_seconds": result.compile_seconds,
-                         "useful_steps": result.useful_steps,
-                         "executed_lane_steps": result.executed_lane_steps})
+                         **{k: result[k] for k in ("wall_seconds", "compile_seconds",
+                                                   "useful_steps", "executed_lane_steps")}})
             if learner == "2observe" and params.get("danger", "possible") == "possible":
                 features = params.get("features", "distance")
                 gla_curves[f"features={features}"] = coordination_by_distance(
-                    result.final_state["u"][0], tables, features)
+                    result["u"], tables, features)
         gla_panels[map_name] = {**danger_by_distance(tables), "curves": gla_curves}
     wall = time.perf_counter() - start
 
-    summary = {"protocol": proto, "maps": list(maps), "command": command or "twoobserve paper", "rows": rows, "runs": runs,
-               "joint_optima": optima, "wall_seconds": wall,
+    summary = {"protocol": proto, "maps": list(maps), "command": command or "twoobserve paper",
+               "rows": rows, "runs": runs, "joint_optima": optima, "wall_seconds": wall,
+               "workers": resolve_workers(workers),
                "compile_seconds": sum(r["compile_seconds"] for r in runs),
                "state_space": {m: sizes(m) for m in maps}, "versions": versions()}
     _write_all(out, curves, summary, gla_panels, proto)
     if not quiet:
         print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
     return summary
+
+
+# (label, learner, params) of every program per map; the ablation after the four learners.
+PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
+    (label, "2observe", params) for label, params in ABLATIONS.items()]
+# Which programs tend to run longest (trapped lanes): started first so that the workers
+# finish together.
+SLOW_FIRST = ("il", "2observe (danger=imminent)")
+
+
+def resolve_workers(workers: int | None) -> int:
+    from twoobserve_jax import cores
+    return max(1, int(workers if workers is not None else cores.count()))
+
+
+def run_program(job, proto, quiet, lines=False):
+    """One program of the protocol, as plain arrays (what a worker process sends back).
+    ``lines``: progress as whole lines (workers share the terminal)."""
+    map_name, label, learner, params = job
+    printer = None if quiet else ProgressPrinter(f"{map_name} {label}",
+                                                 tty=False if lines else None)
+    result = run_experiment(map_name, learner, seeds=proto["seeds"], episodes=proto["episodes"],
+                            params=params, max_steps=proto["max_steps"], dtype=proto["dtype"],
+                            save_tables=learner == "2observe", progress=printer)
+    return {"metrics": {k: v[0] for k, v in result.metrics.items()},
+            "u": result.final_state["u"][0] if learner == "2observe" else None,
+            "wall_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
+            "useful_steps": result.useful_steps,
+            "executed_lane_steps": result.executed_lane_steps,
+            "utilisation": result.utilisation}
+
+
+def run_programs(jobs, proto, quiet, workers) -> dict:
+    """{(map, label): run_program(...)} for every job, ``workers`` at a time, each worker
+    pinned to a core of its own."""
+    from twoobserve_jax import cores
+
+    workers = min(resolve_workers(workers), len(jobs))
+    if workers == 1:
+        cores.pin()
+        return {(j[0], j[1]): run_program(j, proto, quiet) for j in jobs}
+    ordered = sorted(jobs, key=lambda j: j[1] not in SLOW_FIRST)
+    results = cores.PinnedPool(workers).run(run_program, [(j, proto, quiet, True)
+                                                          for j in ordered])
+    return {(j[0], j[1]): r for j, r in zip(ordered, results)}
 
 
 def coordination_by_distance(u: np.ndarray, tables, features: str) -> np.ndarray:
@@ -153,26 +204,33 @@ def _summary_markdown(summary: dict) -> str:
     lines = ["# Reproduction summary",
              "",
              f"Protocol: {proto['seeds']} seeds x {proto['episodes']:,} episodes per map and "
-             f"learner, step cap {proto['max_steps']:,}; statistics over the last "
+             f"learner, {_cap_text(proto['max_steps'])}, {proto['dtype']} arithmetic; "
+             f"statistics over the last "
              f"{proto['tail']} episodes (mean over seeds, min-max over seeds in brackets); "
              f"'settles' is the episode from which the {proto['window']}-episode moving average "
              f"of steps stays within 10% of its final value. Made by `{summary['command']}` "
-             f"in {summary['wall_seconds']:.0f} s "
+             f"in {summary['wall_seconds']:.0f} s with {summary.get('workers', 1)} worker "
+             f"process(es) "
              f"(jax {summary['versions']['jax']}, {summary['versions']['backend']}).",
              "",
              "| map | learner | steps | collisions | coordinations | settles | truncated | "
-             "useful steps | wall s |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "useful steps | longest episode | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary["rows"]:
         def cell(name):
             return f"{r[name]:.2f} [{r[name + '_min']:.2f}, {r[name + '_max']:.2f}]"
         lines.append(f"| {r['map']} | {r['learner']} | {cell('steps')} | {cell('collisions')} | "
                      f"{cell('coordinations')} | {r['settle_episode']} | "
                      f"{100 * r['truncated_fraction']:.2f}% | {r['useful_steps']:,} | "
-                     f"{r['wall_seconds']:.1f} |")
+                     f"{r.get('longest_episode', 0):,} | {r['wall_seconds']:.1f} |")
     lines += ["", "Joint optima (breadth-first search): " + ", ".join(
         f"{m} {v}" for m, v in summary["joint_optima"].items()), ""]
     return "\n".join(lines)
+
+
+def _cap_text(max_steps) -> str:
+    return ("unbounded episodes (no step cap, as in the paper)" if max_steps is None
+            else f"step cap {max_steps:,}")
 
 
 def _summary_csv(summary: dict) -> str:

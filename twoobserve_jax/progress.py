@@ -1,19 +1,60 @@
-"""A terminal progress line for runs: episodes done of total, steps per second, ETA."""
+"""A terminal progress line for runs.
+
+What a user needs when one lane runs a 10^8-step episode: the live lanes, the longest current
+episode, how fast lanes advance, and an ETA only while it means something. Episodes are
+unbounded by default and their lengths are heavy-tailed, so once a lane's current episode is
+far longer than the run's typical one, the line says the ETA is unknown instead of
+extrapolating.
+"""
 
 from __future__ import annotations
 
 import sys
 import time
 
+# An ETA from the episode rate is shown only while the longest running episode is shorter than
+# this many steps; past it one lane's tail decides, and no rate predicts it.
+ETA_TRUSTED_EPISODE = 100_000
+
+
+def eta_text(progress) -> str:
+    """'ETA 12s', or why there is none."""
+    fraction = progress.episodes_done / max(progress.episodes_total, 1)
+    if progress.live_lanes == 0:
+        return f"done in {progress.elapsed:.1f}s"
+    if progress.longest_episode >= ETA_TRUSTED_EPISODE:
+        return "ETA unknown (a lane is in a long episode: a heavy tail)"
+    if fraction <= 0:
+        return "ETA unknown"
+    return f"ETA ~{progress.elapsed * (1 - fraction) / fraction:.0f}s"
+
+
+def progress_line(label: str, number: int, count: int, static: dict, progress) -> str:
+    fraction = progress.episodes_done / max(progress.episodes_total, 1)
+    elapsed = max(progress.elapsed, 1e-9)
+    options = " ".join(f"{k}={v}" for k, v in static.items())
+    return (f"{label} [{number + 1}/{count}{' ' + options if options else ''}] "
+            f"episodes {progress.episodes_done:,}/{progress.episodes_total:,} "
+            f"({100 * fraction:.0f}%)  live lanes {progress.live_lanes}  "
+            f"longest current episode {progress.longest_episode:,} steps  "
+            f"{progress.sequential_steps / elapsed / 1e6:.2f}M steps/s per lane "
+            f"({progress.executed_lane_steps / elapsed / 1e6:.1f}M lane-steps/s)  "
+            f"{eta_text(progress)}")
+
 
 class ProgressPrinter:
-    """Call with (program index, program count, static options, runner.Progress)."""
+    """Call with (program index, program count, static options, runner.Progress).
 
-    def __init__(self, label: str, stream=None, min_interval: float = 0.5):
+    On a terminal the line is redrawn in place; otherwise (a log file, or ``tty=False`` when
+    several worker processes share the terminal) a line is written every 30 s."""
+
+    def __init__(self, label: str, stream=None, min_interval: float = 0.5,
+                 tty: bool | None = None):
         self.label, self.stream = label, stream or sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.min_interval = min_interval if self.tty else 5.0
-        self.last = 0.0
+        self.tty = (hasattr(self.stream, "isatty") and self.stream.isatty()) if tty is None \
+            else tty
+        self.min_interval = min_interval if self.tty else 30.0
+        self.last = time.perf_counter()
 
     def __call__(self, number, count, static, progress) -> None:
         now = time.perf_counter()
@@ -21,15 +62,7 @@ class ProgressPrinter:
         if not finished and now - self.last < self.min_interval:
             return
         self.last = now
-        fraction = progress.episodes_done / max(progress.episodes_total, 1)
-        rate = progress.executed_lane_steps / max(progress.elapsed, 1e-9)
-        eta = progress.elapsed * (1 - fraction) / fraction if fraction > 0 else float("nan")
-        options = " ".join(f"{k}={v}" for k, v in static.items())
-        line = (f"{self.label} [{number + 1}/{count}{' ' + options if options else ''}] "
-                f"episodes {progress.episodes_done:,}/{progress.episodes_total:,} "
-                f"({100 * fraction:.0f}%)  {rate / 1e6:.2f}M lane-steps/s  "
-                f"live lanes {progress.live_lanes}  "
-                f"{'done in ' + format(progress.elapsed, '.1f') + 's' if finished else 'ETA ' + format(eta, '.0f') + 's'}")
+        line = progress_line(self.label, number, count, static, progress)
         if self.tty:
             self.stream.write("\r\033[K" + line + ("\n" if finished else ""))
         else:

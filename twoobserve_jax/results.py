@@ -85,6 +85,9 @@ def result_config(result, command: list[str] | None = None) -> dict:
         "seeds": result.seeds,
         "episodes": result.episodes,
         "max_steps": result.max_steps,
+        "step_cap": (f"{result.max_steps} steps per episode" if result.max_steps is not None
+                     else "none: episodes are unbounded"),
+        "dtype": result.dtype,
         "grid": {k: [_describe(v) for v in values] for k, values in result.grid.items()},
         "points": [{k: _describe(v) for k, v in point.items()} for point in result.points],
         "metrics_shape": list(result.metrics["steps"].shape),
@@ -148,7 +151,8 @@ def load_result(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray], di
     return metrics, json.loads((directory / "config.json").read_text())
 
 
-MERGE_KEYS = ("learner", "map", "seeds", "episodes", "max_steps", "grid", "points", "block_steps")
+MERGE_KEYS = ("learner", "map", "seeds", "episodes", "max_steps", "dtype", "grid", "points",
+              "block_steps")
 
 
 class MergeError(ValueError):
@@ -177,7 +181,7 @@ def merge_results(directories: list, out, force: bool = False) -> Path:
     seen: dict[int, str] = {}
     for directory, _, config in parts:
         for key in MERGE_KEYS:
-            if config[key] != first[key]:
+            if config.get(key) != first.get(key):
                 raise MergeError(f"{directory} does not match {parts[0][0]}: its {key} differs")
         index = config["shard"][0]
         if index in seen:

@@ -33,11 +33,19 @@ from twoobserve_jax import rng
 from twoobserve_jax.learners import HParams, Learner
 
 BLOCK_STEPS = 512
-DEFAULT_MAX_STEPS = 100_000
+# No step cap: the paper does not bound episodes ("to allow agents to find the goal without
+# time limit"), and a cap changes results (SPEC, Dynamics). A cap is for sweeps.
+DEFAULT_MAX_STEPS = None
+# Per-episode counters and metrics: one episode can pass 2**31 steps (a float32 trap, unbounded),
+# and so can its summed penalties, so they are 64-bit (the runner runs under jax.enable_x64).
+COUNTER_DTYPE = jnp.int64
 BUCKET_RATIO = 2
-# Below this many lanes a step costs about the same whatever the batch (kernel launch
-# overhead dominates), so smaller buckets would only add compile time.
+# Halving stops here; below it the tail buckets are TAIL_BUCKETS. A step of one lane costs a
+# quarter of a 16-lane step (pinned, 2observe: 3.7 against 13.7 us), and an unbounded run's
+# wall time is often one trapped lane's 10^7-10^8-step episode, so the last lane runs alone
+# (one more branch: about 0.5 s more compile for il).
 MIN_BUCKET = 16
+TAIL_BUCKETS = (1,)
 METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
 
 
@@ -50,8 +58,8 @@ class LaneState(NamedTuple):
     learner: the learner's state.
     env: EnvState of [B, n] leaves.
     episode: [B] int32, the current episode's index (== E once the lane is done).
-    steps, collisions, wall_bumps, coordinations: [B] int32, the current episode so far.
-    returns: [B, n] int32, the current episode's return per agent so far.
+    steps, collisions, wall_bumps, coordinations: [B] int64, the current episode so far.
+    returns: [B, n] int64, the current episode's return per agent so far.
     """
 
     lane: jnp.ndarray
@@ -67,13 +75,14 @@ class LaneState(NamedTuple):
     returns: jnp.ndarray
 
 
-def bucket_sizes(n_lanes: int, ratio: int = BUCKET_RATIO,
-                 smallest: int = MIN_BUCKET) -> tuple[int, ...]:
+def bucket_sizes(n_lanes: int, ratio: int = BUCKET_RATIO, smallest: int = MIN_BUCKET,
+                 tail: tuple[int, ...] = TAIL_BUCKETS) -> tuple[int, ...]:
     """Batch sizes the live lanes are moved between, largest first: n, n/ratio, ... while
-    above ``smallest``."""
+    above ``smallest``, then the ``tail`` sizes below the last."""
     sizes = [n_lanes]
     while sizes[-1] > smallest:
         sizes.append(-(-sizes[-1] // ratio))
+    sizes += [size for size in tail if size < sizes[-1]]
     return tuple(sizes)
 
 
@@ -94,7 +103,7 @@ class Program:
     tables: environment.EnvTables
     n_lanes: int
     episodes: int
-    max_steps: int
+    max_steps: int | None
     sizes: tuple[int, ...]
     init: Callable
     block: Callable
@@ -118,13 +127,24 @@ def to_host(x) -> np.ndarray:
     return np.asarray(x)
 
 
+def check_x64() -> None:
+    """The runner's counters are 64-bit: it must run with 64-bit JAX types enabled."""
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError("the runner needs 64-bit JAX types: build and execute programs "
+                           "inside `with jax.enable_x64(True):` (api.run_experiment does this "
+                           "itself, and restores the setting afterwards)")
+
+
 def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, seeds: np.ndarray,
-                 episodes: int, max_steps: int = DEFAULT_MAX_STEPS,
+                 episodes: int, max_steps: int | None = DEFAULT_MAX_STEPS,
                  init_learner: Any = None, devices: Sequence[Any] | None = None) -> Program:
     """Build the program for lanes with per-lane hyperparameters ``hp`` ([N] leaves) and seeds
-    ``seeds`` ([N] ints). ``init_learner``, if given, replaces the learner's initial state
-    (a pytree with leading axis N). With several ``devices`` the lane axis is split over them
-    (``shard_map``): each device runs its own lanes, buckets and compaction."""
+    ``seeds`` ([N] ints). ``max_steps``: the per-episode step cap, None for unbounded episodes.
+    ``init_learner``, if given, replaces the learner's initial state (a pytree with leading
+    axis N). With several ``devices`` the lane axis is split over them (``shard_map``): each
+    device runs its own lanes, buckets and compaction. Call it, and ``execute``, inside
+    ``jax.enable_x64(True)``."""
+    check_x64()
     tables = environment.EnvTables(*map(jnp.asarray, tables))
     n_lanes = int(np.asarray(seeds).shape[0])
     n_agents = tables.n_agents
@@ -147,15 +167,15 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                          else jax.tree.map(pad, init_learner))
         start = environment.reset(tables, (padded,))
         learner_state = learner.sync(learner_state, tables, start)
-        zeros = jnp.zeros(padded, jnp.int32)
+        zeros = jnp.zeros(padded, COUNTER_DTYPE)
         # Padding lanes start with every episode done: they never act or write.
         episode = jnp.where(jnp.arange(padded) < n_lanes, 0, episodes).astype(jnp.int32)
         local_lane = jnp.tile(jnp.arange(per_device, dtype=jnp.int32), n_devices)
         state = LaneState(lane=local_lane, key=stream, hp=lane_hp,
                           learner=learner_state, env=start,
                           episode=episode, steps=zeros, collisions=zeros, wall_bumps=zeros,
-                          coordinations=zeros, returns=jnp.zeros((padded, n_agents), jnp.int32))
-        metrics = jnp.zeros((padded, episodes, n_metrics), jnp.int32)
+                          coordinations=zeros, returns=jnp.zeros((padded, n_agents), COUNTER_DTYPE))
+        metrics = jnp.zeros((padded, episodes, n_metrics), COUNTER_DTYPE)
         return state, metrics
 
     def lane_step(carry, words):
@@ -164,17 +184,18 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         actions, decision = learner.act(state.learner, tables, state.env, words, state.hp)
         next_env, result = environment.step(tables, state.env, actions)
         steps = state.steps + 1
-        truncated = ~result.done & (steps >= max_steps)
+        truncated = (jnp.zeros_like(result.done) if max_steps is None
+                     else ~result.done & (steps >= max_steps))
         ended = (result.done | truncated) & live
         learner_state = learner.update(state.learner, tables, state.env, actions, decision,
                                        next_env, result, state.hp, live, ended)
         collisions = state.collisions + result.collisions
-        wall_bumps = state.wall_bumps + sum(result.bumped[:, i].astype(jnp.int32)
+        wall_bumps = state.wall_bumps + sum(result.bumped[:, i].astype(COUNTER_DTYPE)
                                              for i in range(n_agents))
-        coordinations = state.coordinations + decision.coordinated.astype(jnp.int32)
+        coordinations = state.coordinations + decision.coordinated.astype(COUNTER_DTYPE)
         returns = state.returns + result.reward
         row = jnp.concatenate([jnp.stack([steps, collisions, wall_bumps, coordinations,
-                                          truncated.astype(jnp.int32)], -1), returns], -1)
+                                          truncated.astype(COUNTER_DTYPE)], -1), returns], -1)
         # Lanes whose episode goes on write to index E, which mode="drop" discards.
         metrics = metrics.at[state.lane, jnp.where(ended, state.episode, episodes)].set(
             row, mode="drop")
@@ -207,8 +228,10 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         """One device's block; bucket and compact are this device's, shape [1]."""
         state = jax.lax.cond(compact[0], live_first, lambda s: s, state)
         state, metrics = jax.lax.switch(bucket[0], branches, state, metrics, block_index)
-        live = (state.episode < episodes).sum()[None]
-        return state, metrics, live, state.episode.sum()[None]
+        running = state.episode < episodes
+        live = running.sum()[None]
+        longest = jnp.where(running, state.steps, 0).max()[None]
+        return state, metrics, live, state.episode.sum()[None], longest
 
     lane_sharding = None
     if n_devices == 1:
@@ -220,7 +243,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         lane_sharding = jax.sharding.NamedSharding(mesh, lanes)
         block = jax.shard_map(device_block, mesh=mesh,
                               in_specs=(lanes, lanes, jax.sharding.PartitionSpec(), lanes, lanes),
-                              out_specs=(lanes, lanes, lanes, lanes))
+                              out_specs=(lanes, lanes, lanes, lanes, lanes))
         # Each process builds only its own devices' lanes.
         init_fn = jax.jit(init, out_shardings=lane_sharding)
     # Donated: the lane state and the metrics buffer are updated in place, not copied per block.
@@ -243,13 +266,19 @@ class RunStats(NamedTuple):
 
 
 class Progress(NamedTuple):
-    """What the driver reports after each block (elapsed: seconds since compiling ended)."""
+    """What the driver reports after each block (elapsed: seconds since compiling ended).
+
+    longest_episode: the most steps any live lane's current episode has taken so far;
+    sequential_steps: steps every live lane has advanced (blocks x BLOCK_STEPS), the
+    distance a lane in one long episode has covered."""
 
     episodes_done: int
     episodes_total: int
     executed_lane_steps: int
     live_lanes: int
     elapsed: float
+    longest_episode: int = 0
+    sequential_steps: int = 0
 
 
 def execute(program: Program, progress: Callable[[Progress], None] | None = None):
@@ -274,7 +303,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         wanted = np.array([bucket_for(max(int(n), 1), sizes) for n in live], np.int32)
         compact = wanted != bucket
         bucket = wanted
-        state, metrics, live_arr, done_arr = compiled(
+        state, metrics, live_arr, done_arr, longest_arr = compiled(
             state, metrics, jnp.int32(block_index), program.per_device(bucket),
             program.per_device(compact))
         executed += sum(sizes[b] for b in bucket) * BLOCK_STEPS
@@ -282,13 +311,14 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         live = to_host(live_arr)
         if progress is not None:
             progress(Progress(int(to_host(done_arr).sum()) - padding_done, total, executed,
-                              int(live.sum()), time.perf_counter() - running))
+                              int(live.sum()), time.perf_counter() - running,
+                              int(to_host(longest_arr).max()), block_index * BLOCK_STEPS))
     # Rows of the metrics buffer and the lane ids are per device; back to global lane order.
     offsets = np.repeat(np.arange(devices) * program.lanes_per_device, program.lanes_per_device)
     order = np.argsort(to_host(state.lane) + offsets)[:program.n_lanes]
     state = jax.tree.map(lambda x: to_host(x)[order], state)
     metrics = to_host(metrics)[:program.n_lanes]
     stats = RunStats(wall_seconds=time.perf_counter() - start, compile_seconds=compile_seconds,
-                     useful_steps=int(metrics[..., 0].astype(np.int64).sum()),
+                     useful_steps=int(metrics[..., 0].sum(dtype=np.int64)),
                      executed_lane_steps=executed, blocks=block_index)
     return state, metrics, stats

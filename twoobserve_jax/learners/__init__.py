@@ -35,14 +35,27 @@ STATIC_OPTIONS = {
 }
 
 
-def make_learner(name: str, tables, **static) -> Learner:
-    """A learner by registry name with its static options (e.g. danger=, features=)."""
+def make_learner(name: str, tables, dtype="float32", **static) -> Learner:
+    """A learner by registry name with its static options (e.g. danger=, features=).
+
+    ``dtype``: the arithmetic of its Q tables and GLA parameters, 'float32' or 'float64'
+    (float64 needs 64-bit JAX types: build and run it inside ``jax.enable_x64(True)``, as
+    ``api.run_experiment`` does)."""
+    import jax
+    import jax.numpy as jnp
+
     if name not in LEARNERS:
         raise ValueError(f"unknown learner {name!r}: use one of {', '.join(LEARNERS)}")
     unknown = set(static) - set(STATIC_OPTIONS[name])
     if unknown:
         raise ValueError(f"learner {name!r} has no option(s) {', '.join(sorted(unknown))}")
-    return LEARNERS[name](tables, **static)
+    dtype = jnp.dtype(dtype)
+    if dtype not in (jnp.float32, jnp.float64):
+        raise ValueError(f"dtype={dtype}: use float32 or float64")
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype=float64 needs 64-bit JAX types: make and run the learner inside "
+                         "`with jax.enable_x64(True):`")
+    return LEARNERS[name](tables, dtype=dtype, **static)
 
 
 def sizes(grid_or_tables) -> dict[str, dict[str, int]]:

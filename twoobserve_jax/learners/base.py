@@ -40,7 +40,8 @@ HPARAM_SPECS = {
 
 
 class HParams(NamedTuple):
-    """Per-lane array hyperparameters (float32 scalars per lane, or [B] batched)."""
+    """Per-lane array hyperparameters (scalars per lane, or [B] batched; float32 or float64,
+    the run's dtype)."""
 
     alpha: jnp.ndarray
     epsilon: jnp.ndarray
@@ -50,12 +51,12 @@ class HParams(NamedTuple):
     L: jnp.ndarray
 
     @classmethod
-    def make(cls, **values) -> "HParams":
+    def make(cls, dtype=jnp.float32, **values) -> "HParams":
         """Defaults for every field not given; values may be scalars or per-lane arrays."""
         unknown = set(values) - set(HPARAM_SPECS)
         if unknown:
             raise ValueError(f"unknown hyperparameter(s): {', '.join(sorted(unknown))}")
-        return cls(**{k: jnp.asarray(values.get(k, spec[0]), jnp.float32)
+        return cls(**{k: jnp.asarray(values.get(k, spec[0]), dtype)
                       for k, spec in HPARAM_SPECS.items()})
 
 

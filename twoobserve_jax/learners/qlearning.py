@@ -78,11 +78,6 @@ def q_rows(q: jnp.ndarray, states: jnp.ndarray) -> jnp.ndarray:
     return q.reshape(-1, q.shape[-1])[_flat_rows(q, states)]
 
 
-def q_values(q: jnp.ndarray, states: jnp.ndarray, actions: jnp.ndarray) -> jnp.ndarray:
-    """[B, K]: Q(s, a) of each table."""
-    return q.reshape(-1)[_flat_rows(q, states) * q.shape[-1] + actions]
-
-
 def q_add(q: jnp.ndarray, states: jnp.ndarray, actions: jnp.ndarray,
           delta: jnp.ndarray) -> jnp.ndarray:
     """q with delta [B, K] added at each table's (state, action)."""
@@ -122,7 +117,8 @@ def pick(values: jnp.ndarray, index: jnp.ndarray) -> jnp.ndarray:
 
 def cached_update(cached: CachedQ, states, actions, rewards, next_states, start_states,
                   terminal, mask, alpha, gamma, reset) -> CachedQ:
-    """``q_learning_update`` that keeps the row caches exact: states, actions, rewards,
+    """One Q-learning step on every table that keeps the row caches exact (tables with mask
+    False keep their values; truncation is not termination): states, actions, rewards,
     next_states, start_states, terminal, mask, reset: [B, K]; alpha, gamma: [B]. ``reset``:
     the lane's episode ends, so the next state is the start state."""
     q, rows, start_rows = cached
@@ -138,12 +134,3 @@ def cached_update(cached: CachedQ, states, actions, rewards, next_states, start_
     start_rows = patched(start_rows, start_states == states)
     rows = jnp.where(reset[..., None], start_rows, next_rows)
     return CachedQ(q=q, rows=rows, start_rows=start_rows)
-
-
-def q_learning_update(q, states, actions, rewards, next_states, terminal, mask, alpha, gamma):
-    """One Q-learning step on every table: q [B, K, S, A]; states, actions, rewards,
-    next_states, terminal, mask: [B, K]; alpha, gamma: [B]. Tables with mask False keep
-    their values."""
-    delta = td_delta(q_values(q, states, actions), rewards.astype(jnp.float32),
-                     row_max(q_rows(q, next_states)), terminal, alpha[:, None], gamma[:, None])
-    return q_add(q, states, actions, jnp.where(mask, delta, 0.0))

@@ -47,7 +47,7 @@ def independent_update(cached, states, actions, next_states, start_states, env_s
                          jnp.broadcast_to(ended[:, None], states.shape))
 
 
-def _make_per_agent(name: str, tables, joint: bool) -> Learner:
+def _make_per_agent(name: str, tables, joint: bool, dtype=jnp.float32) -> Learner:
     n, n_cells = tables.n_agents, tables.n_cells
     n_states = n_cells ** n if joint else n_cells
 
@@ -60,7 +60,7 @@ def _make_per_agent(name: str, tables, joint: bool) -> Learner:
         return states_of(jnp.broadcast_to(tables.start, (batch, n)))
 
     def init(keys, tables, hp):
-        q = jnp.zeros((keys.shape[0], n, n_states, N_ACTIONS), jnp.float32)
+        q = jnp.zeros((keys.shape[0], n, n_states, N_ACTIONS), dtype)
         return cache_rows(q, start_states(tables, keys.shape[0]),
                           start_states(tables, keys.shape[0]))
 
@@ -83,17 +83,17 @@ def _make_per_agent(name: str, tables, joint: bool) -> Learner:
                    value_counts={"q": n * n_states * N_ACTIONS})
 
 
-def make_il(tables) -> Learner:
+def make_il(tables, dtype=jnp.float32) -> Learner:
     """Independent Q-learners: state = own cell, 4 actions each."""
-    return _make_per_agent("il", tables, joint=False)
+    return _make_per_agent("il", tables, joint=False, dtype=dtype)
 
 
-def make_js(tables) -> Learner:
+def make_js(tables, dtype=jnp.float32) -> Learner:
     """Joint-state learners: state = all agents' cells, 4 own actions each."""
-    return _make_per_agent("js", tables, joint=True)
+    return _make_per_agent("js", tables, joint=True, dtype=dtype)
 
 
-def make_mmdp(tables) -> Learner:
+def make_mmdp(tables, dtype=jnp.float32) -> Learner:
     """One joint-action learner over joint states, reward = the sum of the agents' rewards."""
     n, n_cells = tables.n_agents, tables.n_cells
     n_states, n_joint = n_cells ** n, N_ACTIONS ** n
@@ -102,7 +102,7 @@ def make_mmdp(tables) -> Learner:
         return jnp.broadcast_to(joint_index(tables.start, n_cells), (batch, 1))
 
     def init(keys, tables, hp):
-        q = jnp.zeros((keys.shape[0], 1, n_states, n_joint), jnp.float32)
+        q = jnp.zeros((keys.shape[0], 1, n_states, n_joint), dtype)
         start = start_state(tables, keys.shape[0])
         return cache_rows(q, start, start)
 

@@ -170,12 +170,13 @@ def consulted_at(tables, env_state) -> jnp.ndarray:
 
 def make_twoobserve(tables, danger: str = "possible", features="distance",
                     fallback: str = "swap", gla_network="single", gla_optimizer="eq5",
-                    gla_feedback: str = "danger") -> Learner:
+                    gla_feedback: str = "danger", dtype=jnp.float32) -> Learner:
     """2observe for two agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
     :class:`~twoobserve_jax.features.FeatureMap`, ``fallback`` in FALLBACKS (see
     :func:`coordinate`), ``gla_network`` 'single' or layer widths ('4-1'), ``gla_optimizer`` a
     name in :data:`twoobserve_jax.gla.OPTIMIZERS` or an optax transformation, ``gla_feedback``
-    in FEEDBACKS."""
+    in FEEDBACKS, ``dtype`` the arithmetic of the Q tables and GLA parameters (the initial
+    parameters are drawn in float32 and converted, so both arithmetics start alike)."""
     if tables.n_agents != 2:
         raise ValueError(f"2observe is defined for two agents; this map has {tables.n_agents}")
     if danger not in DANGER_MODES:
@@ -215,12 +216,13 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
 
     def init(keys, tables, hp):
         u = jax.vmap(lambda key: jax.vmap(model.init)(jax.random.split(key, n)))(keys)
+        u = jax.tree.map(lambda leaf: leaf.astype(dtype), u)
         opt = () if fused_eq5 else per_agent_hp(optimizer_init, 1)(u, hp.lam, hp.K, hp.L)
         zeros = (lambda: jax.tree.map(jnp.zeros_like, u)) if delayed else (lambda: ())
-        per_agent_zeros = lambda: jnp.zeros((keys.shape[0], n), jnp.float32)  # noqa: E731
+        per_agent_zeros = lambda: jnp.zeros((keys.shape[0], n), dtype)  # noqa: E731
         baseline = Baseline(zeros(), *(per_agent_zeros() for _ in range(5))) \
             if with_baseline else ()
-        q = jnp.zeros((keys.shape[0], n, n_cells, N_ACTIONS), jnp.float32)
+        q = jnp.zeros((keys.shape[0], n, n_cells, N_ACTIONS), dtype)
         start = jnp.broadcast_to(tables.start, (keys.shape[0], n))
         cached = cache_rows(q, start, start)
         return TwoObserveState(q=q, u=u, opt=opt, trace=zeros(), gain=zeros(), baseline=baseline,
@@ -254,7 +256,7 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
             in_danger = tables.collision_possible[pos[:, 0], pos[:, 1]]
         else:
             in_danger = clash
-        beta = jnp.where(choice == in_danger[:, None], 1.0, -1.0).astype(jnp.float32)
+        beta = jnp.where(choice == in_danger[:, None], 1.0, -1.0).astype(dtype)
         coordinated = choice[:, 0] | choice[:, 1]
         resolved = coordinate(rows, tables, env_state, preferred, rng.high16(words[:, 0, 1]),
                               rng.high16(words[:, 1, 1]), fallback)
@@ -298,7 +300,7 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
             u, opt = learn(state, direction, in_window, hp)
             return TwoObserveState(**q, u=u, opt=opt)
         ended = result.done if ended is None else ended
-        reward = result.reward.astype(jnp.float32)
+        reward = result.reward.astype(dtype)
         gamma = hp.gamma
         trace = jax.tree.map(lambda z, e: jnp.where(lanes(in_window, z),
                                                     lanes(gamma, z) * z + e, 0.0),
