@@ -3,12 +3,17 @@
 
     python scripts/benchmark.py [--json OUT] [--parts grid,sweep] [--episodes N] ...
 
-1. grid: the paper grid (3 maps x 4 learners x S seeds x E episodes), run twice in fresh
-   processes sharing a new persistent compilation cache: cold (compiles) and warm (cache
-   hits). Per program: compile seconds, useful steps, utilisation.
-2. sweep: a 1000-lane sweep on tunnel_to_goal (10 alphas x 10 epsilons x 10 seeds,
-   2,000 episodes) for il and 2observe: useful steps per second, utilisation, peak memory.
-3. devices: a 200-lane il sweep on one device and split over two forced host devices.
+1. kernels: the kernels one step launches per learner (16 lanes, TunnelToGoal), read from the
+   compiled program: deterministic, and at small batches the step's cost.
+2. latency: one lane's step per learner, dtype float32 and float64: 1 seed x 3,000 episodes on
+   TunnelToGoal, cap 10,000, (wall - compile) / useful steps, in a process pinned to one core.
+3. grid: the paper grid (3 maps x 4 learners x S seeds x E episodes, unbounded episodes by
+   default), run twice in fresh processes sharing a new persistent compilation cache: cold
+   (compiles) and warm (cache hits). Per program: compile seconds, useful steps, the longest
+   lane's steps, utilisation.
+4. sweep: a 1000-lane sweep on tunnel_to_goal (10 alphas x 10 epsilons x 10 seeds) for il and
+   2observe: useful steps per second, utilisation, peak memory.
+5. devices: a 200-lane il sweep on one device and split over two forced host devices.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
 Speed belongs here, never in a timed test: these machines are shared and noisy.
@@ -30,7 +35,47 @@ MAPS = ("tunnel_to_goal", "two_robot", "isr")
 LEARNERS = ("il", "js", "mmdp", "2observe")
 
 
-def measure_grid(seeds: int, episodes: int, max_steps: int) -> dict:
+def measure_kernels() -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from twoobserve_jax import env
+    from twoobserve_jax.gridmap import load_map
+    from twoobserve_jax.learners import HParams, make_learner
+    from twoobserve_jax.runner import make_program, step_kernels
+
+    out = {}
+    with jax.enable_x64(True):
+        tables = env.build_tables(load_map("tunnel_to_goal"))
+        for learner in LEARNERS:
+            hp = HParams(*[jnp.broadcast_to(x, (16,)) for x in HParams.make(dtype="float64")])
+            program = make_program(make_learner(learner, tables, dtype="float64"), tables, hp,
+                                   np.arange(16, dtype=np.uint32), 10)
+            out[learner] = step_kernels(program)
+    return out
+
+
+def measure_latency() -> dict:
+    from twoobserve_jax import cores
+    from twoobserve_jax.api import run_experiment
+    from twoobserve_jax.cache import enable_compilation_cache
+
+    enable_compilation_cache()
+    cores.pin()
+    out = {}
+    for learner in LEARNERS:
+        for dtype in ("float32", "float64"):
+            result = run_experiment("tunnel_to_goal", learner, seeds=1, episodes=3_000,
+                                    max_steps=10_000, dtype=dtype)
+            run = result.wall_seconds - result.compile_seconds
+            out[f"{learner} {dtype}"] = {"us_per_step": 1e6 * run / result.useful_steps,
+                                         "useful_steps": result.useful_steps,
+                                         "compile_seconds": result.compile_seconds}
+    return out
+
+
+def measure_grid(seeds: int, episodes: int, max_steps: int | None) -> dict:
     from twoobserve_jax.api import run_experiment
     from twoobserve_jax.cache import enable_compilation_cache
 
@@ -99,23 +144,32 @@ def in_subprocess(args: list[str], env: dict) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", help="also write the figures to this JSON file")
-    parser.add_argument("--parts", default="grid,sweep,devices")
+    parser.add_argument("--parts", default="kernels,latency,grid,sweep,devices")
     parser.add_argument("--seeds", type=int, default=10, help="paper grid seeds")
     parser.add_argument("--episodes", type=int, default=10_000, help="paper grid episodes")
-    parser.add_argument("--sweep-episodes", type=int, default=2_000)
-    parser.add_argument("--max-steps", type=int, default=100_000)
+    parser.add_argument("--sweep-episodes", type=int, default=300)
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="paper grid step cap (default: none, the paper's protocol)")
+    parser.add_argument("--sweep-max-steps", type=int, default=10_000)
     parser.add_argument("--_part", help=argparse.SUPPRESS)
     parser.add_argument("--_learner", help=argparse.SUPPRESS)
     args = parser.parse_args()
 
+    if args._part == "kernels":
+        print(json.dumps(measure_kernels()))
+        return 0
+    if args._part == "latency":
+        print(json.dumps(measure_latency()))
+        return 0
     if args._part == "grid":
         print(json.dumps(measure_grid(args.seeds, args.episodes, args.max_steps)))
         return 0
     if args._part == "devices":
-        print(json.dumps(measure_devices(int(args._learner), args.sweep_episodes, args.max_steps)))
+        print(json.dumps(measure_devices(int(args._learner), args.sweep_episodes,
+                                         args.sweep_max_steps)))
         return 0
     if args._part == "sweep":
-        print(json.dumps(measure_sweep(args._learner, args.sweep_episodes, args.max_steps)))
+        print(json.dumps(measure_sweep(args._learner, args.sweep_episodes, args.sweep_max_steps)))
         return 0
 
     import jax
@@ -124,10 +178,17 @@ def main() -> int:
                           "devices": [str(d) for d in jax.devices()], "jax": jax.__version__},
               "settings": vars(args)}
     parts = args.parts.split(",")
-    common = ["--seeds", str(args.seeds), "--episodes", str(args.episodes), "--max-steps",
-              str(args.max_steps), "--sweep-episodes", str(args.sweep_episodes)]
+    common = ["--seeds", str(args.seeds), "--episodes", str(args.episodes),
+              "--sweep-episodes", str(args.sweep_episodes), "--sweep-max-steps",
+              str(args.sweep_max_steps)]
+    if args.max_steps is not None:
+        common += ["--max-steps", str(args.max_steps)]
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "TWOOBSERVE_CACHE": cache}
+        if "kernels" in parts:
+            report["kernels"] = in_subprocess(["--_part", "kernels", *common], env)
+        if "latency" in parts:
+            report["latency"] = in_subprocess(["--_part", "latency", *common], env)
         if "grid" in parts:
             report["grid_cold"] = in_subprocess(["--_part", "grid", *common], env)
             report["grid_warm"] = in_subprocess(["--_part", "grid", *common], env)
@@ -148,11 +209,21 @@ def main() -> int:
 def print_report(report: dict) -> None:
     m = report["machine"]
     print(f"machine: {m['platform']}, {m['cpus']} CPUs, backend {m['backend']}, jax {m['jax']}")
+    if "kernels" in report:
+        print("\nkernels per step (16 lanes, tunnel_to_goal): " + ", ".join(
+            f"{k} {sum(v.values())} ({v.get('fusion', 0)} fusions, {v.get('copy', 0)} copies)"
+            for k, v in report["kernels"].items()))
+    if "latency" in report:
+        print("\none lane's step (1 seed x 3,000 episodes, tunnel_to_goal, cap 10,000, pinned):")
+        for k, v in report["latency"].items():
+            print(f"  {k:18} {v['us_per_step']:6.2f} us  ({v['useful_steps']:,} steps, "
+                  f"compile {v['compile_seconds']:.1f}s)")
     if "grid_cold" in report:
         cold, warm = report["grid_cold"], report["grid_warm"]
         s = report["settings"]
-        print(f"\npaper grid ({s['seeds']} seeds x {s['episodes']:,} episodes, cap "
-              f"{s['max_steps']:,}): cold {cold['wall_seconds']:.1f}s, warm "
+        cap = "unbounded" if s["max_steps"] is None else f"cap {s['max_steps']:,}"
+        print(f"\npaper grid ({s['seeds']} seeds x {s['episodes']:,} episodes, "
+              f"{cap}): cold {cold['wall_seconds']:.1f}s, warm "
               f"{warm['wall_seconds']:.1f}s, peak RSS {cold['peak_rss_mb']:.0f} MB")
         print(f"{'map':15} {'learner':9} {'compile s':>9} {'warm cmp':>8} {'run s':>7} "
               f"{'useful steps':>13} {'longest lane':>12} {'util':>5}")

@@ -30,7 +30,8 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--train-episodes", type=int, default=10_000)
     parser.add_argument("--episodes", type=int, default=1_000)
-    parser.add_argument("--max-steps", type=int, default=100_000)
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="per-episode step cap (default: none, episodes are unbounded)")
     parser.add_argument("--window", type=int, default=20)
     parser.add_argument("--out", default="results")
     args = parser.parse_args()

@@ -18,7 +18,7 @@ def near(tables, own, other):
 def test_a_user_feature_map_runs_and_learns(tmp_path):
     features = FeatureMap("near", near, 2)
     result = run_experiment("tunnel_to_goal", "2observe", seeds=3, episodes=400,
-                            params={"features": features}, save_tables=True)
+                            params={"features": features}, save_tables=True, max_steps=20_000)
     assert result.final_state["u"].shape == (1, 3, 2, 2, 2)
     steps = result.metrics["steps"][0]
     assert steps[:, -100:].mean() < 0.25 * steps[:, :10].mean()

@@ -131,8 +131,9 @@ def test_cli_entry_point_runs_as_module(tmp_path):
 
 
 def test_short_training_run_learns():
-    il = run_experiment("tunnel_to_goal", "il", seeds=4, episodes=1000)
-    two = run_experiment("tunnel_to_goal", "2observe", seeds=4, episodes=1000)
+    # A cap keeps a rare trapped seed from making this test slow; it does not change learning.
+    il = run_experiment("tunnel_to_goal", "il", seeds=4, episodes=1000, max_steps=20_000)
+    two = run_experiment("tunnel_to_goal", "2observe", seeds=4, episodes=1000, max_steps=20_000)
     for result in (il, two):
         steps = result.metrics["steps"][0]
         assert steps[:, -200:].mean() < 0.25 * steps[:, :200].mean()
@@ -173,3 +174,28 @@ def test_buckets_shrink_and_cover():
     assert sizes[bucket_for(1, sizes)] == 1  # a last trapped lane runs alone
     assert bucket_sizes(10) == (10, 1)
     assert bucket_sizes(1) == (1,)
+
+
+# Kernels per step at 16 lanes on TunnelToGoal, as compiled now (jax 0.10.2, XLA:CPU); the
+# speed issue's targets are 8 (il, js, mmdp) and 16 (2observe). A change that adds kernels to
+# the step fails here, whatever the machine's noise.
+STEP_KERNELS = {"il": 31, "js": 31, "mmdp": 33, "2observe": 63}
+
+
+@pytest.mark.parametrize("name", sorted(STEP_KERNELS))
+def test_step_kernel_count_does_not_grow(name):
+    import jax
+    import jax.numpy as jnp
+
+    from twoobserve_jax import env
+    from twoobserve_jax.learners import HParams, make_learner
+    from twoobserve_jax.runner import make_program, step_kernels
+
+    with jax.enable_x64(True):
+        tables = env.build_tables(load_map("tunnel_to_goal"))
+        learner = make_learner(name, tables, dtype="float64")
+        hp = HParams(*[jnp.broadcast_to(x, (16,)) for x in HParams.make(dtype="float64")])
+        program = make_program(learner, tables, hp, np.arange(16, dtype=np.uint32), 10)
+        kernels = step_kernels(program)
+    assert kernels.get("fusion", 0) > 0
+    assert sum(kernels.values()) <= STEP_KERNELS[name], kernels

@@ -116,7 +116,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    init_state: Mapping[str, np.ndarray] | None = None,
                    shard: tuple[int, int] | None = None,
                    devices: int | str | None = None,
-                   dtype: str = cfg.DEFAULT_DTYPE) -> ExperimentResult:
+                   dtype: str = cfg.DEFAULT_DTYPE,
+                   workers: int | str = 1) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
     The run enables 64-bit JAX types for its own duration only (``jax.enable_x64(True)`` as a
@@ -135,6 +136,11 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         forever and is refused.
       dtype: 'float64' (default) or 'float32', the arithmetic of the Q tables, the GLA and the
         hyperparameters.
+      workers: split the lanes over this many processes, each pinned to a core of its own
+        ('auto': one per core for runs of at least AUTO_LANES_PER_WORKER lanes each); the
+        results equal the one-process run bit for bit (each worker runs a shard). XLA:CPU runs
+        a program on one thread, so this is how a run uses several cores. A worker reports
+        progress with its own line; ``progress`` callbacks stay in this process otherwise.
       save_tables: keep the final learner state (Q tables, GLA parameters) per lane.
       progress: called after every block with (program index, program count, static
         options, Progress).
@@ -150,6 +156,13 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
     """
     grid_map, seed_list, points, axes = prepare(map_or_path, learner, seeds, episodes, params,
                                                 grid, max_steps, dtype)
+    count = resolve_workers(workers, len(points) * len(seed_list), shard, devices, params, grid,
+                            init_state)
+    if count > 1:
+        return _run_in_workers(count, dict(
+            map_or_path=grid_map, learner=learner, seeds=seed_list, episodes=episodes,
+            params=params, grid=grid, max_steps=max_steps, save_tables=save_tables,
+            init_state=init_state, dtype=dtype), progress is not None)
     with jax.enable_x64(True):
         return _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables,
                     progress, init_state, shard, devices, dtype)
@@ -228,6 +241,86 @@ def learner_arrays(state) -> dict[str, np.ndarray]:
         for path, leaf in jax.tree_util.tree_flatten_with_path(value)[0]:
             out[field + jax.tree_util.keystr(path)] = np.asarray(leaf)
     return out
+
+
+# workers='auto' gives each worker at least this many lanes: below it a step costs about the
+# same for fewer lanes, and a worker process costs its start-up and its own compile.
+AUTO_LANES_PER_WORKER = 64
+
+
+def resolve_workers(workers, lanes: int, shard=None, devices=None, params=None, grid=None,
+                    init_state=None) -> int:
+    """How many worker processes a run uses: 1 for a shard, a multi-device or multi-process
+    run, or options that cannot be sent to another process (a user's FeatureMap or optax
+    rule); else ``workers`` (a count, or 'auto'), at most one per lane."""
+    import pickle
+
+    from twoobserve_jax import cores
+
+    if workers == "auto":
+        count = min(cores.count(), max(1, lanes // AUTO_LANES_PER_WORKER))
+    else:
+        try:
+            count = int(workers)
+        except (TypeError, ValueError):
+            raise cfg.ConfigError(f"workers must be 'auto' or a count, got {workers!r}") from None
+        if count < 1:
+            raise cfg.ConfigError(f"workers must be >= 1, got {count}")
+    if shard is not None or devices not in (None, 1, "1") or jax.process_count() > 1:
+        return 1
+    try:
+        pickle.dumps((params, grid, init_state))
+    except Exception:  # a lambda or closure: it cannot reach a worker process
+        return 1
+    return max(1, min(count, lanes))
+
+
+def _worker_run(kwargs: dict, shard: tuple[int, int], show_progress: bool) -> ExperimentResult:
+    progress = None
+    if show_progress:
+        from twoobserve_jax.progress import ProgressPrinter
+        progress = ProgressPrinter(f"worker {shard[0] + 1}/{shard[1]}", tty=False)
+    return run_experiment(**kwargs, shard=shard, progress=progress)
+
+
+def _run_in_workers(count: int, kwargs: dict, show_progress: bool) -> ExperimentResult:
+    """The run split into ``count`` shards, each in a worker process pinned to a core, joined
+    into the result of one process."""
+    from twoobserve_jax.cores import PinnedPool
+
+    start = time.perf_counter()
+    parts = PinnedPool(count).run(_worker_run, [(kwargs, (i, count), show_progress)
+                                                for i in range(count)])
+    first = parts[0]
+    metrics = {name: np.zeros_like(value) for name, value in first.metrics.items()}
+    final = None if first.final_state is None else {}
+    for part in parts:
+        mask = part.lane_mask
+        for name, value in part.metrics.items():
+            metrics[name][mask] = value[mask]
+        for field, value in (part.final_state or {}).items():
+            final[field] = _merge_field(final.get(field), value, mask)
+    return dataclasses.replace(
+        first, metrics=metrics, final_state=final, shard=None,
+        lane_mask=np.ones_like(first.lane_mask), wall_seconds=time.perf_counter() - start,
+        programs=[p for part in parts for p in part.programs])
+
+
+def _merge_field(merged, value, mask):
+    """One final-state field of a shard ([G, S, ...], or per point [S, ...] / None) laid into
+    the merged field at the lanes the shard ran (mask [G, S])."""
+    if not isinstance(value, list):
+        merged = np.zeros_like(value) if merged is None else merged
+        merged[mask] = value[mask]
+        return merged
+    merged = [None] * len(value) if merged is None else merged
+    for g, per_point in enumerate(value):
+        if per_point is None:
+            continue
+        if merged[g] is None:
+            merged[g] = np.zeros_like(per_point)
+        merged[g][mask[g]] = per_point[mask[g]]
+    return merged
 
 
 def resolve_devices(devices: int | str | None) -> list:

@@ -127,18 +127,25 @@ def cmd_run(args) -> int:
         from twoobserve_jax.api import load_gla
         init_state = {"u": load_gla(args.init_gla)}
     # Validate everything before compiling anything.
-    prepare(args.map, args.learner, seeds, args.episodes, fixed, grid, args.max_steps, args.dtype)
+    _, seed_list, points, _ = prepare(args.map, args.learner, seeds, args.episodes, fixed, grid,
+                                      args.max_steps, args.dtype)
     process = start_distributed(args)
-    from twoobserve_jax.api import resolve_devices
+    from twoobserve_jax.api import resolve_devices, resolve_workers
     resolve_devices(args.devices)
+    workers = resolve_workers(args.workers, len(points) * len(seed_list), shard, args.devices,
+                              fixed, grid, init_state)
     if process == 0:
         check_output_dir(args.out, args.force)
     _cache(args)
+    if workers == 1:
+        from twoobserve_jax import cores
+        cores.pin()  # a free-moving process steps a small batch 2-3x slower
     printer = None if args.quiet or process else ProgressPrinter(f"{args.learner} on {args.map}")
     result = run_experiment(args.map, args.learner, seeds=seeds, episodes=args.episodes,
                             params=fixed, grid=grid, max_steps=args.max_steps,
                             save_tables=args.save_tables, progress=printer, shard=shard,
-                            devices=args.devices, init_state=init_state, dtype=args.dtype)
+                            devices=args.devices, init_state=init_state, dtype=args.dtype,
+                            workers=workers)
     if process != 0:  # process 0 writes the one result
         return 0
     path = save_result(result, args.out, force=args.force, command=sys.argv)
@@ -214,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-gla", metavar="PATH",
                    help="start 2observe's GLAs from a --save-tables run (its directory or "
                         "tables.npz): seed k starts from that run's seed k")
+    p.add_argument("--workers", default="auto",
+                   help="split the lanes over N processes, one core each ('auto', the default: "
+                        "one per core, at least 64 lanes each; results are bit-identical)")
     p.add_argument("--devices", default="1",
                    help="split the lanes over 'auto' (all local devices) or N devices")
     p.add_argument("--coordinator", metavar="HOST:PORT",

@@ -40,11 +40,19 @@ def pin(core: int | None = None) -> int | None:
     target = cores[core % len(cores)] if core is not None else current()
     if target is None or not hasattr(os, "sched_setaffinity"):
         return None
+    # Every thread: sched_setaffinity acts on one thread, and XLA's pools may exist already.
     try:
-        os.sched_setaffinity(0, {target})
+        threads = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
-        return None
-    return target
+        threads = [0]
+    pinned = False
+    for thread in threads:
+        try:
+            os.sched_setaffinity(thread, {target})
+            pinned = True
+        except OSError:  # a thread that has ended
+            pass
+    return target if pinned else None
 
 
 def _pinned_worker(cache_dir, counter):

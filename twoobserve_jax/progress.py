@@ -29,16 +29,21 @@ def eta_text(progress) -> str:
     return f"ETA ~{progress.elapsed * (1 - fraction) / fraction:.0f}s"
 
 
-def progress_line(label: str, number: int, count: int, static: dict, progress) -> str:
+def progress_line(label: str, number: int, count: int, static: dict, progress,
+                  since=None) -> str:
+    """The line for ``progress``; rates over the time since ``since`` (an earlier Progress of
+    the same program), else since the start."""
     fraction = progress.episodes_done / max(progress.episodes_total, 1)
-    elapsed = max(progress.elapsed, 1e-9)
+    elapsed = max(progress.elapsed - (since.elapsed if since else 0.0), 1e-9)
+    sequential = progress.sequential_steps - (since.sequential_steps if since else 0)
+    executed = progress.executed_lane_steps - (since.executed_lane_steps if since else 0)
     options = " ".join(f"{k}={v}" for k, v in static.items())
     return (f"{label} [{number + 1}/{count}{' ' + options if options else ''}] "
             f"episodes {progress.episodes_done:,}/{progress.episodes_total:,} "
             f"({100 * fraction:.0f}%)  live lanes {progress.live_lanes}  "
             f"longest current episode {progress.longest_episode:,} steps  "
-            f"{progress.sequential_steps / elapsed / 1e6:.2f}M steps/s per lane "
-            f"({progress.executed_lane_steps / elapsed / 1e6:.1f}M lane-steps/s)  "
+            f"{sequential / elapsed / 1e6:.2f}M steps/s per lane "
+            f"({executed / elapsed / 1e6:.1f}M lane-steps/s)  "
             f"{eta_text(progress)}")
 
 
@@ -54,7 +59,8 @@ class ProgressPrinter:
         self.tty = (hasattr(self.stream, "isatty") and self.stream.isatty()) if tty is None \
             else tty
         self.min_interval = min_interval if self.tty else 30.0
-        self.last = time.perf_counter()
+        self.last = float("-inf")  # the first block's line comes at once
+        self.previous = None  # (program number, Progress) of the last line
 
     def __call__(self, number, count, static, progress) -> None:
         now = time.perf_counter()
@@ -62,7 +68,10 @@ class ProgressPrinter:
         if not finished and now - self.last < self.min_interval:
             return
         self.last = now
-        line = progress_line(self.label, number, count, static, progress)
+        since = self.previous[1] if self.previous and self.previous[0] == number else None
+        self.previous = (number, progress)
+        line = progress_line(self.label, number, count, static, progress,
+                             None if finished else since)
         if self.tty:
             self.stream.write("\r\033[K" + line + ("\n" if finished else ""))
         else:

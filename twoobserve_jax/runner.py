@@ -322,3 +322,42 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                      useful_steps=int(metrics[..., 0].sum(dtype=np.int64)),
                      executed_lane_steps=executed, blocks=block_index)
     return state, metrics, stats
+
+
+# Instructions of a compiled loop body that launch no kernel of their own.
+_FREE_OPS = {"parameter", "get-tuple-element", "tuple", "bitcast", "constant"}
+
+
+def step_kernels(program: Program) -> dict[str, int]:
+    """The kernels one step of ``program`` launches, by kind ({"fusion": 20, "copy": 10, ...}),
+    read from the compiled text: the body of its largest while loop (the scan over a block's
+    steps; every bucket's scan compiles to the same body). On XLA:CPU each costs about 0.1 us whatever
+    the batch, so at small batches their count is the step's cost. Deterministic: a measure
+    for tests, where a time is not."""
+    import re
+    from collections import Counter
+
+    state, metrics = jax.eval_shape(program.init)
+    devices = program.n_devices
+    text = program.block.lower(state, metrics, jnp.int32(0),
+                               program.per_device(np.zeros(devices, np.int32)),
+                               program.per_device(np.zeros(devices, bool))).compile().as_text()
+    bodies, name, lines = {}, None, []
+    for line in text.splitlines():
+        head = re.match(r"^(?:ENTRY )?%?([\w.\-]+) \(.*\{$", line)
+        if head:
+            name, lines = head.group(1), []
+        elif line.startswith("}"):
+            if name:
+                bodies[name] = lines
+            name = None
+        elif name:
+            lines.append(line)
+    best: Counter = Counter()
+    for body in set(re.findall(r"while\(.*?body=%?([\w.\-]+)", text)):
+        ops = Counter(m.group(1) for m in (
+            re.match(r"\s*(?:ROOT )?%?[\w.\-]+ = .*? ([a-z][\w\-]*)\(", line)
+            for line in bodies.get(body, [])) if m and m.group(1) not in _FREE_OPS)
+        if sum(ops.values()) > sum(best.values()):
+            best = ops
+    return dict(best)

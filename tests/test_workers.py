@@ -1,0 +1,43 @@
+"""Runs split over worker processes equal the one-process run bit for bit."""
+
+import numpy as np
+
+from twoobserve_jax.api import resolve_workers, run_experiment
+from twoobserve_jax.cli import main
+from twoobserve_jax.features import FeatureMap
+from twoobserve_jax.results import load_result
+
+
+def test_workers_give_the_one_process_result():
+    kwargs = dict(seeds=3, episodes=30, grid={"alpha": [0.05, 0.2]}, max_steps=2_000,
+                  save_tables=True)
+    one = run_experiment("isr", "2observe", **kwargs)
+    two = run_experiment("isr", "2observe", workers=2, **kwargs)
+    assert len(two.programs) == 2  # one per worker
+    for name in one.metrics:
+        assert np.array_equal(one.metrics[name], two.metrics[name]), name
+    for field in one.final_state:
+        assert np.array_equal(one.final_state[field], two.final_state[field]), field
+    assert two.lane_mask.all() and two.shard is None
+
+
+def test_worker_count_rules():
+    assert resolve_workers(1, 1000) == 1
+    assert resolve_workers(4, 3) == 3  # at most one per lane
+    assert resolve_workers(2, 100, shard=(0, 2)) == 1
+    assert resolve_workers("auto", 10) == 1  # too few lanes to pay for a process
+    near = FeatureMap("near", lambda t, a, b: None, 2)
+    assert resolve_workers(2, 100, params={"features": near}) == 1  # cannot be pickled
+
+
+def test_cli_workers(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--map", "tunnel_to_goal", "--learner", "il", "--seeds", "4",
+                 "--episodes", "20", "--workers", "2", "--quiet", "--no-cache",
+                 "--out", str(out)]) == 0
+    metrics, _ = load_result(out)
+    alone = run_experiment("tunnel_to_goal", "il", seeds=4, episodes=20)
+    assert np.array_equal(metrics["steps"], alone.metrics["steps"])
+    assert main(["run", "--map", "isr", "--learner", "il", "--workers", "0", "--quiet",
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert "workers" in capsys.readouterr().err and not (tmp_path / "bad").exists()
