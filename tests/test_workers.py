@@ -41,3 +41,12 @@ def test_cli_workers(tmp_path, capsys):
     assert main(["run", "--map", "isr", "--learner", "il", "--workers", "0", "--quiet",
                  "--out", str(tmp_path / "bad")]) == 2
     assert "workers" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_main_called_from_python_leaves_the_callers_cores_alone(tmp_path):
+    import os
+
+    before = os.sched_getaffinity(0)
+    assert main(["run", "--map", "isr", "--learner", "il", "--seeds", "1", "--episodes", "3",
+                 "--workers", "1", "--quiet", "--no-cache", "--out", str(tmp_path / "o")]) == 0
+    assert os.sched_getaffinity(0) == before

@@ -137,7 +137,7 @@ def cmd_run(args) -> int:
     if process == 0:
         check_output_dir(args.out, args.force)
     _cache(args)
-    if workers == 1:
+    if workers == 1 and args.pin:
         from twoobserve_jax import cores
         cores.pin()  # a free-moving process steps a small batch 2-3x slower
     printer = None if args.quiet or process else ProgressPrinter(f"{args.learner} on {args.map}")
@@ -171,7 +171,7 @@ def cmd_paper(args) -> int:
     _cache(args)
     run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
               seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
-              dtype=args.dtype, workers=args.workers, command=" ".join(["twoobserve", *sys.argv[1:]]))
+              dtype=args.dtype, workers=args.workers, pin=args.pin, command=" ".join(["twoobserve", *sys.argv[1:]]))
     return 0
 
 
@@ -265,6 +265,9 @@ def _stop_on_sigterm(signum, frame):
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # Only a process started as the command pins itself to a core; main([...]) called from
+    # Python (a test, a notebook) leaves its caller's threads where they are.
+    args.pin = argv is None
     # Ctrl-C works even where the shell started us with SIGINT ignored (a background job),
     # and a scheduler's SIGTERM stops a run as cleanly: nothing half-written is left.
     previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)

@@ -68,8 +68,10 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
               max_steps: int | None = None, maps=BUNDLED_MAPS,
               command: str | None = None, dtype: str = DEFAULT_DTYPE,
-              workers: int | None = None) -> dict:
-    """Run the protocol and write the files; returns the machine-readable summary."""
+              workers: int | None = None, pin: bool = False) -> dict:
+    """Run the protocol and write the files; returns the machine-readable summary.
+    ``workers`` processes (default: one per core) run the programs, each pinned to a core;
+    with one worker the programs run in this process, pinned to its core only if ``pin``."""
     out = Path(out)
     existing = [name for name in OUTPUT_FILES if (out / name).exists()]
     if existing and not force:
@@ -82,7 +84,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     configs = [(label, learner, params) for label, learner, params in PROGRAMS]
     jobs = [(map_name, label, learner, params) for map_name in maps
             for label, learner, params in configs]
-    outcomes = run_programs(jobs, proto, quiet, workers)
+    outcomes = run_programs(jobs, proto, quiet, workers, pin)
     curves, rows, runs, gla_panels, optima = {}, [], [], {}, {}
     for map_name in maps:
         tables = build_tables(load_map(map_name))
@@ -153,14 +155,15 @@ def run_program(job, proto, quiet, lines=False):
             "utilisation": result.utilisation}
 
 
-def run_programs(jobs, proto, quiet, workers) -> dict:
+def run_programs(jobs, proto, quiet, workers, pin=False) -> dict:
     """{(map, label): run_program(...)} for every job, ``workers`` at a time, each worker
     pinned to a core of its own."""
     from twoobserve_jax import cores
 
     workers = min(resolve_workers(workers), len(jobs))
     if workers == 1:
-        cores.pin()
+        if pin:
+            cores.pin()
         return {(j[0], j[1]): run_program(j, proto, quiet) for j in jobs}
     ordered = sorted(jobs, key=lambda j: j[1] not in SLOW_FIRST)
     results = cores.PinnedPool(workers).run(run_program, [(j, proto, quiet, True)
