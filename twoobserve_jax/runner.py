@@ -174,7 +174,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         state = LaneState(lane=local_lane, key=stream, hp=lane_hp,
                           learner=learner_state, env=start,
                           episode=episode, steps=zeros, collisions=zeros, wall_bumps=zeros,
-                          coordinations=zeros, returns=jnp.zeros((padded, n_agents), COUNTER_DTYPE))
+                          coordinations=zeros,
+                          returns=jnp.zeros((padded, n_agents), COUNTER_DTYPE))
         metrics = jnp.zeros((padded, episodes, n_metrics), COUNTER_DTYPE)
         return state, metrics
 
