@@ -21,6 +21,15 @@ def test_workers_give_the_one_process_result():
     assert two.lane_mask.all() and two.shard is None
 
 
+def test_workers_that_each_hold_whole_grid_points_merge_to_arrays():
+    kwargs = dict(seeds=1, episodes=5, grid={"alpha": [0.05, 0.2]}, max_steps=500,
+                  save_tables=True)
+    one = run_experiment("isr", "il", **kwargs)
+    two = run_experiment("isr", "il", workers=2, **kwargs)
+    assert isinstance(two.final_state["q"], np.ndarray)
+    assert np.array_equal(one.final_state["q"], two.final_state["q"])
+
+
 def test_worker_count_rules():
     assert resolve_workers(1, 1000) == 1
     assert resolve_workers(4, 3) == 3  # at most one per lane

@@ -300,6 +300,8 @@ def _run_in_workers(count: int, kwargs: dict, show_progress: bool) -> Experiment
             metrics[name][mask] = value[mask]
         for field, value in (part.final_state or {}).items():
             final[field] = _merge_field(final.get(field), value, mask)
+    if final is not None:  # as one process would give it: one array where the shapes agree
+        final = {k: _stack(v) if isinstance(v, list) else v for k, v in final.items()}
     return dataclasses.replace(
         first, metrics=metrics, final_state=final, shard=None,
         lane_mask=np.ones_like(first.lane_mask), wall_seconds=time.perf_counter() - start,
