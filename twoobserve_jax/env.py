@@ -36,10 +36,9 @@ REWARD_GOAL = 20
 REWARD_COLLISION = -10
 REWARD_WALL = -1
 
-# Bit fields of EnvTables.move (cell numbers fit in 16 bits) and EnvTables.pair.
+# Bit fields of EnvTables.move (cell numbers fit in 16 bits).
 MOVE_CELL_MASK = 0xFFFF
 MOVE_BUMP, MOVE_GOAL_NEXT, MOVE_GOAL_OWN = 1 << 16, 1 << 17, 1 << 18
-PAIR_SIGHT, PAIR_DANGER, PAIR_DISTANCE_SHIFT = 1, 2, 2
 
 
 class Move(NamedTuple):
@@ -57,18 +56,6 @@ def decode_move(code: jnp.ndarray) -> Move:
                 (code & MOVE_GOAL_OWN) != 0)
 
 
-class Pair(NamedTuple):
-    """A decoded ``EnvTables.pair`` word: distance, sight, collision_possible."""
-
-    distance: jnp.ndarray
-    sight: jnp.ndarray
-    danger: jnp.ndarray
-
-
-def decode_pair(code: jnp.ndarray) -> Pair:
-    return Pair(code >> PAIR_DISTANCE_SHIFT, (code & PAIR_SIGHT) != 0, (code & PAIR_DANGER) != 0)
-
-
 class EnvTables(NamedTuple):
     """Per-map constants (F free cells, n agents).
 
@@ -84,8 +71,6 @@ class EnvTables(NamedTuple):
     coords: [F, 2] int32, (row, column) of each cell.
     move: [F, 4] int32, next_cell, bump and both cells' is_goal packed in one word
       (``MOVE_*``), so that a step reads one table once per agent.
-    pair: [F, F] int32, distance, sight and collision_possible packed in one word
-      (``PAIR_*``), read once per step by 2observe.
     """
 
     next_cell: jnp.ndarray
@@ -98,7 +83,6 @@ class EnvTables(NamedTuple):
     goal: jnp.ndarray
     coords: jnp.ndarray
     move: jnp.ndarray
-    pair: jnp.ndarray
 
     @property
     def n_cells(self) -> int:
@@ -304,11 +288,9 @@ def build_tables(grid: GridMap) -> EnvTables:
     collision_possible = np.asarray(collides).any((-1, -2))
     move = (next_cell | bump * MOVE_BUMP | is_goal[next_cell] * MOVE_GOAL_NEXT
             | is_goal[:, None] * MOVE_GOAL_OWN).astype(np.int32)
-    pair = ((distance << PAIR_DISTANCE_SHIFT) | sight * PAIR_SIGHT
-            | collision_possible * PAIR_DANGER).astype(np.int32)
     return EnvTables(next_cell=next_cell, bump=bump, distance=distance, sight=sight,
                      collision_possible=collision_possible, is_goal=is_goal, start=start,
-                     goal=goal, coords=coords, move=move, pair=pair)
+                     goal=goal, coords=coords, move=move)
 
 
 def joint_optimum(tables: EnvTables, max_depth: int = 10_000) -> int:
