@@ -133,12 +133,6 @@ def proposed_moves(tables: EnvTables, state: EnvState, actions: jnp.ndarray):
     return prop, move.bump & state.active, move.goal_next, move.goal_own
 
 
-def proposed_cells(tables: EnvTables, state: EnvState, actions: jnp.ndarray):
-    """Each agent's proposed cell ([..., n]) and its wall bump; absorbed agents stay, never bump."""
-    prop, bumped, _, _ = proposed_moves(tables, state, actions)
-    return prop, bumped
-
-
 def pair_collides(is_goal, pos_i, pos_j, prop_i, prop_j, active_i, active_j):
     """[...] bool: agents i and j, both active, collide (SPEC's rule on proposed cells):
     the same proposed cell that is no goal, or a swap of two cells neither of which is a goal."""
