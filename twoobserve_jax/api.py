@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from twoobserve_jax import config as cfg
+from twoobserve_jax import memory
 from twoobserve_jax import rng
 from twoobserve_jax.env import build_tables
 from twoobserve_jax.gridmap import GridMap, load_map
@@ -63,6 +64,7 @@ class ExperimentResult:
     shard: tuple[int, int] | None = None
     lane_mask: np.ndarray | None = None  # [G, S] bool: the lanes this (partial) run ran
     dtype: str = cfg.DEFAULT_DTYPE
+    memory: Any = None  # memory.MemoryEstimate: what the run was estimated to need
 
     @property
     def compile_seconds(self) -> float:
@@ -117,7 +119,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    shard: tuple[int, int] | None = None,
                    devices: int | str | None = None,
                    dtype: str = cfg.DEFAULT_DTYPE,
-                   workers: int | str = 1) -> ExperimentResult:
+                   workers: int | str = 1,
+                   checkpoint: "Checkpointing | None" = None) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
     The run enables 64-bit JAX types for its own duration only (``jax.enable_x64(True)`` as a
@@ -153,23 +156,32 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         stay zero and ``lane_mask`` marks the ones that ran.
       devices: split the lanes over this many local devices ('auto': all of them); the
         results equal the one-device run bit for bit.
+      checkpoint: a ``Checkpointing(directory, every_seconds, resume)``: save the run's state
+        there every so often (its metrics stream into a memory map there), or, with
+        ``resume=True``, go on from the checkpoint there; the result is bit-identical to an
+        uninterrupted run. Each worker keeps its own checkpoint in a subdirectory.
+
+    Before anything compiles the run's memory is estimated (``memory.estimate``); a run that
+    does not fit is refused with a ConfigError that gives the figure and the limit.
     """
     grid_map, seed_list, points, axes = prepare(map_or_path, learner, seeds, episodes, params,
                                                 grid, max_steps, dtype)
+    memory.check_metrics(len(points) * len(seed_list) * episodes
+                         * (len(METRIC_NAMES) + grid_map.n_agents) * 8)
     count = resolve_workers(workers, len(points) * len(seed_list), shard, devices, params, grid,
                             init_state)
     if count > 1:
         return _run_in_workers(count, dict(
             map_or_path=grid_map, learner=learner, seeds=seed_list, episodes=episodes,
             params=params, grid=grid, max_steps=max_steps, save_tables=save_tables,
-            init_state=init_state, dtype=dtype), progress is not None)
+            init_state=init_state, dtype=dtype), progress is not None, checkpoint)
     with jax.enable_x64(True):
         return _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables,
-                    progress, init_state, shard, devices, dtype)
+                    progress, init_state, shard, devices, dtype, checkpoint)
 
 
 def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables, progress,
-         init_state, shard, devices, dtype) -> ExperimentResult:
+         init_state, shard, devices, dtype, checkpoint=None) -> ExperimentResult:
     float_dtype = jnp.dtype(dtype)
     device_list = resolve_devices(devices)
     n_points, n_seeds = len(points), len(seed_list)
@@ -182,13 +194,10 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
     groups: dict[tuple, list[int]] = {}
     for index, point in enumerate(points):
         groups.setdefault(cfg.static_key(learner, point), []).append(index)
-
-    metrics = np.zeros((n_points, n_seeds, episodes, len(METRIC_NAMES) + grid_map.n_agents),
-                       np.int64)
-    final: dict[str, np.ndarray] = {}
-    programs = []
     groups = {key: idx for key, idx in groups.items() if lane_mask[idx].any()}
-    for number, (key, indices) in enumerate(groups.items()):
+
+    planned = []  # (static options, program, lanes [(point, seed)]); nothing compiled yet
+    for key, indices in groups.items():
         static = dict(key)
         learner_obj = make_learner(learner, tables, dtype=float_dtype, **static)
         lanes = [(i, k) for i in indices for k in range(n_seeds) if lane_mask[i, k]]
@@ -199,13 +208,34 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
         if init_state is not None:
             init_learner = _initial_state(learner_obj, tables, hp, lane_seeds, init_state,
                                           [k for _, k in lanes], n_seeds)
-        program = make_program(learner_obj, tables, hp, lane_seeds, episodes, max_steps,
-                               init_learner=init_learner, devices=device_list)
+        planned.append((static, make_program(learner_obj, tables, hp, lane_seeds, episodes,
+                                             max_steps, init_learner=init_learner,
+                                             devices=device_list), lanes))
+
+    shape = (n_points * n_seeds, episodes, len(METRIC_NAMES) + grid_map.n_agents)
+    need = memory.estimate([p for _, p, _ in planned], shape, save_tables,
+                           streamed=True if checkpoint is not None else None)
+    memory.check(need, device_list[0], disk_path=checkpoint and checkpoint.directory)
+    run_checkpoint = None
+    if checkpoint is not None:
+        run_checkpoint = checkpoint.open(run_identity(
+            grid_map, learner, seed_list, points, episodes, max_steps, dtype, save_tables,
+            init_state, shard, len(device_list)), shape)
+        flat_metrics = run_checkpoint.metrics
+    elif need.streamed:
+        flat_metrics = _temporary_memmap(shape)
+    else:
+        flat_metrics = np.zeros(shape, np.int64)
+    metrics = flat_metrics.reshape(n_points, n_seeds, *shape[1:])
+
+    final: dict[str, np.ndarray] = {}
+    programs = []
+    for number, (static, program, lanes) in enumerate(planned):
         report = None if progress is None else (
-            lambda p, number=number, static=static: progress(number, len(groups), static, p))
-        state, lane_metrics, stats = execute(program, report)
-        rows, cols = np.asarray([i for i, _ in lanes]), np.asarray([k for _, k in lanes])
-        metrics[rows, cols] = lane_metrics
+            lambda p, number=number, static=static: progress(number, len(planned), static, p))
+        lane_rows = np.asarray([i * n_seeds + k for i, k in lanes])
+        state, _, stats = execute(program, report, sink=flat_metrics, lane_rows=lane_rows,
+                                  checkpoint=run_checkpoint and run_checkpoint.program(number))
         programs.append(ProgramStats(static=static, lanes=program.n_lanes,
                                      wall_seconds=stats.wall_seconds,
                                      compile_seconds=stats.compile_seconds,
@@ -227,7 +257,61 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
                             final_state=({k: _stack(v) for k, v in final.items()}
                                          if save_tables else None),
                             shard=None if shard is None else tuple(shard), lane_mask=lane_mask,
-                            dtype=dtype)
+                            dtype=dtype, memory=need)
+
+
+def _temporary_memmap(shape) -> np.ndarray:
+    """A zeroed int64 memory map in the temporary directory, its file already unlinked (the
+    mapping lives on; the disk space is freed when the arrays are)."""
+    import os
+    import tempfile
+
+    handle, path = tempfile.mkstemp(prefix="twoobserve-metrics-", suffix=".npy")
+    os.close(handle)
+    try:
+        return np.lib.format.open_memmap(path, mode="w+", dtype=np.int64, shape=shape)
+    finally:
+        os.unlink(path)
+
+
+@dataclasses.dataclass
+class Checkpointing:
+    """Where and how often a run saves its checkpoint; ``resume``: go on from the one there."""
+
+    directory: Any
+    every_seconds: float = 60.0
+    resume: bool = False
+
+    def open(self, identity: dict, shape):
+        from twoobserve_jax.checkpoint import RunCheckpoint
+        return RunCheckpoint(self.directory, identity, shape, self.every_seconds, self.resume)
+
+    def for_worker(self, index: int, count: int) -> "Checkpointing":
+        from pathlib import Path
+        return dataclasses.replace(self, directory=Path(self.directory) / f"worker_{index}_of_{count}")
+
+
+def run_identity(grid_map, learner, seed_list, points, episodes, max_steps, dtype, save_tables,
+                 init_state, shard, n_devices) -> dict:
+    """What a run is, as a checkpoint records it: a resume must match it exactly."""
+    import hashlib
+
+    from twoobserve_jax import __version__
+    from twoobserve_jax.runner import BLOCK_STEPS
+
+    initial = None
+    if init_state is not None:
+        digest = hashlib.sha256()
+        for name in sorted(init_state):
+            for leaf in jax.tree.leaves(init_state[name]):
+                digest.update(name.encode() + np.ascontiguousarray(leaf).tobytes())
+        initial = digest.hexdigest()
+    return {"learner": learner, "map": grid_map.text, "seeds": seed_list, "episodes": episodes,
+            "max_steps": max_steps, "dtype": dtype,
+            "points": [{k: cfg.describe(v) for k, v in p.items()} for p in points],
+            "save_tables": bool(save_tables), "init_state": initial,
+            "shard": None if shard is None else list(shard), "devices": n_devices,
+            "block_steps": BLOCK_STEPS, "version": __version__}
 
 
 def learner_arrays(state) -> dict[str, np.ndarray]:
@@ -275,22 +359,25 @@ def resolve_workers(workers, lanes: int, shard=None, devices=None, params=None, 
     return max(1, min(count, lanes))
 
 
-def _worker_run(kwargs: dict, shard: tuple[int, int], show_progress: bool) -> ExperimentResult:
+def _worker_run(kwargs: dict, shard: tuple[int, int], show_progress: bool,
+                checkpoint) -> ExperimentResult:
     progress = None
     if show_progress:
         from twoobserve_jax.progress import ProgressPrinter
         progress = ProgressPrinter(f"worker {shard[0] + 1}/{shard[1]}", tty=False)
-    return run_experiment(**kwargs, shard=shard, progress=progress)
+    return run_experiment(**kwargs, shard=shard, progress=progress, checkpoint=checkpoint)
 
 
-def _run_in_workers(count: int, kwargs: dict, show_progress: bool) -> ExperimentResult:
+def _run_in_workers(count: int, kwargs: dict, show_progress: bool,
+                    checkpoint: "Checkpointing | None" = None) -> ExperimentResult:
     """The run split into ``count`` shards, each in a worker process pinned to a core, joined
     into the result of one process."""
     from twoobserve_jax.cores import PinnedPool
 
     start = time.perf_counter()
-    parts = PinnedPool(count).run(_worker_run, [(kwargs, (i, count), show_progress)
-                                                for i in range(count)])
+    parts = PinnedPool(count).run(_worker_run, [
+        (kwargs, (i, count), show_progress, checkpoint and checkpoint.for_worker(i, count))
+        for i in range(count)])
     first = parts[0]
     metrics = {name: np.zeros_like(value) for name, value in first.metrics.items()}
     final = None if first.final_state is None else {}

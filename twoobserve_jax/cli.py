@@ -5,7 +5,7 @@
     twoobserve run --map MAP --learner {il,js,mmdp,2observe} [--seeds 10] [--episodes 10000]
                    [--set NAME=VALUE ...] [--grid NAME=V1,V2,... ...] [--max-steps N]
                    [--dtype float64|float32] [--save-tables] [--shard I/N] [--quiet]
-                   [--force] --out DIR
+                   [--checkpoint-every SECONDS] [--resume CHECKPOINT_DIR] [--force] --out DIR
     twoobserve merge PART_DIR... --out DIR
     twoobserve paper [--quick] [--force] --out DIR
 
@@ -28,6 +28,9 @@ from twoobserve_jax.results import MergeError, OutputExistsError, check_output_d
 
 class UsageError(Exception):
     pass
+
+
+DEFAULT_CHECKPOINT_SECONDS = 60.0
 
 
 def _assignments(items: list[str], flag: str, multi: bool) -> dict:
@@ -136,6 +139,9 @@ def cmd_run(args) -> int:
                               fixed, grid, init_state)
     if process == 0:
         check_output_dir(args.out, args.force)
+    checkpoint = _checkpointing(args)
+    if checkpoint is not None and checkpoint.resume:
+        workers = _checkpoint_workers(checkpoint.directory)
     _cache(args)
     if workers == 1 and args.pin:
         from twoobserve_jax import cores
@@ -145,15 +151,55 @@ def cmd_run(args) -> int:
                             params=fixed, grid=grid, max_steps=args.max_steps,
                             save_tables=args.save_tables, progress=printer, shard=shard,
                             devices=args.devices, init_state=init_state, dtype=args.dtype,
-                            workers=workers)
+                            workers=workers, checkpoint=checkpoint)
     if process != 0:  # process 0 writes the one result
         return 0
     path = save_result(result, args.out, force=args.force, command=sys.argv)
+    if checkpoint is not None:  # the result is saved: the checkpoint has served
+        import shutil
+        shutil.rmtree(checkpoint.directory, ignore_errors=True)
     if not args.quiet:
         print(f"wrote {path}: {result.useful_steps:,} steps in {result.wall_seconds:.1f}s "
               f"(compile {result.compile_seconds:.1f}s, utilisation {result.utilisation:.2f})",
               file=sys.stderr)
     return 0
+
+
+def _checkpointing(args):
+    """The run's Checkpointing from --checkpoint-every / --checkpoint / --resume, or None."""
+    from pathlib import Path
+
+    from twoobserve_jax.api import Checkpointing
+
+    every = args.checkpoint_every
+    if every is not None and not every > 0:
+        raise UsageError(f"--checkpoint-every must be > 0 seconds, got {every}")
+    if args.resume is not None:
+        directory = Path(args.resume)
+        if not directory.is_dir():
+            raise UsageError(f"--resume {directory}: no such checkpoint directory")
+        return Checkpointing(directory, every or DEFAULT_CHECKPOINT_SECONDS, resume=True)
+    if every is None:
+        if args.checkpoint is not None:
+            raise UsageError("--checkpoint DIR needs --checkpoint-every SECONDS")
+        return None
+    directory = Path(args.checkpoint or f"{Path(args.out)}.checkpoint")
+    if directory.exists() and any(directory.iterdir()):
+        raise UsageError(f"checkpoint directory {directory} is not empty: resume it with "
+                         f"--resume {directory}, or remove it")
+    return Checkpointing(directory, every)
+
+
+def _checkpoint_workers(directory) -> int:
+    """How many worker processes wrote the checkpoint in ``directory`` (1: the run itself)."""
+    import re
+    from pathlib import Path
+
+    counts = {int(m.group(1)) for p in Path(directory).iterdir()
+              if (m := re.fullmatch(r"worker_\d+_of_(\d+)", p.name))}
+    if len(counts) > 1:
+        raise UsageError(f"{directory} mixes checkpoints of {sorted(counts)} workers")
+    return counts.pop() if counts else 1
 
 
 def cmd_merge(args) -> int:
@@ -230,6 +276,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="jax.distributed coordinator of a multi-process run (process 0's host)")
     p.add_argument("--num-processes", type=int, default=None)
     p.add_argument("--process-id", type=int, default=None)
+    p.add_argument("--checkpoint-every", type=float, metavar="SECONDS",
+                   help="save the run's state every SECONDS (to --checkpoint, default "
+                        "OUT.checkpoint; the metrics stream into a memory map there), so that "
+                        "a killed run can go on with --resume")
+    p.add_argument("--checkpoint", metavar="DIR", help="the checkpoint directory")
+    p.add_argument("--resume", metavar="DIR",
+                   help="go on from the checkpoint in DIR (give the original arguments; other "
+                        "arguments are refused); the result is bit-identical to an "
+                        "uninterrupted run")
     p.add_argument("--out", required=True, help="result directory")
     p.set_defaults(func=cmd_run)
 
@@ -279,7 +334,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"twoobserve: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("\ntwoobserve: interrupted; nothing was written", file=sys.stderr)
+        kept = getattr(args, "resume", None) or (
+            getattr(args, "checkpoint_every", None) and (
+                args.checkpoint or f"{args.out}.checkpoint"))
+        print("\ntwoobserve: interrupted; " + (
+            f"no result was written; the checkpoint in {kept} resumes it (--resume {kept})"
+            if kept else "nothing was written"), file=sys.stderr)
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -128,3 +128,14 @@ def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> 
     if max_steps is not None and int(max_steps) < 1:
         raise ConfigError(f"max_steps must be >= 1 (or absent: unbounded episodes), got "
                           f"{max_steps}")
+
+
+def describe(value):
+    """An option as JSON: numbers and strings as they are, an object (a user's FeatureMap) by
+    its name, an optax transformation by its update function, else its repr."""
+    if isinstance(value, (int, float, str, bool)) or value is None:
+        return value
+    if callable(getattr(value, "init", None)) and callable(getattr(value, "update", None)):
+        from twoobserve_jax.gla import describe_optimizer
+        return describe_optimizer(value)
+    return getattr(value, "name", None) or repr(value)

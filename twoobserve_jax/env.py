@@ -287,6 +287,29 @@ def build_tables(grid: GridMap) -> EnvTables:
                      goal=goal, coords=coords, move=move)
 
 
+def fewest_steps(tables: EnvTables) -> int:
+    """A lower bound on any episode's length: the longest of the agents' single-agent shortest
+    paths from start to goal (an episode ends only when every agent is at its goal). -1 if
+    some agent cannot reach its goal."""
+    next_cell, bump = np.asarray(tables.next_cell), np.asarray(tables.bump)
+    longest = 0
+    for start, goal in zip(np.asarray(tables.start), np.asarray(tables.goal)):
+        distance = {int(start): 0}
+        frontier = [int(start)]
+        while frontier and int(goal) not in distance:
+            layer = []
+            for cell in frontier:
+                for nxt in next_cell[cell][~bump[cell]]:
+                    if int(nxt) not in distance:
+                        distance[int(nxt)] = distance[cell] + 1
+                        layer.append(int(nxt))
+            frontier = layer
+        if int(goal) not in distance:
+            return -1
+        longest = max(longest, distance[int(goal)])
+    return longest
+
+
 def joint_optimum(tables: EnvTables, max_depth: int = 10_000) -> int:
     """Fewest joint steps until every agent is at its goal (-1 if never).
 

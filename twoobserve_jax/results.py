@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import twoobserve_jax
-from twoobserve_jax.gla import describe_optimizer
+from twoobserve_jax.config import describe
 from twoobserve_jax.runner import BLOCK_STEPS
 
 
@@ -88,15 +88,15 @@ def result_config(result, command: list[str] | None = None) -> dict:
         "step_cap": (f"{result.max_steps} steps per episode" if result.max_steps is not None
                      else "none: episodes are unbounded"),
         "dtype": result.dtype,
-        "grid": {k: [_describe(v) for v in values] for k, values in result.grid.items()},
-        "points": [{k: _describe(v) for k, v in point.items()} for point in result.points],
+        "grid": {k: [describe(v) for v in values] for k, values in result.grid.items()},
+        "points": [{k: describe(v) for k, v in point.items()} for point in result.points],
         "metrics_shape": list(result.metrics["steps"].shape),
         "wall_seconds": result.wall_seconds,
         "compile_seconds": result.compile_seconds,
         "useful_steps": result.useful_steps,
         "executed_lane_steps": result.executed_lane_steps,
         "utilisation": result.utilisation,
-        "programs": [{**vars(p), "static": {k: _describe(v) for k, v in p.static.items()}}
+        "programs": [{**vars(p), "static": {k: describe(v) for k, v in p.static.items()}}
                      for p in result.programs],
         "block_steps": BLOCK_STEPS,
         "shard": None if result.shard is None else list(result.shard),
@@ -126,16 +126,6 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
                 tables[field] = value
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_atomically(out, files, force)
-
-
-def _describe(value):
-    """An option as JSON: numbers and strings as they are, an object (a user's FeatureMap) by
-    its name, an optax transformation by its update function, else its repr."""
-    if isinstance(value, (int, float, str, bool)) or value is None:
-        return value
-    if callable(getattr(value, "init", None)) and callable(getattr(value, "update", None)):
-        return describe_optimizer(value)
-    return getattr(value, "name", None) or repr(value)
 
 
 def _savez(path: Path, arrays: dict) -> None:

@@ -1,26 +1,29 @@
 """The batched runner: a whole grid of (grid point, seed) lanes as one compiled program.
 
 Each lane runs its own stream of episodes: when its episode ends it writes
-that episode's metrics at the episode's index and resets, so short and long
-episodes of different lanes never wait for each other. The compiled program
+that episode's metrics to the block's output rows and resets, so short and long
+episodes of different lanes never wait for each other. A compiled block
 advances a batch of lanes ``BLOCK_STEPS`` steps (a ``lax.scan``; no
 ``while_loop`` or ``cond`` under ``vmap``: finished lanes are masked
-arithmetically). Between blocks the Python driver reports progress, and when
-the live lanes fit a smaller bucket the program first moves them to the front
-and then runs only that many (a ``lax.switch`` on the bucket, outside any
-vmap), so work follows the live lanes.
+arithmetically). Between blocks the Python driver copies the ended episodes'
+rows into the host's metrics array (memory or a memory map: the device holds
+no [lanes, E] buffer), reports progress, and, when the live lanes fit a smaller
+bucket, moves them to the front and from then on runs the block compiled for
+that many lanes (each bucket's block compiles on first use), so work follows
+the live lanes.
 
 Random numbers: lane (g, s) owns a key derived from seed s alone; block b's
 words are drawn in bulk from fold_in(key, b), so a seed's results never
 depend on which other seeds or grid points ran beside it, nor on the bucket
 it ran in. ``BLOCK_STEPS`` is part of that stream's definition.
 
-Data flow: tables (env) + learner -> LaneState -> metrics [lanes, E, M].
+Data flow: tables (env) + learner -> LaneState -> block rows -> metrics [lanes, E, M].
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Any, Callable, NamedTuple, Sequence
 
@@ -52,7 +55,7 @@ METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated
 class LaneState(NamedTuple):
     """Everything one batch of B lanes carries (leading axis B on every leaf).
 
-    lane: [B] int32, the lane's row in the metrics buffer.
+    lane: [B] int32, the lane's index among its device's lanes.
     key: [B, 2] uint32, the lane's random stream.
     hp: HParams of [B] leaves.
     learner: the learner's state.
@@ -91,13 +94,49 @@ def bucket_for(live: int, sizes: Sequence[int]) -> int:
     return max(i for i, size in enumerate(sizes) if size >= live)
 
 
+def episode_rows_per_block(tables: environment.EnvTables, max_steps: int | None) -> int:
+    """How many episodes one lane can end in one block: the one under way when the block
+    starts, then at most one per shortest possible episode (``environment.fewest_steps``, or
+    the cap if shorter)."""
+    shortest = max(1, environment.fewest_steps(tables))
+    if max_steps is not None:
+        shortest = min(shortest, max_steps)
+    return 1 + (BLOCK_STEPS - 1) // shortest
+
+
+class BlockOutput(NamedTuple):
+    """What one block returns besides the lane state, for the B lanes of its bucket (B per
+    device, concatenated over devices) and per device (D).
+
+    rows: [B, K, M] int64, the metrics of the episodes each lane ended in this block, in order
+      (K = ``Program.rows_per_block``); row k is episode first + k.
+    lane: [B] int32, each lane's row in its device's lanes.
+    first: [B] int32, each lane's episode index when the block started.
+    ended: [B] int32, how many episodes each lane ended (its rows 0..ended-1 are filled).
+    live, episodes_done, longest: [D], lanes still running, episodes ended so far, and the
+      longest current episode.
+    """
+
+    rows: jnp.ndarray
+    lane: jnp.ndarray
+    first: jnp.ndarray
+    ended: jnp.ndarray
+    live: jnp.ndarray
+    episodes_done: jnp.ndarray
+    longest: jnp.ndarray
+
+
 @dataclasses.dataclass
 class Program:
-    """One compiled experiment program and its inputs.
+    """One experiment's program and its inputs.
 
-    ``init()`` gives the first lane state and metrics buffer; ``block(...)`` runs one
-    block on every device; ``sizes`` are the buckets of one device's ``lanes_per_device``
-    lanes (the last device's tail is padded with lanes that start finished)."""
+    ``init()`` gives the first lane state; ``block(bucket)`` the compiled block for bucket
+    ``sizes[bucket]`` ((state, block index) -> (state, BlockOutput)), compiled on first use,
+    so a run compiles only the buckets it reaches; ``compact(state)`` moves each device's live
+    lanes to the front. ``sizes`` are the buckets of one device's ``lanes_per_device`` lanes
+    (the last device's tail is padded with lanes that start finished). The episodes' metrics
+    leave the program block by block (``BlockOutput.rows``): device memory depends on the
+    lanes, not on the episodes."""
 
     learner: Learner
     tables: environment.EnvTables
@@ -105,11 +144,15 @@ class Program:
     episodes: int
     max_steps: int | None
     sizes: tuple[int, ...]
+    rows_per_block: int
     init: Callable
-    block: Callable
+    compact: Callable
+    bucket_block: Callable
     n_devices: int = 1
     lanes_per_device: int = 0
     lane_sharding: Any = None
+    compile_seconds: float = 0.0
+    _compiled: dict = dataclasses.field(default_factory=dict)
 
     def per_device(self, values: np.ndarray):
         """One value per device as the program's input (a lane-sharded global array)."""
@@ -117,6 +160,19 @@ class Program:
             return values
         return jax.make_array_from_callback(values.shape, self.lane_sharding,
                                             lambda index: values[index])
+
+    def lower(self, bucket: int):
+        """The block of bucket ``bucket``, lowered (not compiled)."""
+        state = jax.eval_shape(self.init)
+        return self.bucket_block(bucket).lower(state, jax.ShapeDtypeStruct((), jnp.int32))
+
+    def block(self, bucket: int):
+        """The compiled block of bucket ``bucket`` (compiled once, timed in compile_seconds)."""
+        if bucket not in self._compiled:
+            start = time.perf_counter()
+            self._compiled[bucket] = self.lower(bucket).compile()
+            self.compile_seconds += time.perf_counter() - start
+        return self._compiled[bucket]
 
 
 def to_host(x) -> np.ndarray:
@@ -142,9 +198,10 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
     ``seeds`` ([N] ints). ``max_steps``: the per-episode step cap, None for unbounded episodes.
     ``init_learner``, if given, replaces the learner's initial state (a pytree with leading
     axis N). With several ``devices`` the lane axis is split over them (``shard_map``): each
-    device runs its own lanes, buckets and compaction. Call it, and ``execute``, inside
+    device runs its own lanes and compaction. Call it, and ``execute``, inside
     ``jax.enable_x64(True)``."""
     check_x64()
+    rows_per_block = episode_rows_per_block(tables, max_steps)
     tables = environment.EnvTables(*map(jnp.asarray, tables))
     n_lanes = int(np.asarray(seeds).shape[0])
     n_agents = tables.n_agents
@@ -171,16 +228,14 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         # Padding lanes start with every episode done: they never act or write.
         episode = jnp.where(jnp.arange(padded) < n_lanes, 0, episodes).astype(jnp.int32)
         local_lane = jnp.tile(jnp.arange(per_device, dtype=jnp.int32), n_devices)
-        state = LaneState(lane=local_lane, key=stream, hp=lane_hp,
-                          learner=learner_state, env=start,
-                          episode=episode, steps=zeros, collisions=zeros, wall_bumps=zeros,
-                          coordinations=zeros,
-                          returns=jnp.zeros((padded, n_agents), COUNTER_DTYPE))
-        metrics = jnp.zeros((padded, episodes, n_metrics), COUNTER_DTYPE)
-        return state, metrics
+        return LaneState(lane=local_lane, key=stream, hp=lane_hp,
+                         learner=learner_state, env=start,
+                         episode=episode, steps=zeros, collisions=zeros, wall_bumps=zeros,
+                         coordinations=zeros,
+                         returns=jnp.zeros((padded, n_agents), COUNTER_DTYPE))
 
-    def lane_step(carry, words):
-        state, metrics = carry
+    def lane_step(first, carry, words):
+        state, rows = carry
         live = state.episode < episodes
         actions, decision = learner.act(state.learner, tables, state.env, words, state.hp)
         next_env, result = environment.step(tables, state.env, actions)
@@ -197,9 +252,9 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         returns = state.returns + result.reward
         row = jnp.concatenate([jnp.stack([steps, collisions, wall_bumps, coordinations,
                                           truncated.astype(COUNTER_DTYPE)], -1), returns], -1)
-        # Lanes whose episode goes on write to index E, which mode="drop" discards.
-        metrics = metrics.at[state.lane, jnp.where(ended, state.episode, episodes)].set(
-            row, mode="drop")
+        # Lanes whose episode goes on write past the block's rows, which mode="drop" discards.
+        slot = jnp.where(ended, state.episode - first, rows_per_block)
+        rows = rows.at[jnp.arange(slot.shape[0]), slot].set(row, mode="drop")
         keep = ~ended
         fresh = environment.reset(tables, ended.shape)
         env_state = environment.EnvState(pos=jnp.where(ended[:, None], fresh.pos, next_env.pos),
@@ -209,48 +264,50 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
             learner=learner_state, env=env_state, episode=state.episode + ended,
             steps=steps * keep, collisions=collisions * keep, wall_bumps=wall_bumps * keep,
             coordinations=coordinations * keep, returns=returns * keep[:, None])
-        return (state, metrics), None
+        return (state, rows), None
 
-    def run_bucket(size, state, metrics, block_index):
+    def device_block(size, state, block_index):
+        """One device's block over its first ``size`` lanes."""
         part = jax.tree.map(lambda x: x[:size], state)
+        first = part.episode
         words = rng.block_words(part.key, block_index, BLOCK_STEPS, learner.n_words)
-        (part, metrics), _ = jax.lax.scan(lane_step, (part, metrics), words)
+        # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
+        rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
+                                (size, rows_per_block, n_metrics))
+        (part, rows), _ = jax.lax.scan(functools.partial(lane_step, first), (part, rows), words)
         state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
                              state, part)
-        return state, metrics
+        running = state.episode < episodes
+        longest = jnp.where(running, state.steps, 0).max()
+        return state, BlockOutput(rows=rows, lane=part.lane, first=first,
+                                  ended=part.episode - first, live=running.sum()[None],
+                                  episodes_done=state.episode.sum()[None], longest=longest[None])
 
     def live_first(state):
         order = jnp.argsort(state.episode >= episodes, stable=True)
         return jax.tree.map(lambda x: x[order], state)
 
-    branches = [lambda s, m, b, size=size: run_bucket(size, s, m, b) for size in sizes]
-
-    def device_block(state, metrics, block_index, bucket, compact):
-        """One device's block; bucket and compact are this device's, shape [1]."""
-        state = jax.lax.cond(compact[0], live_first, lambda s: s, state)
-        state, metrics = jax.lax.switch(bucket[0], branches, state, metrics, block_index)
-        running = state.episode < episodes
-        live = running.sum()[None]
-        longest = jnp.where(running, state.steps, 0).max()[None]
-        return state, metrics, live, state.episode.sum()[None], longest
-
     lane_sharding = None
     if n_devices == 1:
-        block = device_block
+        per_bucket = lambda size: functools.partial(device_block, size)  # noqa: E731
+        compact = live_first
         init_fn = jax.jit(init)
     else:
         lanes = jax.sharding.PartitionSpec("lanes")
         mesh = jax.sharding.Mesh(np.asarray(devices), ("lanes",))
         lane_sharding = jax.sharding.NamedSharding(mesh, lanes)
-        block = jax.shard_map(device_block, mesh=mesh,
-                              in_specs=(lanes, lanes, jax.sharding.PartitionSpec(), lanes, lanes),
-                              out_specs=(lanes, lanes, lanes, lanes, lanes))
+        per_bucket = lambda size: jax.shard_map(  # noqa: E731
+            functools.partial(device_block, size), mesh=mesh,
+            in_specs=(lanes, jax.sharding.PartitionSpec()), out_specs=(lanes, lanes))
+        compact = jax.shard_map(live_first, mesh=mesh, in_specs=lanes, out_specs=lanes)
         # Each process builds only its own devices' lanes.
         init_fn = jax.jit(init, out_shardings=lane_sharding)
-    # Donated: the lane state and the metrics buffer are updated in place, not copied per block.
-    block = jax.jit(block, donate_argnums=(0, 1))
+    # Donated: the lane state is updated in place, not copied per block.
     return Program(learner=learner, tables=tables, n_lanes=n_lanes, episodes=episodes,
-                   max_steps=max_steps, sizes=sizes, init=init_fn, block=block,
+                   max_steps=max_steps, sizes=sizes, rows_per_block=rows_per_block,
+                   init=init_fn, compact=jax.jit(compact, donate_argnums=0),
+                   bucket_block=lambda bucket: jax.jit(per_bucket(sizes[bucket]),
+                                                       donate_argnums=0),
                    n_devices=n_devices, lanes_per_device=per_device, lane_sharding=lane_sharding)
 
 
@@ -282,47 +339,103 @@ class Progress(NamedTuple):
     sequential_steps: int = 0
 
 
-def execute(program: Program, progress: Callable[[Progress], None] | None = None):
-    """Run a program to the end. Returns (final LaneState in lane order, metrics [N, E, M]
-    as NumPy, RunStats). KeyboardInterrupt propagates after the current block."""
+class Position(NamedTuple):
+    """Where a run stands between blocks: enough, with the lane state, to go on from there.
+
+    A checkpoint saves this and the state; a run resumed from it continues the same random
+    stream (block b's words depend on the lane keys and b alone)."""
+
+    block_index: int = 0
+    executed_lane_steps: int = 0
+    useful_steps: int = 0
+    bucket: int = 0
+    elapsed: float = 0.0
+
+
+def write_rows(sink: np.ndarray, lane_rows: np.ndarray, offsets: np.ndarray, out: BlockOutput,
+               n_lanes: int) -> int:
+    """Copy one block's ended episodes into ``sink`` ([R, E, M]; program lane j is sink row
+    ``lane_rows[j]``). ``offsets``: [B] the first global lane of each row's device. Returns
+    the useful steps they add."""
+    ended = to_host(out.ended)
+    if not ended.any():
+        return 0
+    position, k = np.nonzero(np.arange(out.rows.shape[1]) < ended[:, None])
+    lane = to_host(out.lane)[position] + offsets[position]
+    real = lane < n_lanes  # padding lanes never end an episode; this is a guard
+    position, k, lane = position[real], k[real], lane[real]
+    rows = to_host(out.rows)[position, k]
+    sink[lane_rows[lane], to_host(out.first)[position] + k] = rows
+    return int(rows[:, 0].sum(dtype=np.int64))
+
+
+def execute(program: Program, progress: Callable[[Progress], None] | None = None,
+            sink: np.ndarray | None = None, lane_rows: np.ndarray | None = None,
+            checkpoint: Any = None):
+    """Run a program to the end, streaming each block's ended episodes into ``sink``
+    ([R, E, M], a NumPy array or a memory map; default: a new [N, E, M] array), program lane j
+    into row ``lane_rows[j]`` (default j). ``checkpoint``, if given, has ``restore(state)``
+    (None, or the (state, Position) to go on from), ``due()`` and ``save(state, Position)``.
+    Returns (final LaneState in lane order, sink, RunStats). KeyboardInterrupt propagates after
+    the current block."""
     start = time.perf_counter()
-    state, metrics = program.init()
-    devices = program.n_devices
-    bucket = np.zeros(devices, np.int32)
-    no_compact = np.zeros(devices, bool)
-    compiled = program.block.lower(state, metrics, jnp.int32(0), program.per_device(bucket),
-                                   program.per_device(no_compact)).compile()
-    compile_seconds = time.perf_counter() - start
-    running = time.perf_counter()
-    sizes, total = program.sizes, program.n_lanes * program.episodes
+    n_metrics = len(METRIC_NAMES) + program.tables.n_agents
+    if sink is None:
+        sink = np.zeros((program.n_lanes, program.episodes, n_metrics), np.int64)
+    lane_rows = np.arange(program.n_lanes) if lane_rows is None else np.asarray(lane_rows)
+    state = program.init()
+    position = Position()
+    restored = checkpoint.restore(state) if checkpoint is not None else None
+    if restored is not None:
+        state, position = restored
+    devices, sizes = program.n_devices, program.sizes
     per_device = program.lanes_per_device
-    # Real lanes fill the devices in order; the padding may span several trailing devices.
-    live = np.clip(program.n_lanes - np.arange(devices) * per_device, 0, per_device)
+    bucket = position.bucket
+    program.block(bucket)
+    init_seconds = time.perf_counter() - start - program.compile_seconds
+    running = time.perf_counter()
+    total = program.n_lanes * program.episodes
     padding_done = (devices * per_device - program.n_lanes) * program.episodes
-    executed, block_index = 0, 0
-    while live.sum() > 0:
-        wanted = np.array([bucket_for(max(int(n), 1), sizes) for n in live], np.int32)
-        compact = wanted != bucket
-        bucket = wanted
-        state, metrics, live_arr, done_arr, longest_arr = compiled(
-            state, metrics, jnp.int32(block_index), program.per_device(bucket),
-            program.per_device(compact))
-        executed += sum(sizes[b] for b in bucket) * BLOCK_STEPS
+    executed, block_index = position.executed_lane_steps, position.block_index
+    useful = position.useful_steps
+    elapsed = position.elapsed
+    live = None  # lanes still running per device, known after a block
+    if restored is not None:
+        live = (to_host(state.episode).reshape(devices, per_device) < program.episodes).sum(1)
+    while True:
+        if live is not None:
+            if live.sum() == 0:
+                break
+            # One bucket for every device: the block lasts as long as its largest one anyway.
+            wanted = min(bucket_for(max(int(n), 1), sizes) for n in live)
+            if wanted != bucket:
+                state = program.compact(state)
+                bucket = wanted
+        compiled = program.block(bucket)
+        state, out = compiled(state, jnp.int32(block_index))
+        size = sizes[bucket]
+        offsets = np.repeat(np.arange(devices) * per_device, size)
+        useful += write_rows(sink, lane_rows, offsets, out, program.n_lanes)
+        executed += size * devices * BLOCK_STEPS
         block_index += 1
-        live = to_host(live_arr)
+        live = to_host(out.live)
+        elapsed = position.elapsed + time.perf_counter() - running
         if progress is not None:
-            progress(Progress(int(to_host(done_arr).sum()) - padding_done, total, executed,
-                              int(live.sum()), time.perf_counter() - running,
-                              int(to_host(longest_arr).max()), block_index * BLOCK_STEPS))
-    # Rows of the metrics buffer and the lane ids are per device; back to global lane order.
-    offsets = np.repeat(np.arange(devices) * program.lanes_per_device, program.lanes_per_device)
+            progress(Progress(int(to_host(out.episodes_done).sum()) - padding_done, total,
+                              executed, int(live.sum()), elapsed,
+                              int(to_host(out.longest).max()), block_index * BLOCK_STEPS))
+        if checkpoint is not None and checkpoint.due():
+            checkpoint.save(state, Position(block_index, executed, useful, bucket, elapsed))
+    if checkpoint is not None:  # finished: a resume of a later program skips this one's work
+        checkpoint.save(state, Position(block_index, executed, useful, bucket, elapsed))
+    # The lane ids are per device; back to global lane order.
+    offsets = np.repeat(np.arange(devices) * per_device, per_device)
     order = np.argsort(to_host(state.lane) + offsets)[:program.n_lanes]
     state = jax.tree.map(lambda x: to_host(x)[order], state)
-    metrics = to_host(metrics)[:program.n_lanes]
-    stats = RunStats(wall_seconds=time.perf_counter() - start, compile_seconds=compile_seconds,
-                     useful_steps=int(metrics[..., 0].sum(dtype=np.int64)),
-                     executed_lane_steps=executed, blocks=block_index)
-    return state, metrics, stats
+    stats = RunStats(wall_seconds=time.perf_counter() - start,
+                     compile_seconds=program.compile_seconds + max(init_seconds, 0.0),
+                     useful_steps=useful, executed_lane_steps=executed, blocks=block_index)
+    return state, sink, stats
 
 
 # Instructions of a compiled loop body that launch no kernel of their own.
@@ -338,11 +451,7 @@ def step_kernels(program: Program) -> dict[str, int]:
     import re
     from collections import Counter
 
-    state, metrics = jax.eval_shape(program.init)
-    devices = program.n_devices
-    text = program.block.lower(state, metrics, jnp.int32(0),
-                               program.per_device(np.zeros(devices, np.int32)),
-                               program.per_device(np.zeros(devices, bool))).compile().as_text()
+    text = program.lower(0).compile().as_text()
     bodies, name, lines = {}, None, []
     for line in text.splitlines():
         head = re.match(r"^(?:ENTRY )?%?([\w.\-]+) \(.*\{$", line)

@@ -1,0 +1,157 @@
+"""What a run needs in device memory, host memory and on disk, estimated before it compiles.
+
+The device holds each program's lane state (learner tables, keys, counters) and one block's
+output rows and random words; it never holds the [lanes, E] metrics, which stream to the host
+block by block. The host holds the metrics [G * S, E, M] int64, in memory, or, when that would
+take more than ``HOST_SHARE`` of the memory available or a checkpoint is kept, as a memory map
+on disk. A run that does not fit is refused (a ConfigError, exit 2) with the figure and the
+limit, before anything compiles.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from typing import NamedTuple, Sequence
+
+import jax
+import numpy as np
+
+from twoobserve_jax.config import ConfigError
+from twoobserve_jax.runner import BLOCK_STEPS, METRIC_NAMES
+
+# Metrics go to a memory map once they would take more than this share of available memory.
+HOST_SHARE = 0.5
+# A block's working set besides its state: the sliced bucket is a copy, and drawing the random
+# words holds about twice their size.
+STATE_COPIES = 2
+WORD_COPIES = 2
+
+
+class InsufficientMemory(ConfigError):
+    pass
+
+
+class MemoryEstimate(NamedTuple):
+    """Bytes a run needs; ``streamed``: its metrics go to a memory map on disk."""
+
+    device_bytes: int
+    host_bytes: int
+    disk_bytes: int
+    metrics_bytes: int
+    streamed: bool
+
+    def describe(self) -> str:
+        return (f"device {human(self.device_bytes)}, host {human(self.host_bytes)}, disk "
+                f"{human(self.disk_bytes)} (metrics {human(self.metrics_bytes)}"
+                f"{', memory-mapped' if self.streamed else ''})")
+
+
+def human(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
+        if abs(n) < 1000 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} PB"
+
+
+def available_host_bytes() -> int:
+    """Memory available to a new allocation (Linux: MemAvailable), else physical memory."""
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def device_limit_bytes(device) -> int | None:
+    """The device's memory limit, or None where the device is the host's memory (CPU)."""
+    if device.platform == "cpu":
+        return None
+    stats = device.memory_stats() or {}
+    limit = stats.get("bytes_limit")
+    return None if limit is None else int(limit) - int(stats.get("bytes_in_use", 0))
+
+
+def program_device_bytes(program) -> int:
+    """One program's peak device bytes per device: its lane state, copied while a block runs,
+    plus the largest bucket's output rows and random words."""
+    state = jax.eval_shape(program.init)
+    state_bytes = sum(np.prod(leaf.shape, dtype=np.int64) * leaf.dtype.itemsize
+                      for leaf in jax.tree.leaves(state)) // program.n_devices
+    lanes = program.sizes[0]
+    n_metrics = len(METRIC_NAMES) + program.tables.n_agents
+    rows = lanes * program.rows_per_block * n_metrics * 8
+    words = BLOCK_STEPS * lanes * program.learner.n_words * 4
+    return int(STATE_COPIES * state_bytes + rows + WORD_COPIES * words)
+
+
+def estimate(programs: Sequence, metrics_shape: tuple[int, ...], save_tables: bool,
+             streamed: bool | None = None, host_available: int | None = None) -> MemoryEstimate:
+    """The run's needs: programs run one after another (device: the largest); the metrics
+    array is ``metrics_shape`` int64; ``save_tables`` keeps every lane's final state on the
+    host. ``streamed`` None: decide by ``HOST_SHARE`` of the memory available."""
+    device = max((program_device_bytes(p) for p in programs), default=0)
+    tables = 0
+    if save_tables:
+        tables = sum(program_device_bytes(p) // STATE_COPIES for p in programs)
+    metrics = int(np.prod(metrics_shape, dtype=np.int64)) * 8
+    if streamed is None:
+        host_available = available_host_bytes() if host_available is None else host_available
+        streamed = metrics > HOST_SHARE * host_available
+    host = tables + (0 if streamed else metrics)
+    return MemoryEstimate(device_bytes=device, host_bytes=host,
+                          disk_bytes=metrics if streamed else 0, metrics_bytes=metrics,
+                          streamed=streamed)
+
+
+def check(need: MemoryEstimate, device, disk_path: str | os.PathLike | None = None,
+          host_available: int | None = None, disk_free: int | None = None) -> None:
+    """Refuse (InsufficientMemory, a ConfigError) a run whose estimate exceeds what there is."""
+    host_available = available_host_bytes() if host_available is None else host_available
+    device_limit = device_limit_bytes(device)
+    host_need = need.host_bytes + (need.device_bytes if device_limit is None else 0)
+    if device_limit is not None and need.device_bytes > device_limit:
+        raise InsufficientMemory(f"this run needs an estimated {human(need.device_bytes)} of device "
+                           f"memory ({need.describe()}); {device} has "
+                           f"{human(device_limit)} free. Run fewer lanes per program (--shard)")
+    if host_need > host_available:
+        raise InsufficientMemory(f"this run needs an estimated {human(host_need)} of memory "
+                           f"({need.describe()}); this machine has {human(host_available)} "
+                           f"available. Run fewer lanes or episodes, or split it with --shard")
+    if need.disk_bytes:
+        path = disk_path or tempfile.gettempdir()
+        free = shutil.disk_usage(_existing(path)).free if disk_free is None else disk_free
+        if need.disk_bytes > free:
+            raise InsufficientMemory(f"this run needs an estimated {human(need.disk_bytes)} of disk "
+                               f"for its memory-mapped metrics ({need.describe()}); {path} has "
+                               f"{human(free)} free")
+
+
+def _existing(path) -> str:
+    path = os.path.abspath(path)
+    while not os.path.exists(path):
+        path = os.path.dirname(path)
+    return path
+
+
+def check_metrics(metrics_bytes: int, host_available: int | None = None,
+                  disk_free: int | None = None) -> None:
+    """The cheap first check, before any program or worker exists: the metrics array alone must
+    fit in memory or, memory-mapped, on the temporary directory's disk."""
+    host_available = available_host_bytes() if host_available is None else host_available
+    if metrics_bytes <= HOST_SHARE * host_available:
+        return
+    path = tempfile.gettempdir()
+    free = shutil.disk_usage(path).free if disk_free is None else disk_free
+    if metrics_bytes > free:
+        raise InsufficientMemory(
+            f"this run's metrics need an estimated {human(metrics_bytes)}: more than "
+            f"{HOST_SHARE:.0%} of the {human(host_available)} of memory available, and more "
+            f"than the {human(free)} free on {path} for a memory map. Run fewer lanes or "
+            f"episodes, or split it with --shard")
+
