@@ -8,7 +8,7 @@ as extensions, a network of GLA units and an Adam learning rule.
                                    [--out results]
 
 Writes OUT/gla_variants.md, OUT/gla_variants.json and OUT/gla_variants.png (steps,
-collisions and coordinations over episodes, mean over seeds with 95% bands).
+collisions and coordinations over episodes, interquartile mean over seeds with 95% bootstrap bands).
 """
 
 from __future__ import annotations
@@ -94,8 +94,8 @@ def main() -> int:
 
     def write(tmp: Path) -> None:
         comparison_figure(panels, {v: STYLES[v] for v in chosen}, args.window,
-                          f"2observe's GLA variants (mean over {args.seeds} seeds, 95% band, "
-                          f"moving average over {args.window} episodes)",
+                          f"2observe's GLA variants (IQM over {args.seeds} seeds, 95% "
+                          f"bootstrap band, moving average over {args.window} episodes)",
                           [tmp / "gla_variants.png"], optima=optima, log_episodes=True)
         (tmp / "gla_variants.json").write_text(json.dumps(record, indent=2))
         (tmp / "gla_variants.md").write_text(table(rows, chosen, optima, args, tail))

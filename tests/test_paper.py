@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from twoobserve_jax.analysis import mean_and_band, moving_average, settle_episode
+from twoobserve_jax.analysis import aggregate, moving_average, settle_episode
 from twoobserve_jax.cli import main
 from twoobserve_jax.paper import OUTPUT_FILES
 
@@ -64,7 +64,8 @@ def test_band_and_settle_helpers():
     x = np.array([[1.0, 2.0, 3.0, 4.0]])
     assert np.allclose(moving_average(x, 2), [[1.0, 1.5, 2.5, 3.5]])
     per_seed = np.array([[1.0, 2.0], [3.0, 4.0]])
-    mean, low, high = mean_and_band(per_seed)
-    assert np.allclose(mean, [2.0, 3.0]) and (low < mean).all() and (high > mean).all()
+    mean, low, high = aggregate(per_seed, "mean")
+    assert np.allclose(mean, [2.0, 3.0]) and (low <= mean).all() and (high >= mean).all()
+    assert np.allclose(low, [1.0, 2.0]) and np.allclose(high, [3.0, 4.0])
     steps = np.concatenate([np.full(50, 100.0), np.full(50, 10.0)])[None]
     assert settle_episode(steps, window=1, tail=10) == 50

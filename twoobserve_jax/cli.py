@@ -7,6 +7,9 @@
                    [--dtype float64|float32] [--save-tables] [--shard I/N] [--quiet]
                    [--checkpoint-every SECONDS] [--resume CHECKPOINT_DIR] [--force] --out DIR
     twoobserve merge PART_DIR... --out DIR
+    twoobserve report RUN_DIR [--window 500] [--by NAME] [--statistic iqm|mean|median|minmax]
+                      [--sort COLUMN] [--csv FILE] [--json FILE]
+    twoobserve plot RUN_DIR [--metric steps] [--by NAME | --heatmap A,B] --out FILE.png
     twoobserve paper [--quick] [--force] --out DIR
 
 Bad input exits with status 2 and a message before anything compiles;
@@ -17,9 +20,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 
+from twoobserve_jax.analysis import DEFAULT_STATISTIC, STATISTICS
 from twoobserve_jax.config import DEFAULT_DTYPE, DTYPES, ConfigError
 from twoobserve_jax.gridmap import BUNDLED_MAPS, MapError, load_map
 from twoobserve_jax.learners import LEARNERS
@@ -210,6 +215,61 @@ def cmd_merge(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from twoobserve_jax import report
+    from twoobserve_jax.results import write_file
+
+    rows = report.sweep_table(args.run, window=args.window, by=args.by,
+                              statistic=args.statistic, sort=args.sort,
+                              descending=args.descending)
+    for path in (args.csv, args.json):  # refuse before writing either
+        if path is not None and os.path.exists(path) and not args.force:
+            raise OutputExistsError(f"{path} exists (use --force to replace it)")
+    if args.csv:
+        write_file(args.csv, lambda p: p.write_text(report.to_csv(rows)), args.force)
+    if args.json:
+        write_file(args.json, lambda p: p.write_text(report.to_json(
+            rows, run=str(args.run), window=args.window, by=args.by, statistic=args.statistic)),
+            args.force)
+    print(report.markdown(rows, args.statistic, min(args.window, _episodes(args.run))), end="")
+    return 0
+
+
+def _episodes(run) -> int:
+    from twoobserve_jax.results import load_result
+    return int(load_result(run)[1]["episodes"])
+
+
+def cmd_plot(args) -> int:
+    from twoobserve_jax import report
+    from twoobserve_jax.analysis import STATISTIC_TEXT
+    from twoobserve_jax.plots import heatmap_figure, sweep_figure
+    from twoobserve_jax.results import write_file
+
+    if os.path.exists(args.out) and not args.force:
+        raise OutputExistsError(f"{args.out} exists (use --force to replace it)")
+    if args.heatmap:
+        axes = tuple(a.strip() for a in args.heatmap.split(","))
+        if len(axes) != 2:
+            raise UsageError(f"--heatmap {args.heatmap!r}: expected two axes, A,B")
+        values, values_a, values_b, config = report.heatmap_values(
+            args.run, axes, args.metric, args.window, args.statistic)
+        title = (f"{config['learner']} on {config['map']['name']}: {args.metric}, last "
+                 f"{min(args.window, config['episodes'])} episodes per seed, "
+                 f"{args.statistic} over seeds")
+        write_file(args.out, lambda p: heatmap_figure(values, axes[0], values_a, axes[1],
+                                                      values_b, args.metric, title, p),
+                   args.force)
+    else:
+        lines, config = report.sweep_curves(args.run, args.metric, args.window, args.by,
+                                            args.statistic)
+        title = (f"{config['learner']} on {config['map']['name']}: {args.metric}, "
+                 f"{args.window}-episode moving average; {STATISTIC_TEXT[args.statistic]}")
+        write_file(args.out, lambda p: sweep_figure(lines, args.metric, title, p), args.force)
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
 def cmd_paper(args) -> int:
     from twoobserve_jax.paper import run_paper
 
@@ -293,6 +353,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--force", action="store_true")
     p.set_defaults(func=cmd_merge)
+
+    p = sub.add_parser("report", help="a sweep's table: one row per grid point")
+    p.add_argument("run", help="a result directory (a run, or merged shards)")
+    p.add_argument("--window", type=int, default=500,
+                   help="the last episodes each seed's figures average (default 500)")
+    p.add_argument("--by", metavar="NAME", help="one row per value of this grid axis, "
+                                                "pooling the other axes")
+    p.add_argument("--statistic", choices=STATISTICS, default=DEFAULT_STATISTIC,
+                   help="over seeds (default iqm: interquartile mean, 95%% stratified "
+                        "bootstrap interval)")
+    p.add_argument("--sort", metavar="COLUMN", help="sort the rows by this column (e.g. steps)")
+    p.add_argument("--descending", action="store_true")
+    p.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
+    p.add_argument("--json", metavar="FILE", help="also write the table as JSON")
+    p.add_argument("--force", action="store_true", help="replace existing --csv/--json files")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("plot", help="a sweep's learning curves, or a heatmap over two axes")
+    p.add_argument("run", help="a result directory")
+    p.add_argument("--metric", default="steps",
+                   help="steps, collisions, wall_bumps, coordinations or truncated")
+    p.add_argument("--by", metavar="NAME", help="one line per value of this axis")
+    p.add_argument("--heatmap", metavar="A,B",
+                   help="the final metric over the A x B plane instead of curves")
+    p.add_argument("--window", type=int, default=100,
+                   help="moving average of the curves; last episodes of the heatmap "
+                        "(default 100)")
+    p.add_argument("--statistic", choices=STATISTICS, default=DEFAULT_STATISTIC)
+    p.add_argument("--out", required=True, help="the PNG to write")
+    p.add_argument("--force", action="store_true")
+    p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("paper", help="reproduce the paper: Figure 3, the tables, the GLA")
     p.add_argument("--out", default="results", help="output directory (default results/)")

@@ -208,10 +208,12 @@ def _summary_markdown(summary: dict) -> str:
              "",
              f"Protocol: {proto['seeds']} seeds x {proto['episodes']:,} episodes per map and "
              f"learner, {_cap_text(proto['max_steps'])}, {proto['dtype']} arithmetic; "
-             f"statistics over the last "
-             f"{proto['tail']} episodes (mean over seeds, min-max over seeds in brackets); "
-             f"'settles' is the episode from which the {proto['window']}-episode moving average "
-             f"of steps stays within 10% of its final value. Made by `{summary['command']}` "
+             f"per seed, the mean over the last {proto['tail']} episodes; over seeds, the "
+             f"interquartile mean (IQM) with its 95% stratified bootstrap interval in brackets "
+             f"(2,000 resamples, fixed seed), then the mean and the min-max. 'settles' is the "
+             f"episode from which the IQM of the seeds' {proto['window']}-episode moving "
+             f"averages of steps stays within 10% of its final value. Made by "
+             f"`{summary['command']}` "
              f"in {summary['wall_seconds']:.0f} s with {summary.get('workers', 1)} worker "
              f"process(es) "
              f"(jax {summary['versions']['jax']}, {summary['versions']['backend']}).",
@@ -221,7 +223,9 @@ def _summary_markdown(summary: dict) -> str:
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary["rows"]:
         def cell(name):
-            return f"{r[name]:.2f} [{r[name + '_min']:.2f}, {r[name + '_max']:.2f}]"
+            return (f"**{r[name + '_iqm']:.2f}** [{r[name + '_iqm_low']:.2f}, "
+                    f"{r[name + '_iqm_high']:.2f}]; {r[name]:.2f} ({r[name + '_min']:.2f}-"
+                    f"{r[name + '_max']:.2f})")
         lines.append(f"| {r['map']} | {r['learner']} | {cell('steps')} | {cell('collisions')} | "
                      f"{cell('coordinations')} | {r['settle_episode']} | "
                      f"{100 * r['truncated_fraction']:.2f}% | {r['useful_steps']:,} | "

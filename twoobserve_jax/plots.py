@@ -5,6 +5,7 @@ Figures take plain arrays: curves[map][learner][metric] = [S, E] and never run a
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -13,7 +14,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from twoobserve_jax.analysis import mean_and_band, moving_average  # noqa: E402
+from twoobserve_jax.analysis import (DEFAULT_STATISTIC, STATISTIC_TEXT,  # noqa: E402
+                                     curve_aggregate, moving_average)
 
 LEARNER_STYLE = {"il": ("tab:blue", "il (independent)"), "js": ("tab:orange", "js (joint state)"),
                  "mmdp": ("tab:green", "mmdp (joint action)"), "2observe": ("tab:red", "2observe")}
@@ -31,9 +33,11 @@ def _thin(x: np.ndarray, log: bool = False):
 
 def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths: list[Path],
                       optima: dict | None = None, height: float = 9.5,
-                      log_episodes: bool = False) -> None:
-    """Columns = maps, rows = steps, collisions, coordinations; one line per run: the moving
-    average of the seed mean, with the 95% interval over seeds as a band.
+                      log_episodes: bool = False,
+                      statistic: str = DEFAULT_STATISTIC) -> None:
+    """Columns = maps, rows = steps, collisions, coordinations; one line per run: the
+    ``statistic`` over seeds of their moving averages (default the interquartile mean), with
+    its 95% bootstrap interval (minmax: the range) as a band.
 
     panels[map][run][metric] = [S, E]; styles[run] = (color, legend label[, line style]);
     optima[map]: the joint optimum, drawn on the steps axis. ``log_episodes``: a log episode
@@ -47,7 +51,7 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
             for run, per_metric in panels[name].items():
                 color, legend, *dashes = styles.get(run, ("black", run))
                 smoothed = moving_average(per_metric[metric], window)
-                mean, low, high = mean_and_band(smoothed)
+                mean, low, high = curve_aggregate(smoothed, statistic)
                 episode = np.arange(1, smoothed.shape[-1] + 1)
                 thin = _thin(episode, log_episodes)
                 ax.plot(episode[thin], mean[thin], color=color, lw=1.4, label=legend,
@@ -77,11 +81,12 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
 
 
 def figure3(curves: dict, optima: dict, window: int, seeds: int, episodes: int,
-            paths: list[Path]) -> None:
+            paths: list[Path], statistic: str = DEFAULT_STATISTIC) -> None:
     """Figure 3: curves[map][learner][metric] = [S, E], one line per learner."""
     comparison_figure(curves, LEARNER_STYLE, window,
-                      f"Figure 3 reproduced: mean over {seeds} seeds (band: 95% interval over "
-                      f"seeds), moving average over {window} episodes", paths, optima=optima)
+                      f"Figure 3 reproduced: {seeds} seeds, moving average over {window} "
+                      f"episodes; {STATISTIC_TEXT[statistic]}", paths, optima=optima,
+                      statistic=statistic)
 
 
 def gla_distance(panels: dict, paths: list[Path]) -> None:
@@ -128,5 +133,87 @@ def transfer_figure(panels: dict, window: int, source: str, paths: list[Path]) -
               "transfer": ("tab:red", f"GLA from {source}")}
     comparison_figure(panels, styles, window,
                       f"Transfer: 2observe started from GLA parameters learned on {source}\n"
-                      f"(mean over seeds, 95% band, moving average over {window} episodes)",
+                      f"({STATISTIC_TEXT[DEFAULT_STATISTIC]}; moving average over {window} "
+                      f"episodes)",
                       paths, height=8.5)
+
+
+# Up to this many lines get a legend entry each; beyond it lines are coloured by value.
+LEGEND_LINES = 12
+
+
+def _spans_decades(values: np.ndarray) -> bool:
+    positive = values[np.isfinite(values) & (values > 0)]
+    return positive.size > 0 and positive.max() / positive.min() >= 30
+
+
+def _line_label(params: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in params.items()) or "all runs"
+
+
+def sweep_figure(lines: list, metric: str, title: str, path: Path) -> None:
+    """Learning curves of a sweep: lines = [(params, (estimate, low, high) [E])], one per grid
+    point or group. A log y axis where the curves span decades; with more than LEGEND_LINES
+    lines, colour follows the line's order in the grid (a colour bar names the first axis's
+    values) instead of a legend entry each."""
+    fig, ax = plt.subplots(figsize=(8.5, 5.2))
+    many = len(lines) > LEGEND_LINES
+    cmap = plt.get_cmap("viridis")
+    episode = np.arange(1, len(lines[0][1][0]) + 1) if lines else np.arange(1)
+    everything = np.concatenate([np.ravel(band) for _, bands in lines for band in bands])
+    log_y = _spans_decades(everything)
+    for k, (params, (estimate, low, high)) in enumerate(lines):
+        color = cmap(k / max(1, len(lines) - 1)) if many else f"C{k % 10}"
+        thin = _thin(episode)
+        ax.plot(episode[thin], estimate[thin], color=color, lw=1.0 if many else 1.4,
+                label=None if many else _line_label(params))
+        if not many:
+            floor = low[thin] if not log_y else np.maximum(low[thin], estimate[thin].min() / 10)
+            ax.fill_between(episode[thin], floor, high[thin], color=color, alpha=0.15, lw=0)
+    if log_y:
+        ax.set_yscale("log")
+    if len(episode) > 1 and episode[-1] / episode[0] >= 1000:
+        ax.set_xscale("log")
+    if many:
+        first_axis = list(lines[0][0])[:1]
+        mappable = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, len(lines) - 1))
+        bar = fig.colorbar(mappable, ax=ax)
+        bar.set_label("grid point, in the grid's order" + (
+            f" ({first_axis[0]} varies slowest)" if first_axis else ""))
+        ticks = np.linspace(0, len(lines) - 1, min(6, len(lines))).round().astype(int)
+        bar.set_ticks(ticks)
+        bar.set_ticklabels([_line_label(lines[t][0]) for t in ticks], fontsize=7)
+    else:
+        ax.legend(fontsize=8)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(metric)
+    ax.grid(alpha=0.3, which="both")
+    ax.set_title("\n".join(textwrap.wrap(title, 95)), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def heatmap_figure(values: np.ndarray, axis_a: str, values_a: list, axis_b: str, values_b: list,
+                   metric: str, title: str, path: Path) -> None:
+    """The final metric over the A x B plane, one cell per pair, each cell labelled; a log
+    colour scale where the values span decades."""
+    from matplotlib.colors import LogNorm
+
+    fig, ax = plt.subplots(figsize=(max(6.0, 3.0 + 0.75 * len(values_b)),
+                                    max(4.0, 2.0 + 0.6 * len(values_a))))
+    norm = LogNorm() if _spans_decades(values) and (values > 0).all() else None
+    image = ax.imshow(values, cmap="viridis_r", norm=norm, aspect="auto")
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            ax.text(j, i, f"{values[i, j]:.3g}", ha="center", va="center", fontsize=7,
+                    color="white" if image.norm(values[i, j]) > 0.5 else "black")
+    ax.set_xticks(range(len(values_b)), [str(v) for v in values_b], fontsize=8, rotation=45)
+    ax.set_yticks(range(len(values_a)), [str(v) for v in values_a], fontsize=8)
+    ax.set_xlabel(axis_b)
+    ax.set_ylabel(axis_a)
+    fig.colorbar(image, ax=ax).set_label(metric)
+    ax.set_title("\n".join(textwrap.wrap(title, 60)), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

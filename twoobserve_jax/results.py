@@ -52,6 +52,26 @@ def write_atomically(out: str | os.PathLike, files: dict[str, callable], force: 
     return path
 
 
+def write_file(path: str | os.PathLike, write, force: bool = False) -> Path:
+    """Write one file through ``write(tmp_path)`` to a temporary sibling, then rename it into
+    place; an existing file is refused unless ``force``."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise OutputExistsError(f"{path} exists (use --force to replace it)")
+    if path.is_dir():
+        raise OutputExistsError(f"{path} is a directory")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(handle)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
 def replace_files(out: str | os.PathLike, names, write) -> Path:
     """Call ``write(tmp)`` to write the files ``names`` into a temporary directory inside
     ``out`` (which may hold other files, like results/), then move each into place: a reader
@@ -200,6 +220,58 @@ def merge_results(directories: list, out, force: bool = False) -> Path:
         executed_lane_steps=sum(c["executed_lane_steps"] for _, _, c in parts),
         programs=[p for _, _, c in parts for p in c["programs"]])
     config["utilisation"] = config["useful_steps"] / max(config["executed_lane_steps"], 1)
-    return write_atomically(out, {
-        "metrics.npz": lambda p: _savez(p, merged),
-        "config.json": lambda p: p.write_text(json.dumps(config, indent=2))}, force)
+    files = {"metrics.npz": lambda p: _savez(p, merged),
+             "config.json": lambda p: p.write_text(json.dumps(config, indent=2))}
+    with_tables = [(Path(d) / "tables.npz").exists() for d, _, _ in parts]
+    if any(with_tables):
+        if not all(with_tables):
+            missing = [d for (d, _, _), has in zip(parts, with_tables) if not has]
+            raise MergeError(f"some parts have tables.npz and {', '.join(missing)} not: run "
+                             f"every shard with --save-tables, or none")
+        tables = merge_tables([(Path(d) / "tables.npz", m["lane_index"]) for d, m, _ in parts],
+                              shape[:2])
+        files["tables.npz"] = lambda p: _savez(p, tables)
+    return write_atomically(out, files, force)
+
+
+def merge_tables(parts, points_seeds) -> dict[str, np.ndarray]:
+    """The final learner state of the whole grid from the shards' tables.npz, as one process
+    saves it: ``parts`` = [(path, the shard's lane indices g * S + s)]. A shard saves a field
+    stacked ([G, S, ...]) or, where it did not run every point or points differ in shape, per
+    point (``name_g``, [S, ...]); each shard gives the seeds it ran, and a field every point
+    has with one shape is stacked again."""
+    import re
+
+    n_points, n_seeds = points_seeds
+    per_point: dict[str, dict[int, np.ndarray]] = {}
+    for path, lane_index in parts:
+        mask = np.zeros(n_points * n_seeds, bool)
+        mask[lane_index] = True
+        mask = mask.reshape(n_points, n_seeds)
+        with np.load(path) as data:
+            for name in data.files:
+                value = data[name]
+                match = re.fullmatch(r"(.+)_(\d+)", name)
+                if match and value.shape[:1] == (n_seeds,):
+                    pieces = {int(match.group(2)): value}
+                    name = match.group(1)
+                elif value.shape[:2] == (n_points, n_seeds):
+                    pieces = dict(enumerate(value))
+                else:
+                    raise MergeError(f"{path}: {name} has shape {value.shape}, not [G, S, ...] "
+                                     f"or a grid point's [S, ...]")
+                for g, piece in pieces.items():
+                    if not mask[g].any():
+                        continue
+                    target = per_point.setdefault(name, {}).setdefault(g, np.zeros_like(piece))
+                    if target.shape != piece.shape:
+                        raise MergeError(f"{path}: {name} of point {g} has shape {piece.shape}; "
+                                         f"another part's has {target.shape}")
+                    target[mask[g]] = piece[mask[g]]
+    merged = {}
+    for name, points in per_point.items():
+        if len(points) == n_points and len({v.shape for v in points.values()}) == 1:
+            merged[name] = np.stack([points[g] for g in range(n_points)])
+        else:
+            merged.update({f"{name}_{g}": v for g, v in points.items()})
+    return merged

@@ -1,0 +1,185 @@
+"""Reading a sweep: one row per grid point (or per value of one axis), and its curves.
+
+    rows = sweep_table("runs/sweep", window=500, by="alpha", sort="steps")
+    curves = sweep_curves("runs/sweep", metric="steps", window=100)
+
+A result directory (a run, or merged shards) holds metrics [G, S, E] and the grid in
+config.json. Each row's numbers come from the runs of its grid points: per seed, the mean of
+a metric over the last ``window`` episodes; over seeds, the chosen statistic (default the
+interquartile mean with a 95% stratified bootstrap interval, ``analysis.aggregate``). With
+``by`` the runs of every grid point that shares that axis's value are pooled, each point a
+stratum of the bootstrap.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from twoobserve_jax.analysis import (DEFAULT_STATISTIC, STATISTIC_TEXT, aggregate,
+                                     check_statistic, curve_aggregate, moving_average,
+                                     point_estimate, settle_episode)
+from twoobserve_jax.config import ConfigError
+from twoobserve_jax.results import load_result
+
+REPORTED = ("steps", "collisions", "coordinations")
+DEFAULT_WINDOW = 500
+# The moving average a settle episode is read from: 100 episodes, or a tenth of a short run.
+SETTLE_SMOOTHING = 100
+
+
+class Sweep:
+    """A result directory's metrics [G, S, E] and grid, and the groups of its grid points."""
+
+    def __init__(self, directory):
+        directory = Path(directory)
+        if not (directory / "config.json").exists():
+            raise ConfigError(f"{directory} is not a result directory (no config.json)")
+        self.metrics, self.config = load_result(directory)
+        if self.config.get("shard") is not None:
+            raise ConfigError(f"{directory} is a partial result (shard "
+                              f"{'/'.join(map(str, self.config['shard']))}): merge the shards "
+                              f"first (twoobserve merge)")
+        self.directory = directory
+        self.points = self.config["points"]
+        self.axes = list(self.config["grid"])
+        self.episodes = int(self.config["episodes"])
+
+    def groups(self, by: str | None = None) -> list[tuple[dict, list[int]]]:
+        """[(the row's hyperparameters, its grid point indices)]: every point, or one row per
+        value of axis ``by`` (in the grid's order) pooling the points that share it."""
+        if by is None:
+            return [({axis: p[axis] for axis in self.axes}, [g]) for g, p in enumerate(self.points)]
+        if by not in self.axes:
+            raise ConfigError(f"--by {by}: not an axis of this grid "
+                              f"({', '.join(self.axes) or 'it has none'})")
+        values = self.config["grid"][by]
+        return [({by: v}, [g for g, p in enumerate(self.points) if p[by] == v]) for v in values]
+
+    def runs(self, name: str, points: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """([R, E] the metric of every seed of these points, [R] the point of each row)."""
+        if name not in self.metrics:
+            raise ConfigError(f"unknown metric {name!r}; this result has "
+                              f"{', '.join(sorted(k for k in self.metrics if k != 'returns'))}")
+        values = self.metrics[name][points]
+        return (values.reshape(-1, values.shape[-1]),
+                np.repeat(np.asarray(points), values.shape[1]))
+
+
+def sweep_table(directory, window: int = DEFAULT_WINDOW, by: str | None = None,
+                statistic: str = DEFAULT_STATISTIC, sort: str | None = None,
+                descending: bool = False) -> list[dict]:
+    """One dict per grid point (or per value of ``by``): its hyperparameters, then for each
+    of steps, collisions and coordinations over the last ``window`` episodes the statistic
+    and its interval (``steps``, ``steps_low``, ``steps_high``), the settle episode, the
+    truncated fraction, useful steps, and the runs pooled. Sorted by ``sort`` (a column)."""
+    check_statistic(statistic)
+    if window < 1:
+        raise ConfigError(f"window must be >= 1, got {window}")
+    sweep = Sweep(directory)
+    window = min(window, sweep.episodes)
+    rows = []
+    for params, points in sweep.groups(by):
+        row = dict(params)
+        for name in REPORTED:
+            runs, strata = sweep.runs(name, points)
+            last = runs[:, -window:].astype(np.float64).mean(1)
+            estimate, low, high = aggregate(last, statistic, strata=strata)
+            row.update({name: float(estimate), f"{name}_low": float(low),
+                        f"{name}_high": float(high)})
+        steps, _ = sweep.runs("steps", points)
+        truncated, _ = sweep.runs("truncated", points)
+        row["settle_episode"] = settle_episode(steps, min(SETTLE_SMOOTHING,
+                                                          max(1, sweep.episodes // 10)),
+                                               window, statistic=statistic)
+        row["truncated_fraction"] = float(truncated.mean())
+        row["useful_steps"] = int(steps.sum(dtype=np.int64))
+        row["runs"] = int(steps.shape[0])
+        rows.append(row)
+    if sort is not None:
+        if not rows or sort not in rows[0]:
+            raise ConfigError(f"--sort {sort}: not a column ({', '.join(rows[0]) if rows else ''})")
+        rows.sort(key=lambda r: r[sort], reverse=descending)
+    return rows
+
+
+def sweep_curves(directory, metric: str = "steps", window: int = 100, by: str | None = None,
+                 statistic: str = DEFAULT_STATISTIC) -> tuple[list[tuple[dict, tuple]], dict]:
+    """[(the line's hyperparameters, (estimate, low, high) [E] each)] of the ``window``-episode
+    moving average, one line per grid point or per value of ``by``; and the config."""
+    check_statistic(statistic)
+    sweep = Sweep(directory)
+    lines = []
+    for params, points in sweep.groups(by):
+        runs, strata = sweep.runs(metric, points)
+        lines.append((params, curve_aggregate(moving_average(runs, window), statistic,
+                                              strata)))
+    return lines, sweep.config
+
+
+def heatmap_values(directory, axes: tuple[str, str], metric: str = "steps",
+                   window: int = DEFAULT_WINDOW, statistic: str = DEFAULT_STATISTIC):
+    """(values [len(A), len(B)] of the statistic over the last ``window`` episodes, pooling the
+    other axes, A's values, B's values)."""
+    check_statistic(statistic)
+    sweep = Sweep(directory)
+    a, b = axes
+    for axis in axes:
+        if axis not in sweep.axes:
+            raise ConfigError(f"--heatmap {a},{b}: {axis} is not an axis of this grid "
+                              f"({', '.join(sweep.axes) or 'it has none'})")
+    if a == b:
+        raise ConfigError(f"--heatmap {a},{b}: name two different axes")
+    window = min(window, sweep.episodes)
+    values_a, values_b = sweep.config["grid"][a], sweep.config["grid"][b]
+    grid = np.full((len(values_a), len(values_b)), np.nan)
+    for i, va in enumerate(values_a):
+        for j, vb in enumerate(values_b):
+            points = [g for g, p in enumerate(sweep.points) if p[a] == va and p[b] == vb]
+            runs, _ = sweep.runs(metric, points)
+            grid[i, j] = float(point_estimate(runs[:, -window:].astype(np.float64).mean(1),
+                                              statistic))
+    return grid, values_a, values_b, sweep.config
+
+
+def markdown(rows: list[dict], statistic: str = DEFAULT_STATISTIC, window: int | None = None,
+             title: str | None = None) -> str:
+    """The table as Markdown: each reported metric as 'estimate [low, high]'."""
+    if not rows:
+        return ""
+    params = [k for k in rows[0] if k not in _COLUMNS and not k.endswith(("_low", "_high"))
+              and k not in REPORTED]
+    head = params + list(REPORTED) + ["settles", "truncated", "useful steps", "runs"]
+    lines = []
+    if title:
+        lines += [f"# {title}", ""]
+    lines += [f"Last {window} episodes per seed; {STATISTIC_TEXT[statistic]}.", ""] \
+        if window else []
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [str(r[k]) for k in params]
+        cells += [f"{r[m]:.3g} [{r[m + '_low']:.3g}, {r[m + '_high']:.3g}]" for m in REPORTED]
+        cells += [str(r["settle_episode"]), f"{100 * r['truncated_fraction']:.2f}%",
+                  f"{r['useful_steps']:,}", str(r["runs"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+_COLUMNS = {"settle_episode", "truncated_fraction", "useful_steps", "runs"}
+
+
+def to_csv(rows: list[dict]) -> str:
+    buffer = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def to_json(rows: list[dict], **meta) -> str:
+    return json.dumps({**meta, "rows": rows}, indent=2)
