@@ -14,6 +14,8 @@
 4. sweep: a 1000-lane sweep on tunnel_to_goal (10 alphas x 10 epsilons x 10 seeds) for il and
    2observe: useful steps per second, utilisation, peak memory.
 5. devices: a 200-lane il sweep on one device and split over two forced host devices.
+6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 16-lane step,
+   and the steady-state step time at 1 and 16 lanes.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
 Speed belongs here, never in a timed test: these machines are shared and noisy.
@@ -133,6 +135,50 @@ def measure_devices(devices: int, episodes: int, max_steps: int) -> dict:
             "useful_steps_per_second": result.useful_steps / max(run_seconds, 1e-9)}
 
 
+def measure_maps(blocks: int = 8) -> dict:
+    """Per bundled map and learner: the lane state's bytes per lane, the kernels of a 16-lane
+    step, and the steady-state time of one step at 1 and at 16 lanes (``blocks`` blocks after
+    two of warm-up, unbounded episodes, pinned), float64."""
+    import time
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from twoobserve_jax import cores, env, memory
+    from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+    from twoobserve_jax.learners import HParams, make_learner
+    from twoobserve_jax.runner import BLOCK_STEPS, make_program, step_kernels
+
+    cores.pin()
+    out = {}
+    with jax.enable_x64(True):
+        for name in BUNDLED_MAPS:
+            tables = env.build_tables(load_map(name))
+            for learner in LEARNERS:
+                row = {}
+                for lanes in (1, 16):
+                    hp = HParams(*[jnp.broadcast_to(x, (lanes,))
+                                   for x in HParams.make(dtype="float64")])
+                    program = make_program(make_learner(learner, tables, dtype="float64"),
+                                           tables, hp, np.arange(lanes, dtype=np.uint32), 10**6)
+                    state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
+                    block = program.block(0)
+                    state = program.init()
+                    timings = []
+                    for b in range(blocks + 2):
+                        begin = time.perf_counter()
+                        state, result = block(state, jnp.int32(b))
+                        jax.block_until_ready(result.live)
+                        timings.append(time.perf_counter() - begin)
+                    row[f"us_per_step_{lanes}"] = 1e6 * min(timings[2:]) / BLOCK_STEPS
+                    if lanes == 16:
+                        row["kernels_16"] = sum(step_kernels(program).values())
+                        row["state_bytes_per_lane"] = state_bytes // lanes
+                out[f"{name} {learner}"] = row
+    return out
+
+
 def in_subprocess(args: list[str], env: dict) -> dict:
     proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
                           env=env)
@@ -144,7 +190,7 @@ def in_subprocess(args: list[str], env: dict) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", help="also write the figures to this JSON file")
-    parser.add_argument("--parts", default="kernels,latency,grid,sweep,devices")
+    parser.add_argument("--parts", default="kernels,latency,grid,sweep,devices,maps")
     parser.add_argument("--seeds", type=int, default=10, help="paper grid seeds")
     parser.add_argument("--episodes", type=int, default=10_000, help="paper grid episodes")
     parser.add_argument("--sweep-episodes", type=int, default=300)
@@ -163,6 +209,9 @@ def main() -> int:
         return 0
     if args._part == "grid":
         print(json.dumps(measure_grid(args.seeds, args.episodes, args.max_steps)))
+        return 0
+    if args._part == "maps":
+        print(json.dumps(measure_maps()))
         return 0
     if args._part == "devices":
         print(json.dumps(measure_devices(int(args._learner), args.sweep_episodes,
@@ -195,6 +244,8 @@ def main() -> int:
         if "sweep" in parts:
             report["sweep"] = [in_subprocess(["--_part", "sweep", "--_learner", learner, *common],
                                              env) for learner in ("il", "2observe")]
+        if "maps" in parts:
+            report["maps"] = in_subprocess(["--_part", "maps", *common], env)
         if "devices" in parts:
             forced = {**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
             report["devices"] = [in_subprocess(["--_part", "devices", "--_learner", str(d),
@@ -231,6 +282,15 @@ def print_report(report: dict) -> None:
             print(f"{c['map']:15} {c['learner']:9} {c['compile_seconds']:9.2f} "
                   f"{w['compile_seconds']:8.2f} {w['wall_seconds'] - w['compile_seconds']:7.1f} "
                   f"{c['useful_steps']:13,} {c['longest_lane_steps']:12,} {c['utilisation']:5.2f}")
+    if "maps" in report:
+        print("\nper map and learner (float64, unbounded, pinned; state per lane, kernels of a "
+              "16-lane step, steady-state us per step at 1 and 16 lanes):")
+        print(f"  {'map':15} {'learner':9} {'state/lane':>11} {'kernels':>7} {'1 lane':>7} "
+              f"{'16 lanes':>8}")
+        for key, row in report["maps"].items():
+            name, learner = key.split()
+            print(f"  {name:15} {learner:9} {row['state_bytes_per_lane'] / 1e3:9.1f}KB "
+                  f"{row['kernels_16']:7d} {row['us_per_step_1']:7.2f} {row['us_per_step_16']:8.2f}")
     if "devices" in report:
         one, two = report["devices"]
         print(f"\n200-lane il sweep: 1 device {one['useful_steps_per_second'] / 1e6:.2f}M "

@@ -24,7 +24,7 @@ from twoobserve_jax.analysis import summarise
 from twoobserve_jax.api import run_experiment
 from twoobserve_jax.cache import enable_compilation_cache
 from twoobserve_jax.env import build_tables, joint_optimum
-from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.gridmap import PAPER_MAPS, load_map
 from twoobserve_jax.paper import protocol
 from twoobserve_jax.plots import comparison_figure
 from twoobserve_jax.results import replace_files, versions
@@ -69,7 +69,7 @@ def main() -> int:
     args.window, tail = proto["window"], proto["tail"]
     start = time.perf_counter()
     panels, rows = {}, []
-    for name in BUNDLED_MAPS:
+    for name in PAPER_MAPS:
         panels[name] = {}
         for variant in chosen:
             options, _ = VARIANTS[variant]
@@ -84,7 +84,7 @@ def main() -> int:
             print(f"{name:15s} {variant:11s} steps {row['steps']:7.2f} collisions "
                   f"{row['collisions']:.4f} coordinations {row['coordinations']:5.2f} "
                   f"({row['wall_seconds']:.0f} s)", flush=True)
-    optima = {name: joint_optimum(build_tables(load_map(name))) for name in BUNDLED_MAPS}
+    optima = {name: joint_optimum(build_tables(load_map(name))) for name in PAPER_MAPS}
     record = {"command": sys.argv, "seeds": args.seeds, "episodes": args.episodes,
               "max_steps": args.max_steps, "window": args.window, "tail": tail,
               "variants": {v: {"options": VARIANTS[v][0], "what": VARIANTS[v][1]}

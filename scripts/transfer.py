@@ -19,7 +19,7 @@ from pathlib import Path
 
 from twoobserve_jax.api import run_experiment
 from twoobserve_jax.cache import enable_compilation_cache
-from twoobserve_jax.gridmap import BUNDLED_MAPS
+from twoobserve_jax.gridmap import BUNDLED_MAPS, PAPER_MAPS
 from twoobserve_jax.plots import transfer_figure
 from twoobserve_jax.results import replace_files
 
@@ -44,7 +44,7 @@ def main() -> int:
     panels, numbers = {}, {"source": args.source, "seeds": args.seeds,
                            "train_episodes": args.train_episodes, "episodes": args.episodes,
                            "targets": {}}
-    for target in BUNDLED_MAPS:
+    for target in PAPER_MAPS:
         if target == args.source:
             continue
         runs = {}

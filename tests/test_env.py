@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from twoobserve_jax import load_map
+from twoobserve_jax import BUNDLED_MAPS, load_map
 from twoobserve_jax.env import EnvState, build_tables, joint_optimum, line_of_sight, step
 
-MAPS = ["tunnel_to_goal", "two_robot", "isr"]
+MAPS = list(BUNDLED_MAPS)
 OFFSETS = [(-1, 0), (0, 1), (1, 0), (0, -1)]
 
 
@@ -94,7 +94,10 @@ def test_step_matches_reference_exhaustively(name):
 
 
 @pytest.mark.parametrize("name, optimum, shortest", [
-    ("tunnel_to_goal", 11, [10, 10]), ("two_robot", 10, [10, 10]), ("isr", 6, [4, 4])])
+    ("tunnel_to_goal", 11, [10, 10]), ("two_robot", 10, [10, 10]), ("isr", 6, [4, 4]),
+    # SPEC's table of the sparse-interaction benchmark maps
+    ("mit", 18, [18, 18]), ("pentagon", 7, [4, 4]), ("cit", 13, [10, 10]),
+    ("suny", 10, [10, 10]), ("cmu", 33, [31, 31])])
 def test_breadth_first_optima(name, optimum, shortest):
     grid = load_map(name)
     assert joint_optimum(build_tables(grid)) == optimum

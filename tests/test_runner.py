@@ -176,14 +176,17 @@ def test_buckets_shrink_and_cover():
     assert bucket_sizes(1) == (1,)
 
 
-# Kernels per step at 16 lanes on TunnelToGoal, as compiled now (jax 0.10.2, XLA:CPU); the
+# Kernels per step at 16 lanes, as compiled now (jax 0.10.2, XLA:CPU); the
 # speed issue's targets are 8 (il, js, mmdp) and 16 (2observe). A change that adds kernels to
 # the step fails here, whatever the machine's noise.
-STEP_KERNELS = {"il": 31, "js": 31, "mmdp": 33, "2observe": 63}
+STEP_KERNELS = {"il": 30, "js": 30, "mmdp": 32, "2observe": 63}
 
 
+# The paper's smallest map and the suite's largest (133 cells, 17,689 joint states): the
+# step's kernels do not depend on the map's size.
+@pytest.mark.parametrize("map_name", ["tunnel_to_goal", "cmu"])
 @pytest.mark.parametrize("name", sorted(STEP_KERNELS))
-def test_step_kernel_count_does_not_grow(name):
+def test_step_kernel_count_does_not_grow(name, map_name):
     import jax
     import jax.numpy as jnp
 
@@ -192,7 +195,7 @@ def test_step_kernel_count_does_not_grow(name):
     from twoobserve_jax.runner import make_program, step_kernels
 
     with jax.enable_x64(True):
-        tables = env.build_tables(load_map("tunnel_to_goal"))
+        tables = env.build_tables(load_map(map_name))
         learner = make_learner(name, tables, dtype="float64")
         hp = HParams(*[jnp.broadcast_to(x, (16,)) for x in HParams.make(dtype="float64")])
         program = make_program(learner, tables, hp, np.arange(16, dtype=np.uint32), 10)

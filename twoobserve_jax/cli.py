@@ -11,6 +11,7 @@
                       [--sort COLUMN] [--csv FILE] [--json FILE]
     twoobserve plot RUN_DIR [--metric steps] [--by NAME | --heatmap A,B] --out FILE.png
     twoobserve paper [--quick] [--force] --out DIR
+    twoobserve suite [--quick] [--cap MAP=STEPS ...] [--force] --out DIR
 
 Bad input exits with status 2 and a message before anything compiles;
 Ctrl-C exits with status 130 and writes nothing.
@@ -281,6 +282,19 @@ def cmd_paper(args) -> int:
     return 0
 
 
+def cmd_suite(args) -> int:
+    from twoobserve_jax.suite import parse_caps, run_suite
+
+    caps = parse_caps(args.cap)
+    check_output_dir(args.out, True)  # a file there is refused; existing outputs: run_suite
+    _cache(args)
+    run_suite(args.out, quick=args.quick, force=args.force, quiet=args.quiet, seeds=args.seeds,
+              episodes=args.episodes, max_steps=args.max_steps, caps=caps, dtype=args.dtype,
+              workers=args.workers, pin=args.pin,
+              command=" ".join(["twoobserve", *sys.argv[1:]]) if args.pin else None)
+    return 0
+
+
 def _cache(args) -> None:
     if not getattr(args, "no_cache", False):
         from twoobserve_jax.cache import enable_compilation_cache
@@ -401,6 +415,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace files in a non-empty --out")
     p.add_argument("--no-cache", action="store_true")
     p.set_defaults(func=cmd_paper)
+
+    p = sub.add_parser("suite", help="every learner on every bundled map: one table, one figure")
+    p.add_argument("--out", default="results/suite", help="output directory "
+                                                          "(default results/suite/)")
+    p.add_argument("--quick", action="store_true", help="2 seeds x 300 episodes, cap 2,000")
+    p.add_argument("--seeds", type=int, default=None)
+    p.add_argument("--episodes", type=int, default=None)
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="a step cap for every map (default: none, as in the paper)")
+    p.add_argument("--cap", action="append", metavar="MAP[:PROGRAM]=STEPS",
+                   help="a step cap for one map, or one program on it (PROGRAM: il, js, mmdp, "
+                        "2observe, onehot), where unbounded episodes take too long; the table "
+                        "says which cap each program ran with")
+    p.add_argument("--dtype", choices=DTYPES, default=DEFAULT_DTYPE)
+    p.add_argument("--workers", type=int, default=None,
+                   help="programs run at once, one process each (default: one per core)")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--force", action="store_true", help="replace files in a non-empty --out")
+    p.add_argument("--no-cache", action="store_true")
+    p.set_defaults(func=cmd_suite)
     return parser
 
 

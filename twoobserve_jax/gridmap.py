@@ -25,7 +25,10 @@ from collections import deque
 
 import numpy as np
 
-BUNDLED_MAPS = ("tunnel_to_goal", "two_robot", "isr")
+PAPER_MAPS = ("tunnel_to_goal", "two_robot", "isr")
+# The sparse-interaction benchmark (Melo & Veloso 2009) floor plans, smallest first.
+SUITE_MAPS = ("mit", "pentagon", "cit", "suny", "cmu")
+BUNDLED_MAPS = PAPER_MAPS + SUITE_MAPS
 
 # Actions N, E, S, W as (row, column) offsets.
 ACTION_NAMES = ("N", "E", "S", "W")

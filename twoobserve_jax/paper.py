@@ -36,7 +36,7 @@ from twoobserve_jax.config import DEFAULT_DTYPE, check_dtype
 from twoobserve_jax.api import run_experiment
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.features import make_feature_map
-from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.gridmap import PAPER_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS, sizes
 from twoobserve_jax.plots import figure3, gla_distance
 from twoobserve_jax.progress import ProgressPrinter
@@ -66,7 +66,7 @@ def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
 
 def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
-              max_steps: int | None = None, maps=BUNDLED_MAPS,
+              max_steps: int | None = None, maps=PAPER_MAPS,
               command: str | None = None, dtype: str = DEFAULT_DTYPE,
               workers: int | None = None, pin: bool = False) -> dict:
     """Run the protocol and write the files; returns the machine-readable summary.
@@ -138,14 +138,33 @@ def resolve_workers(workers: int | None) -> int:
     return max(1, int(workers if workers is not None else cores.count()))
 
 
-def run_program(job, proto, quiet, lines=False):
+def run_program(job, proto, quiet, lines=False, store=None):
     """One program of the protocol, as plain arrays (what a worker process sends back).
-    ``lines``: progress as whole lines (workers share the terminal)."""
-    map_name, label, learner, params = job
+    ``lines``: progress as whole lines (workers share the terminal). ``store``: a directory
+    that keeps each finished program's outcome, so that the same command run again (after a
+    crash, or with a cap changed for another map) takes it from there instead of running it."""
+    if store is not None:
+        import hashlib
+        import pickle
+
+        key = hashlib.sha256(json.dumps([job, proto], sort_keys=True, default=str).encode())
+        path = Path(store) / f"{job[0]}-{job[2]}-{key.hexdigest()[:16]}.pkl"
+        if path.exists():
+            with open(path, "rb") as handle:
+                return pickle.load(handle)
+        outcome = run_program(job, proto, quiet, lines)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as handle:
+            pickle.dump(outcome, handle)
+        os.replace(tmp, path)
+        return outcome
+    map_name, label, learner, params, *cap = job  # a fifth item: this job's own step cap
     printer = None if quiet else ProgressPrinter(f"{map_name} {label}",
                                                  tty=False if lines else None)
     result = run_experiment(map_name, learner, seeds=proto["seeds"], episodes=proto["episodes"],
-                            params=params, max_steps=proto["max_steps"], dtype=proto["dtype"],
+                            params=params, max_steps=cap[0] if cap else proto["max_steps"],
+                            dtype=proto["dtype"],
                             save_tables=learner == "2observe", progress=printer)
     return {"metrics": {k: v[0] for k, v in result.metrics.items()},
             "u": result.final_state["u"][0] if learner == "2observe" else None,
@@ -155,18 +174,18 @@ def run_program(job, proto, quiet, lines=False):
             "utilisation": result.utilisation}
 
 
-def run_programs(jobs, proto, quiet, workers, pin=False) -> dict:
+def run_programs(jobs, proto, quiet, workers, pin=False, store=None) -> dict:
     """{(map, label): run_program(...)} for every job, ``workers`` at a time, each worker
-    pinned to a core of its own."""
+    pinned to a core of its own (``store``: see run_program)."""
     from twoobserve_jax import cores
 
     workers = min(resolve_workers(workers), len(jobs))
     if workers == 1:
         if pin:
             cores.pin()
-        return {(j[0], j[1]): run_program(j, proto, quiet) for j in jobs}
+        return {(j[0], j[1]): run_program(j, proto, quiet, store=store) for j in jobs}
     ordered = sorted(jobs, key=lambda j: j[1] not in SLOW_FIRST)
-    results = cores.PinnedPool(workers).run(run_program, [(j, proto, quiet, True)
+    results = cores.PinnedPool(workers).run(run_program, [(j, proto, quiet, True, store)
                                                           for j in ordered])
     return {(j[0], j[1]): r for j, r in zip(ordered, results)}
 

@@ -34,7 +34,7 @@ def _thin(x: np.ndarray, log: bool = False):
 def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths: list[Path],
                       optima: dict | None = None, height: float = 9.5,
                       log_episodes: bool = False,
-                      statistic: str = DEFAULT_STATISTIC) -> None:
+                      statistic: str = DEFAULT_STATISTIC, column_width: float = 5.2) -> None:
     """Columns = maps, rows = steps, collisions, coordinations; one line per run: the
     ``statistic`` over seeds of their moving averages (default the interquartile mean), with
     its 95% bootstrap interval (minmax: the range) as a band.
@@ -43,7 +43,7 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
     optima[map]: the joint optimum, drawn on the steps axis. ``log_episodes``: a log episode
     axis, which gives the first episodes, where runs differ most, room."""
     maps = list(panels)
-    fig, axes = plt.subplots(len(ROWS), len(maps), figsize=(5.2 * len(maps), height),
+    fig, axes = plt.subplots(len(ROWS), len(maps), figsize=(column_width * len(maps), height),
                              squeeze=False, sharex=True)
     for col, name in enumerate(maps):
         for row, (metric, label) in enumerate(ROWS):

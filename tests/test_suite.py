@@ -1,0 +1,62 @@
+"""`twoobserve suite --quick` end to end: every file, every map and learner, sane numbers."""
+
+import csv
+import json
+import math
+
+import pytest
+
+from twoobserve_jax.cli import main
+from twoobserve_jax.gridmap import BUNDLED_MAPS
+from twoobserve_jax.suite import OUTPUT_FILES, PROGRAMS, parse_caps
+from twoobserve_jax.config import ConfigError
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("suite")
+    assert main(["suite", "--quick", "--quiet", "--cap", "cmu=1500", "--cap", "mit:il=1000",
+                 "--out", str(out)]) == 0
+    return out
+
+
+def test_every_file_is_written(quick):
+    for name in OUTPUT_FILES:
+        assert (quick / name).stat().st_size > 0, name
+    assert [p.name for p in quick.iterdir() if p.name.startswith(".")] == []  # no leftovers
+    assert (quick / "suite.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_numbers_are_finite_and_in_range(quick):
+    summary = json.loads((quick / "suite.json").read_text())
+    rows = summary["rows"]
+    assert {(r["map"], r["learner"]) for r in rows} == {
+        (m, label) for m in BUNDLED_MAPS for label, _, _ in PROGRAMS}
+    for r in rows:
+        cap = {"cmu": 1500}.get(r["map"], 1000 if (r["map"], r["learner"]) == ("mit", "il")
+                                else 2000)
+        assert r["max_steps"] == cap
+        for name in ("steps", "collisions", "coordinations"):
+            for key in (f"{name}_iqm", f"{name}_iqm_low", f"{name}_iqm_high", name):
+                assert math.isfinite(r[key]) and r[key] >= 0, (r["map"], r["learner"], key)
+            assert r[f"{name}_iqm_low"] <= r[f"{name}_iqm"] <= r[f"{name}_iqm_high"]
+        assert r["joint_optimum"] <= r["steps_iqm"] <= cap
+        assert r["longest_episode"] <= cap and r["useful_steps"] > 0
+        assert 0 <= r["settle_episode"] <= summary["protocol"]["episodes"]
+        assert r["wall_seconds"] > 0
+        if not r["learner"].startswith("2observe"):
+            assert r["coordinations"] == 0  # only 2observe coordinates
+    with open(quick / "suite.csv") as handle:
+        assert len(list(csv.DictReader(handle))) == len(rows)
+    text = (quick / "suite.md").read_text()
+    assert "cmu (cap 1,500)" in text and text.count("\n| cmu |") == len(PROGRAMS)
+
+
+def test_refuses_existing_files_and_bad_caps(quick, capsys):
+    assert main(["suite", "--quick", "--quiet", "--out", str(quick)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert parse_caps(["mit:onehot=5", "cmu=7"]) == {"mit:2observe (features=onehot)": 5,
+                                                     "cmu": 7}
+    for bad in (["nowhere=10"], ["mit=ten"], ["mit=0"], ["mit"], ["mit:nope=3"]):
+        with pytest.raises(ConfigError):
+            parse_caps(bad)

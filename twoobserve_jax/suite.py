@@ -1,0 +1,195 @@
+"""`twoobserve suite`: every learner on every bundled map, one table and one figure.
+
+The three maps of the paper plus the five floor plans of the sparse-interaction benchmark
+(Melo & Veloso 2009; SPEC's second map table), each with il, js, mmdp, 2observe and the
+onehot-feature 2observe, on the paper's protocol and defaults (10 seeds x 10,000 episodes,
+unbounded episodes, float64). Writes into the output directory:
+
+- suite.md / suite.csv / suite.json: per map and learner, over the last episodes of each
+  seed, steps, collisions and coordinations (IQM over seeds with its 95% bootstrap
+  interval), the settle episode, the step cap used, useful steps, the longest episode and
+  the program's wall time;
+- suite.png: the maps as columns, steps / collisions / coordinations as rows (Figure 3's
+  layout).
+
+``caps`` sets a step cap per map, or per map and program, where the paper's unbounded
+protocol does not finish in reasonable time; the table says which cap each program ran with. Each finished program is
+kept in ``OUT/.programs/`` until the files are written, so the same command run again after a
+crash (or with a cap changed for one map) runs only what is missing. ``--quick``: 2 seeds x
+300 episodes, cap 2,000: the same files, fast (a smoke test).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+from twoobserve_jax.analysis import STATISTIC_TEXT, summarise
+from twoobserve_jax.config import DEFAULT_DTYPE, ConfigError, check_counts, check_dtype
+from twoobserve_jax.env import build_tables, joint_optimum
+from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.learners import LEARNERS
+from twoobserve_jax.paper import FULL, _jsonable, resolve_workers, run_programs
+from twoobserve_jax.plots import LEARNER_STYLE, comparison_figure
+from twoobserve_jax.results import OutputExistsError, replace_files, versions
+
+OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite.png")
+ONEHOT = "2observe (features=onehot)"
+PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
+    (ONEHOT, "2observe", {"features": "onehot"})]
+QUICK = {"seeds": 2, "episodes": 300, "max_steps": 2_000, "window": 20, "tail": 100}
+STYLES = {**LEARNER_STYLE, ONEHOT: ("tab:purple", "2observe (onehot)", "--")}
+
+
+def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
+             max_steps: int | None = None, dtype: str = DEFAULT_DTYPE) -> dict:
+    chosen = dict(QUICK if quick else FULL, dtype=dtype)
+    if max_steps is not None:
+        chosen["max_steps"] = max_steps
+    if seeds is not None:
+        chosen["seeds"] = seeds
+    if episodes is not None:
+        chosen["episodes"] = episodes
+        chosen["tail"] = min(chosen["tail"], max(1, episodes // 5))
+        chosen["window"] = min(chosen["window"], max(1, episodes // 10))
+    return chosen
+
+
+# How --cap names a program: its learner, or 'onehot' for the onehot-feature 2observe.
+CAP_NAMES = {**{learner: learner for learner in LEARNERS}, "onehot": ONEHOT}
+
+
+def parse_caps(items) -> dict[str, int]:
+    """{'map' or 'map:label': cap} from ["mit=100000", "cmu:il=50000", ...] (a program's own
+    cap wins over its map's); a ConfigError names a bad item."""
+    caps = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        map_name, colon, program = name.partition(":")
+        if not sep or map_name not in BUNDLED_MAPS or (colon and program not in CAP_NAMES):
+            raise ConfigError(f"--cap {item!r}: expected MAP=STEPS or MAP:PROGRAM=STEPS with MAP "
+                              f"one of {', '.join(BUNDLED_MAPS)} and PROGRAM one of "
+                              f"{', '.join(CAP_NAMES)}")
+        if colon:
+            name = f"{map_name}:{CAP_NAMES[program]}"
+        try:
+            caps[name] = int(value)
+        except ValueError:
+            raise ConfigError(f"--cap {item!r}: {value!r} is not a whole number") from None
+        if caps[name] < 1:
+            raise ConfigError(f"--cap {item!r}: a cap is at least 1 step")
+    return caps
+
+
+def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
+              quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
+              max_steps: int | None = None, caps: dict[str, int] | None = None,
+              maps=BUNDLED_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
+              pin: bool = False, command: str | None = None) -> dict:
+    """Run every program and write the files; returns the machine-readable summary."""
+    out = Path(out)
+    existing = [name for name in OUTPUT_FILES if (out / name).exists()]
+    if existing and not force:
+        raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
+    check_dtype(dtype)
+    proto = protocol(quick, seeds, episodes, max_steps, dtype)
+    check_counts(list(range(proto["seeds"])), proto["episodes"], proto["max_steps"])
+    caps = dict(caps or {})
+    unknown = {key.partition(":")[0] for key in caps} - set(maps)
+    if unknown:
+        raise ConfigError(f"caps for maps the suite does not run: {', '.join(sorted(unknown))}")
+
+    def cap_of(name, label):
+        return caps.get(f"{name}:{label}", caps.get(name, proto["max_steps"]))
+
+    start = time.perf_counter()
+    jobs = [(name, label, learner, params, cap_of(name, label))
+            for name in maps for label, learner, params in PROGRAMS]
+    # Finished programs are kept until the files are written: the same command run again
+    # after a crash goes on from them.
+    store = out / ".programs"
+    outcomes = run_programs(jobs, proto, quiet, workers, pin, store=store)
+    rows, curves, optima = [], {}, {}
+    for name in maps:
+        grid = load_map(name)
+        optima[name] = joint_optimum(build_tables(grid))
+        curves[name] = {}
+        for label, learner, params in PROGRAMS:
+            result = outcomes[(name, label)]
+            metrics = result["metrics"]
+            curves[name][label] = metrics
+            cap = cap_of(name, label)
+            rows.append({"map": name, "cells": grid.n_free, "learner": label,
+                         "joint_optimum": optima[name], "max_steps": cap,
+                         **summarise(metrics, proto["tail"], proto["window"]),
+                         "longest_episode": int(metrics["steps"].max()),
+                         "wall_seconds": result["wall_seconds"],
+                         "compile_seconds": result["compile_seconds"],
+                         "utilisation": result["utilisation"]})
+    wall = time.perf_counter() - start
+    summary = {"protocol": proto, "caps": caps, "maps": list(maps), "rows": rows,
+               "joint_optima": optima, "wall_seconds": wall,
+               "workers": resolve_workers(workers),
+               "command": command or "twoobserve suite", "versions": versions()}
+
+    def write(tmp: Path) -> None:
+        (tmp / "suite.md").write_text(markdown(summary))
+        (tmp / "suite.csv").write_text(_csv(rows))
+        (tmp / "suite.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
+        comparison_figure(curves, STYLES, proto["window"],
+                          f"twoobserve suite: {proto['seeds']} seeds x {proto['episodes']:,} "
+                          f"episodes per map; {proto['window']}-episode moving average; "
+                          f"{STATISTIC_TEXT['iqm']}", [tmp / "suite.png"], optima=optima,
+                          height=9.0, log_episodes=True, column_width=3.6)
+
+    replace_files(out, OUTPUT_FILES, write)
+    shutil.rmtree(store, ignore_errors=True)
+    if not quiet:
+        print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
+    return summary
+
+
+def markdown(summary: dict) -> str:
+    proto = summary["protocol"]
+    cap = ("unbounded episodes" if proto["max_steps"] is None
+           else f"a {proto['max_steps']:,}-step cap")
+    caps = summary["caps"]
+    lines = ["# The sparse-interaction suite", "",
+             f"Every learner on every bundled map: {proto['seeds']} seeds x "
+             f"{proto['episodes']:,} episodes, {cap}"
+             + (" except " + ", ".join(f"{m} (cap {c:,})" for m, c in caps.items())
+                + " (column 'cap')" if caps else "")
+             + f", {proto['dtype']}. Per seed the mean over the last {proto['tail']} episodes; "
+             f"over seeds the interquartile mean with its 95% stratified bootstrap interval. "
+             f"'settles': the episode from which the IQM of the seeds' {proto['window']}-episode "
+             f"moving averages of steps stays within 10% of its final value. Made by "
+             f"`{summary['command']}` in {summary['wall_seconds']:.0f} s with "
+             f"{summary['workers']} worker process(es) (jax {summary['versions']['jax']}, "
+             f"{summary['versions']['backend']}).", "",
+             "| map | cells | learner | cap | steps (optimum) | collisions | coordinations | "
+             "settles | useful steps | longest episode | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary["rows"]:
+        def cell(name):
+            return (f"{r[name + '_iqm']:.2f} [{r[name + '_iqm_low']:.2f}, "
+                    f"{r[name + '_iqm_high']:.2f}]")
+        lines.append(f"| {r['map']} | {r['cells']} | {r['learner']} | "
+                     f"{'none' if r['max_steps'] is None else format(r['max_steps'], ',')} | "
+                     f"{cell('steps')} ({r['joint_optimum']}) | {cell('collisions')} | "
+                     f"{cell('coordinations')} | {r['settle_episode']} | "
+                     f"{r['useful_steps']:,} | {r['longest_episode']:,} | "
+                     f"{r['wall_seconds']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _csv(rows: list[dict]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
