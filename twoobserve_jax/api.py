@@ -120,7 +120,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    devices: int | str | None = None,
                    dtype: str = cfg.DEFAULT_DTYPE,
                    workers: int | str = 1,
-                   checkpoint: "Checkpointing | None" = None) -> ExperimentResult:
+                   checkpoint: "Checkpointing | None" = None,
+                   _metrics_file: str | None = None) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
     The run enables 64-bit JAX types for its own duration only (``jax.enable_x64(True)`` as a
@@ -177,11 +178,12 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
             init_state=init_state, dtype=dtype), progress is not None, checkpoint)
     with jax.enable_x64(True):
         return _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables,
-                    progress, init_state, shard, devices, dtype, checkpoint)
+                    progress, init_state, shard, devices, dtype, checkpoint, _metrics_file)
 
 
 def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables, progress,
-         init_state, shard, devices, dtype, checkpoint=None) -> ExperimentResult:
+         init_state, shard, devices, dtype, checkpoint=None,
+         metrics_file=None) -> ExperimentResult:
     float_dtype = jnp.dtype(dtype)
     device_list = resolve_devices(devices)
     n_points, n_seeds = len(points), len(seed_list)
@@ -222,6 +224,8 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
             grid_map, learner, seed_list, points, episodes, max_steps, dtype, save_tables,
             init_state, shard, len(device_list)), shape)
         flat_metrics = run_checkpoint.metrics
+    elif metrics_file is not None:  # a worker: its lanes' rows of the parent's memory map
+        flat_metrics = np.load(metrics_file, mmap_mode="r+")
     elif need.streamed:
         flat_metrics = _temporary_memmap(shape)
     else:
@@ -260,9 +264,10 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
                             dtype=dtype, memory=need)
 
 
-def _temporary_memmap(shape) -> np.ndarray:
+def _temporary_memmap(shape, keep_file: bool = False) -> np.ndarray:
     """A zeroed int64 memory map in the temporary directory, its file already unlinked (the
-    mapping lives on; the disk space is freed when the arrays are)."""
+    mapping lives on; the disk space is freed when the arrays are), or, with ``keep_file``,
+    still there for other processes to open (the caller unlinks it)."""
     import os
     import tempfile
 
@@ -271,7 +276,8 @@ def _temporary_memmap(shape) -> np.ndarray:
     try:
         return np.lib.format.open_memmap(path, mode="w+", dtype=np.int64, shape=shape)
     finally:
-        os.unlink(path)
+        if not keep_file:
+            os.unlink(path)
 
 
 @dataclasses.dataclass
@@ -360,12 +366,19 @@ def resolve_workers(workers, lanes: int, shard=None, devices=None, params=None, 
 
 
 def _worker_run(kwargs: dict, shard: tuple[int, int], show_progress: bool,
-                checkpoint) -> ExperimentResult:
+                checkpoint, metrics_file) -> ExperimentResult:
+    """One worker's shard. Without a checkpoint its metrics go straight into the parent's
+    memory map ``metrics_file`` and the result comes back without them (nothing big is
+    pickled); with one they live in the worker's checkpoint and come back with the result."""
     progress = None
     if show_progress:
         from twoobserve_jax.progress import ProgressPrinter
         progress = ProgressPrinter(f"worker {shard[0] + 1}/{shard[1]}", tty=False)
-    return run_experiment(**kwargs, shard=shard, progress=progress, checkpoint=checkpoint)
+    result = run_experiment(**kwargs, shard=shard, progress=progress, checkpoint=checkpoint,
+                            _metrics_file=None if checkpoint else metrics_file)
+    if checkpoint is None:
+        result.metrics = None
+    return result
 
 
 def _run_in_workers(count: int, kwargs: dict, show_progress: bool,
@@ -375,15 +388,27 @@ def _run_in_workers(count: int, kwargs: dict, show_progress: bool,
     from twoobserve_jax.cores import PinnedPool
 
     start = time.perf_counter()
-    parts = PinnedPool(count).run(_worker_run, [
-        (kwargs, (i, count), show_progress, checkpoint and checkpoint.for_worker(i, count))
-        for i in range(count)])
+    grid_map = kwargs["map_or_path"]
+    n_lanes = len(cfg.resolve_points(kwargs["learner"], kwargs["params"], kwargs["grid"])) \
+        * len(kwargs["seeds"])
+    shape = (n_lanes, kwargs["episodes"], len(METRIC_NAMES) + grid_map.n_agents)
+    flat = _temporary_memmap(shape, keep_file=True)
+    try:
+        parts = PinnedPool(count).run(_worker_run, [
+            (kwargs, (i, count), show_progress, checkpoint and checkpoint.for_worker(i, count),
+             flat.filename) for i in range(count)])
+    finally:
+        import os
+        os.unlink(flat.filename)  # the mapping lives on; the space goes with the arrays
     first = parts[0]
-    metrics = {name: np.zeros_like(value) for name, value in first.metrics.items()}
+    n_points, n_seeds = first.lane_mask.shape
+    merged = flat.reshape(n_points, n_seeds, *shape[1:])
+    metrics = {name: merged[..., i] for i, name in enumerate(METRIC_NAMES)}
+    metrics["returns"] = merged[..., len(METRIC_NAMES):]
     final = None if first.final_state is None else {}
     for part in parts:
         mask = part.lane_mask
-        for name, value in part.metrics.items():
+        for name, value in (part.metrics or {}).items():  # a worker with a checkpoint
             metrics[name][mask] = value[mask]
         for field, value in (part.final_state or {}).items():
             final[field] = _merge_field(final.get(field), value, mask)

@@ -118,6 +118,8 @@ def result_config(result, command: list[str] | None = None) -> dict:
         "utilisation": result.utilisation,
         "programs": [{**vars(p), "static": {k: describe(v) for k, v in p.static.items()}}
                      for p in result.programs],
+        "memory_estimate": (None if getattr(result, "memory", None) is None
+                            else result.memory._asdict()),
         "block_steps": BLOCK_STEPS,
         "shard": None if result.shard is None else list(result.shard),
         "versions": versions(),
