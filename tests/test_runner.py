@@ -125,8 +125,10 @@ def test_cli_entry_point_runs_as_module(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "twoobserve_jax", "maps", "--json"],
                           capture_output=True, text=True)
     rows = json.loads(proc.stdout)
-    assert [(r["name"], r["free_cells"], r["joint_optimum"], r["shortest_paths"]) for r in rows] == [
-        ("tunnel_to_goal", 25, 11, [10, 10]), ("two_robot", 36, 10, [10, 10]), ("isr", 43, 6, [4, 4])]
+    # The paper's maps first (every map's figures: tests/test_maps.py)
+    assert [(r["name"], r["free_cells"], r["joint_optimum"], r["shortest_paths"])
+            for r in rows][:3] == [("tunnel_to_goal", 25, 11, [10, 10]),
+                                   ("two_robot", 36, 10, [10, 10]), ("isr", 43, 6, [4, 4])]
     assert all(r["agents"] == 2 for r in rows)
 
 

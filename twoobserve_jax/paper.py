@@ -16,6 +16,8 @@ smoke test, not the paper's protocol: the cap keeps trapped lanes short).
 
 The programs are independent, so they run in ``workers`` processes at once (default: one
 per core), the slowest kinds first; each program's results are the same as when run alone.
+Each finished program is kept in ``OUT/.programs/`` until the files are written, so the same
+command run again after a crash runs only what is missing.
 """
 
 from __future__ import annotations
@@ -82,9 +84,13 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     check_counts(list(range(proto["seeds"])), proto["episodes"], proto["max_steps"])
     start = time.perf_counter()
     configs = [(label, learner, params) for label, learner, params in PROGRAMS]
-    jobs = [(map_name, label, learner, params) for map_name in maps
+    jobs = [(map_name, label, learner, params, proto["max_steps"]) for map_name in maps
             for label, learner, params in configs]
-    outcomes = run_programs(jobs, proto, quiet, workers, pin)
+    # Finished programs are kept until the files are written (the same command run again
+    # after a crash goes on from them); `twoobserve suite` keeps its programs the same way,
+    # and the two share the programs they have in common.
+    store = out / ".programs"
+    outcomes = run_programs(jobs, proto, quiet, workers, pin, store=store)
     curves, rows, runs, gla_panels, optima = {}, [], [], {}, {}
     for map_name in maps:
         tables = build_tables(load_map(map_name))
@@ -120,6 +126,8 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
                "compile_seconds": sum(r["compile_seconds"] for r in runs),
                "state_space": {m: sizes(m) for m in maps}, "versions": versions()}
     _write_all(out, curves, summary, gla_panels, proto)
+    import shutil
+    shutil.rmtree(store, ignore_errors=True)
     if not quiet:
         print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
     return summary

@@ -50,6 +50,7 @@ BUCKET_RATIO = 2
 MIN_BUCKET = 16
 TAIL_BUCKETS = (1,)
 METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
+STEPS = 0  # LaneState.counters' columns: steps, collisions, wall bumps, coordinations, returns
 
 
 class LaneState(NamedTuple):
@@ -61,8 +62,9 @@ class LaneState(NamedTuple):
     learner: the learner's state.
     env: EnvState of [B, n] leaves.
     episode: [B] int32, the current episode's index (== E once the lane is done).
-    steps, collisions, wall_bumps, coordinations: [B] int64, the current episode so far.
-    returns: [B, n] int64, the current episode's return per agent so far.
+    counters: [B, 4 + n] int64, the current episode so far: steps, collisions, wall bumps,
+      coordinations, then each agent's return. One array updated in one expression: XLA:CPU
+      gives every carried array its own kernels, so 5 arrays cost 5x what one costs.
     """
 
     lane: jnp.ndarray
@@ -71,11 +73,11 @@ class LaneState(NamedTuple):
     learner: Any
     env: environment.EnvState
     episode: jnp.ndarray
-    steps: jnp.ndarray
-    collisions: jnp.ndarray
-    wall_bumps: jnp.ndarray
-    coordinations: jnp.ndarray
-    returns: jnp.ndarray
+    counters: jnp.ndarray
+
+    @property
+    def steps(self) -> jnp.ndarray:
+        return self.counters[:, STEPS]
 
 
 def bucket_sizes(n_lanes: int, ratio: int = BUCKET_RATIO, smallest: int = MIN_BUCKET,
@@ -224,34 +226,31 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                          else jax.tree.map(pad, init_learner))
         start = environment.reset(tables, (padded,))
         learner_state = learner.sync(learner_state, tables, start)
-        zeros = jnp.zeros(padded, COUNTER_DTYPE)
         # Padding lanes start with every episode done: they never act or write.
         episode = jnp.where(jnp.arange(padded) < n_lanes, 0, episodes).astype(jnp.int32)
         local_lane = jnp.tile(jnp.arange(per_device, dtype=jnp.int32), n_devices)
         return LaneState(lane=local_lane, key=stream, hp=lane_hp,
-                         learner=learner_state, env=start,
-                         episode=episode, steps=zeros, collisions=zeros, wall_bumps=zeros,
-                         coordinations=zeros,
-                         returns=jnp.zeros((padded, n_agents), COUNTER_DTYPE))
+                         learner=learner_state, env=start, episode=episode,
+                         counters=jnp.zeros((padded, 4 + n_agents), COUNTER_DTYPE))
 
     def lane_step(first, carry, words):
         state, rows = carry
         live = state.episode < episodes
         actions, decision = learner.act(state.learner, tables, state.env, words, state.hp)
         next_env, result = environment.step(tables, state.env, actions)
-        steps = state.steps + 1
+        bumps = sum(result.bumped[:, i].astype(COUNTER_DTYPE) for i in range(n_agents))
+        counters = state.counters + jnp.concatenate(
+            [jnp.stack([jnp.ones_like(bumps), result.collisions.astype(COUNTER_DTYPE), bumps,
+                        decision.coordinated.astype(COUNTER_DTYPE)], -1),
+             result.reward.astype(COUNTER_DTYPE)], -1)
+        steps = counters[:, STEPS]
         truncated = (jnp.zeros_like(result.done) if max_steps is None
                      else ~result.done & (steps >= max_steps))
         ended = (result.done | truncated) & live
         learner_state = learner.update(state.learner, tables, state.env, actions, decision,
                                        next_env, result, state.hp, live, ended)
-        collisions = state.collisions + result.collisions
-        wall_bumps = state.wall_bumps + sum(result.bumped[:, i].astype(COUNTER_DTYPE)
-                                             for i in range(n_agents))
-        coordinations = state.coordinations + decision.coordinated.astype(COUNTER_DTYPE)
-        returns = state.returns + result.reward
-        row = jnp.concatenate([jnp.stack([steps, collisions, wall_bumps, coordinations,
-                                          truncated.astype(COUNTER_DTYPE)], -1), returns], -1)
+        row = jnp.concatenate([counters[:, :4], truncated.astype(COUNTER_DTYPE)[:, None],
+                               counters[:, 4:]], -1)
         # Lanes whose episode goes on write past the block's rows, which mode="drop" discards.
         slot = jnp.where(ended, state.episode - first, rows_per_block)
         rows = rows.at[jnp.arange(slot.shape[0]), slot].set(row, mode="drop")
@@ -260,10 +259,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         env_state = environment.EnvState(pos=jnp.where(ended[:, None], fresh.pos, next_env.pos),
                                          active=jnp.where(ended[:, None], fresh.active,
                                                           next_env.active))
-        state = state._replace(
-            learner=learner_state, env=env_state, episode=state.episode + ended,
-            steps=steps * keep, collisions=collisions * keep, wall_bumps=wall_bumps * keep,
-            coordinations=coordinations * keep, returns=returns * keep[:, None])
+        state = state._replace(learner=learner_state, env=env_state,
+                               episode=state.episode + ended, counters=counters * keep[:, None])
         return (state, rows), None
 
     def device_block(size, state, block_index):
