@@ -274,7 +274,7 @@ def cmd_plot(args) -> int:
 def cmd_paper(args) -> int:
     from twoobserve_jax.paper import run_paper
 
-    check_output_dir(args.out, args.force)
+    check_output_dir(args.out, True)  # a file there is refused; existing outputs: run_paper
     _cache(args)
     run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
               seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,

@@ -122,6 +122,8 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
 
     summary = {"protocol": proto, "maps": list(maps), "command": command or "twoobserve paper",
                "rows": rows, "runs": runs, "joint_optima": optima, "wall_seconds": wall,
+               "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
+               "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
                "workers": resolve_workers(workers),
                "compile_seconds": sum(r["compile_seconds"] for r in runs),
                "state_space": {m: sizes(m) for m in maps}, "versions": versions()}
@@ -159,7 +161,7 @@ def run_program(job, proto, quiet, lines=False, store=None):
         path = Path(store) / f"{job[0]}-{job[2]}-{key.hexdigest()[:16]}.pkl"
         if path.exists():
             with open(path, "rb") as handle:
-                return pickle.load(handle)
+                return {**pickle.load(handle), "reused": True}
         outcome = run_program(job, proto, quiet, lines)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -241,7 +243,12 @@ def _summary_markdown(summary: dict) -> str:
              f"episode from which the IQM of the seeds' {proto['window']}-episode moving "
              f"averages of steps stays within 10% of its final value. Made by "
              f"`{summary['command']}` "
-             f"in {summary['wall_seconds']:.0f} s with {summary.get('workers', 1)} worker "
+             + (f"(which took {summary['reused_programs']} of its {len(summary['rows'])} "
+                f"programs from finished runs kept in OUT/.programs: the wall time below is "
+                f"the rest; the programs' own times add up to "
+                f"{summary['programs_wall_seconds']:.0f} s) " if summary.get("reused_programs")
+                else "")
+             + f"in {summary['wall_seconds']:.0f} s with {summary.get('workers', 1)} worker "
              f"process(es) "
              f"(jax {summary['versions']['jax']}, {summary['versions']['backend']}).",
              "",

@@ -233,8 +233,21 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                          learner=learner_state, env=start, episode=episode,
                          counters=jnp.zeros((padded, 4 + n_agents), COUNTER_DTYPE))
 
+    # Inside a block, positions, active flags and the episode index travel as one int32 array
+    # [B, 2n + 1] (one carried array: one kernel to update instead of three).
+    def pack(state):
+        ints = jnp.concatenate([state.env.pos, state.env.active.astype(jnp.int32),
+                                state.episode[:, None]], -1)
+        return state._replace(env=None, episode=None), ints
+
+    def unpack(state, ints):
+        return state._replace(env=environment.EnvState(pos=ints[:, :n_agents],
+                                                       active=ints[:, n_agents:-1] != 0),
+                              episode=ints[:, -1])
+
     def lane_step(first, carry, words):
-        state, rows = carry
+        state, ints, rows = carry
+        state = unpack(state, ints)
         live = state.episode < episodes
         actions, decision = learner.act(state.learner, tables, state.env, words, state.hp)
         next_env, result = environment.step(tables, state.env, actions)
@@ -261,7 +274,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                                           next_env.active))
         state = state._replace(learner=learner_state, env=env_state,
                                episode=state.episode + ended, counters=counters * keep[:, None])
-        return (state, rows), None
+        return (*pack(state), rows), None
 
     def device_block(size, state, block_index):
         """One device's block over its first ``size`` lanes."""
@@ -271,7 +284,9 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
         rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
                                 (size, rows_per_block, n_metrics))
-        (part, rows), _ = jax.lax.scan(functools.partial(lane_step, first), (part, rows), words)
+        (part, ints, rows), _ = jax.lax.scan(functools.partial(lane_step, first),
+                                             (*pack(part), rows), words)
+        part = unpack(part, ints)
         state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
                              state, part)
         running = state.episode < episodes
