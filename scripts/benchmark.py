@@ -113,6 +113,7 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     run_seconds = result.wall_seconds - result.compile_seconds
     return {"learner": learner, "lanes": 1000, "episodes": episodes,
             "wall_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
+            "first_compile_seconds": result.programs[0].first_compile_seconds,
             "useful_steps": result.useful_steps, "utilisation": result.utilisation,
             "useful_steps_per_second": result.useful_steps / max(run_seconds, 1e-9),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
@@ -299,7 +300,8 @@ def print_report(report: dict) -> None:
     for row in report.get("sweep", []):
         print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes: "
               f"{row['useful_steps_per_second'] / 1e6:.2f}M useful steps/s, utilisation "
-              f"{row['utilisation']:.2f}, compile {row['compile_seconds']:.1f}s, wall "
+              f"{row['utilisation']:.2f}, compile {row['compile_seconds']:.1f}s (first "
+              f"bucket {row.get('first_compile_seconds', 0):.1f}s), wall "
               f"{row['wall_seconds']:.1f}s, peak RSS {row['peak_rss_mb']:.0f} MB")
 
 

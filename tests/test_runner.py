@@ -181,7 +181,7 @@ def test_buckets_shrink_and_cover():
 # Kernels per step at 16 lanes, as compiled now (jax 0.10.2, XLA:CPU); the
 # speed issue's targets are 8 (il, js, mmdp) and 16 (2observe). A change that adds kernels to
 # the step fails here, whatever the machine's noise.
-STEP_KERNELS = {"il": 30, "js": 30, "mmdp": 32, "2observe": 63}
+STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 21, "2observe": 52}
 
 
 # The paper's smallest map and the suite's largest (133 cells, 17,689 joint states): the

@@ -41,6 +41,7 @@ class ProgramStats:
     executed_lane_steps: int
     utilisation: float
     blocks: int
+    first_compile_seconds: float = 0.0  # the first bucket's compile: the wait before step one
 
 
 @dataclasses.dataclass
@@ -245,7 +246,8 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
                                      compile_seconds=stats.compile_seconds,
                                      useful_steps=stats.useful_steps,
                                      executed_lane_steps=stats.executed_lane_steps,
-                                     utilisation=stats.utilisation, blocks=stats.blocks))
+                                     utilisation=stats.utilisation, blocks=stats.blocks,
+                                     first_compile_seconds=stats.first_compile_seconds))
         if save_tables:
             for field, value in learner_arrays(state.learner).items():
                 per_point = final.setdefault(field, [None] * n_points)

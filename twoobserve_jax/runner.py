@@ -324,11 +324,15 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
 
 
 class RunStats(NamedTuple):
+    """compile_seconds: every bucket's block compiled (and the initial state built);
+    first_compile_seconds: the first bucket's, the wait before the first step."""
+
     wall_seconds: float
     compile_seconds: float
     useful_steps: int
     executed_lane_steps: int
     blocks: int
+    first_compile_seconds: float = 0.0
 
     @property
     def utilisation(self) -> float:
@@ -404,6 +408,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     per_device = program.lanes_per_device
     bucket = position.bucket
     program.block(bucket)
+    first_compile = program.compile_seconds
     init_seconds = time.perf_counter() - start - program.compile_seconds
     running = time.perf_counter()
     total = program.n_lanes * program.episodes
@@ -446,7 +451,8 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     state = jax.tree.map(lambda x: to_host(x)[order], state)
     stats = RunStats(wall_seconds=time.perf_counter() - start,
                      compile_seconds=program.compile_seconds + max(init_seconds, 0.0),
-                     useful_steps=useful, executed_lane_steps=executed, blocks=block_index)
+                     useful_steps=useful, executed_lane_steps=executed, blocks=block_index,
+                     first_compile_seconds=first_compile)
     return state, sink, stats
 
 
