@@ -134,6 +134,8 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     wall = time.perf_counter() - start
     summary = {"protocol": proto, "caps": caps, "maps": list(maps), "rows": rows,
                "joint_optima": optima, "wall_seconds": wall,
+               "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
+               "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
                "workers": resolve_workers(workers),
                "command": command or "twoobserve suite", "versions": versions()}
 
@@ -168,7 +170,12 @@ def markdown(summary: dict) -> str:
              f"over seeds the interquartile mean with its 95% stratified bootstrap interval. "
              f"'settles': the episode from which the IQM of the seeds' {proto['window']}-episode "
              f"moving averages of steps stays within 10% of its final value. Made by "
-             f"`{summary['command']}` in {summary['wall_seconds']:.0f} s with "
+             f"`{summary['command']}` "
+             + (f"(which took {summary['reused_programs']} of its {len(summary['rows'])} "
+                f"programs from earlier invocations' finished runs kept in OUT/.programs; "
+                f"the programs' own times add up to {summary['programs_wall_seconds']:,.0f} s) "
+                if summary.get("reused_programs") else "")
+             + f"in {summary['wall_seconds']:.0f} s with "
              f"{summary['workers']} worker process(es) (jax {summary['versions']['jax']}, "
              f"{summary['versions']['backend']}).", "",
              "| map | cells | learner | cap | steps (optimum) | collisions | coordinations | "
