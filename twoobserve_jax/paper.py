@@ -53,8 +53,11 @@ QUICK = {"seeds": 3, "episodes": 1_000, "max_steps": 5_000, "window": 20, "tail"
 
 
 def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
-             max_steps: int | None = None, dtype: str = DEFAULT_DTYPE) -> dict:
-    chosen = dict(QUICK if quick else FULL, dtype=dtype)
+             max_steps: int | None = None, dtype: str = DEFAULT_DTYPE,
+             quick_defaults: dict = QUICK) -> dict:
+    """FULL or ``quick_defaults``, with the given overrides (tail and window shrink with a
+    short run)."""
+    chosen = dict(quick_defaults if quick else FULL, dtype=dtype)
     if max_steps is not None:
         chosen["max_steps"] = max_steps
     if seeds is not None:

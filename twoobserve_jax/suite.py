@@ -34,7 +34,8 @@ from twoobserve_jax.config import DEFAULT_DTYPE, ConfigError, check_counts, chec
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS
-from twoobserve_jax.paper import FULL, _jsonable, resolve_workers, run_programs
+from twoobserve_jax import paper
+from twoobserve_jax.paper import _jsonable, resolve_workers, run_programs
 from twoobserve_jax.plots import LEARNER_STYLE, comparison_figure
 from twoobserve_jax.results import OutputExistsError, replace_files, versions
 
@@ -48,16 +49,7 @@ STYLES = {**LEARNER_STYLE, ONEHOT: ("tab:purple", "2observe (onehot)", "--")}
 
 def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
              max_steps: int | None = None, dtype: str = DEFAULT_DTYPE) -> dict:
-    chosen = dict(QUICK if quick else FULL, dtype=dtype)
-    if max_steps is not None:
-        chosen["max_steps"] = max_steps
-    if seeds is not None:
-        chosen["seeds"] = seeds
-    if episodes is not None:
-        chosen["episodes"] = episodes
-        chosen["tail"] = min(chosen["tail"], max(1, episodes // 5))
-        chosen["window"] = min(chosen["window"], max(1, episodes // 10))
-    return chosen
+    return paper.protocol(quick, seeds, episodes, max_steps, dtype, quick_defaults=QUICK)
 
 
 # How --cap names a program: its learner, or 'onehot' for the onehot-feature 2observe.
