@@ -69,6 +69,26 @@ def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
     return chosen
 
 
+def check_outputs(out, names, force: bool) -> Path:
+    """``out`` as a Path; refuse it if it already holds any of ``names`` and not ``force``."""
+    out = Path(out)
+    existing = [name for name in names if (out / name).exists()]
+    if existing and not force:
+        raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
+    return out
+
+
+def checked_protocol(quick: bool, seeds, episodes, max_steps, dtype,
+                     quick_defaults: dict = QUICK) -> dict:
+    """``protocol(...)`` after checking the dtype, and its counts checked, before any compile."""
+    from twoobserve_jax.config import check_counts
+
+    check_dtype(dtype)
+    proto = protocol(quick, seeds, episodes, max_steps, dtype, quick_defaults)
+    check_counts(list(range(proto["seeds"])), proto["episodes"], proto["max_steps"])
+    return proto
+
+
 def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
               max_steps: int | None = None, maps=PAPER_MAPS,
@@ -77,14 +97,8 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     """Run the protocol and write the files; returns the machine-readable summary.
     ``workers`` processes (default: one per core) run the programs, each pinned to a core;
     with one worker the programs run in this process, pinned to its core only if ``pin``."""
-    out = Path(out)
-    existing = [name for name in OUTPUT_FILES if (out / name).exists()]
-    if existing and not force:
-        raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
-    check_dtype(dtype)
-    proto = protocol(quick, seeds, episodes, max_steps, dtype)
-    from twoobserve_jax.config import check_counts
-    check_counts(list(range(proto["seeds"])), proto["episodes"], proto["max_steps"])
+    out = check_outputs(out, OUTPUT_FILES, force)
+    proto = checked_protocol(quick, seeds, episodes, max_steps, dtype)
     start = time.perf_counter()
     configs = [(label, learner, params) for label, learner, params in PROGRAMS]
     jobs = [(map_name, label, learner, params, proto["max_steps"]) for map_name in maps

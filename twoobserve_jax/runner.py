@@ -152,16 +152,8 @@ class Program:
     bucket_block: Callable
     n_devices: int = 1
     lanes_per_device: int = 0
-    lane_sharding: Any = None
     compile_seconds: float = 0.0
     _compiled: dict = dataclasses.field(default_factory=dict)
-
-    def per_device(self, values: np.ndarray):
-        """One value per device as the program's input (a lane-sharded global array)."""
-        if self.lane_sharding is None:
-            return values
-        return jax.make_array_from_callback(values.shape, self.lane_sharding,
-                                            lambda index: values[index])
 
     def lower(self, bucket: int):
         """The block of bucket ``bucket``, lowered (not compiled)."""
@@ -320,7 +312,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                    init=init_fn, compact=jax.jit(compact, donate_argnums=0),
                    bucket_block=lambda bucket: jax.jit(per_bucket(sizes[bucket]),
                                                        donate_argnums=0),
-                   n_devices=n_devices, lanes_per_device=per_device, lane_sharding=lane_sharding)
+                   n_devices=n_devices, lanes_per_device=per_device)
 
 
 class RunStats(NamedTuple):

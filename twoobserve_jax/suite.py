@@ -30,14 +30,14 @@ import time
 from pathlib import Path
 
 from twoobserve_jax.analysis import STATISTIC_TEXT, summarise
-from twoobserve_jax.config import DEFAULT_DTYPE, ConfigError, check_counts, check_dtype
+from twoobserve_jax.config import DEFAULT_DTYPE, ConfigError
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax import paper
 from twoobserve_jax.paper import _jsonable, resolve_workers, run_programs
 from twoobserve_jax.plots import LEARNER_STYLE, comparison_figure
-from twoobserve_jax.results import OutputExistsError, replace_files, versions
+from twoobserve_jax.results import replace_files, versions
 
 OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite.png")
 ONEHOT = "2observe (features=onehot)"
@@ -45,11 +45,6 @@ PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
     (ONEHOT, "2observe", {"features": "onehot"})]
 QUICK = {"seeds": 2, "episodes": 300, "max_steps": 2_000, "window": 20, "tail": 100}
 STYLES = {**LEARNER_STYLE, ONEHOT: ("tab:purple", "2observe (onehot)", "--")}
-
-
-def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
-             max_steps: int | None = None, dtype: str = DEFAULT_DTYPE) -> dict:
-    return paper.protocol(quick, seeds, episodes, max_steps, dtype, quick_defaults=QUICK)
 
 
 # How --cap names a program: its learner, or 'onehot' for the onehot-feature 2observe.
@@ -84,13 +79,9 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
               maps=BUNDLED_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
               pin: bool = False, command: str | None = None) -> dict:
     """Run every program and write the files; returns the machine-readable summary."""
-    out = Path(out)
-    existing = [name for name in OUTPUT_FILES if (out / name).exists()]
-    if existing and not force:
-        raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
-    check_dtype(dtype)
-    proto = protocol(quick, seeds, episodes, max_steps, dtype)
-    check_counts(list(range(proto["seeds"])), proto["episodes"], proto["max_steps"])
+    out = paper.check_outputs(out, OUTPUT_FILES, force)
+    proto = paper.checked_protocol(quick, seeds, episodes, max_steps, dtype,
+                                   quick_defaults=QUICK)
     caps = dict(caps or {})
     unknown = {key.partition(":")[0] for key in caps} - set(maps)
     if unknown:
