@@ -100,6 +100,8 @@ def measure_grid(seeds: int, episodes: int, max_steps: int | None) -> dict:
 
 
 def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
+    """The 1000-lane sweep as a user runs it: every core (``workers="auto"``: one pinned worker
+    process per core, each compiling its own buckets at the same time as the other)."""
     import numpy as np
 
     from twoobserve_jax.api import run_experiment
@@ -109,14 +111,21 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]
     epsilons = [round(float(e), 4) for e in np.linspace(0.02, 0.2, 10)]
     result = run_experiment("tunnel_to_goal", learner, seeds=10, episodes=episodes,
-                            grid={"alpha": alphas, "epsilon": epsilons}, max_steps=max_steps)
-    run_seconds = result.wall_seconds - result.compile_seconds
+                            grid={"alpha": alphas, "epsilon": epsilons}, max_steps=max_steps,
+                            workers="auto")
+    # Workers compile side by side: the wait is the slowest worker's compile, not their sum.
+    compile_wait = max(p.compile_seconds for p in result.programs)
+    run_seconds = result.wall_seconds - compile_wait
     return {"learner": learner, "lanes": 1000, "episodes": episodes,
-            "wall_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
-            "first_compile_seconds": result.programs[0].first_compile_seconds,
+            "workers": len(result.programs), "wall_seconds": result.wall_seconds,
+            "compile_seconds": compile_wait,
+            "compile_seconds_per_worker": [p.compile_seconds for p in result.programs],
+            "first_compile_seconds": max(p.first_compile_seconds for p in result.programs),
             "useful_steps": result.useful_steps, "utilisation": result.utilisation,
             "useful_steps_per_second": result.useful_steps / max(run_seconds, 1e-9),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "useful_steps_per_second_with_compile": result.useful_steps / result.wall_seconds,
+            "peak_rss_mb": max(resource.getrusage(who).ru_maxrss for who in
+                               (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024}
 
 
 def measure_devices(devices: int, episodes: int, max_steps: int) -> dict:
@@ -298,8 +307,11 @@ def print_report(report: dict) -> None:
               f"useful steps/s, 2 devices {two['useful_steps_per_second'] / 1e6:.2f}M: ratio "
               f"{two['useful_steps_per_second'] / one['useful_steps_per_second']:.2f}")
     for row in report.get("sweep", []):
-        print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes: "
-              f"{row['useful_steps_per_second'] / 1e6:.2f}M useful steps/s, utilisation "
+        print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes, "
+              f"{row.get('workers', 1)} workers: "
+              f"{row['useful_steps_per_second'] / 1e6:.2f}M useful steps/s past compile "
+              f"({row.get('useful_steps_per_second_with_compile', 0) / 1e6:.2f}M with it), "
+              f"utilisation "
               f"{row['utilisation']:.2f}, compile {row['compile_seconds']:.1f}s (first "
               f"bucket {row.get('first_compile_seconds', 0):.1f}s), wall "
               f"{row['wall_seconds']:.1f}s, peak RSS {row['peak_rss_mb']:.0f} MB")

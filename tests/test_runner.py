@@ -180,8 +180,10 @@ def test_buckets_shrink_and_cover():
 
 # Kernels per step at 16 lanes, as compiled now (jax 0.10.2, XLA:CPU); the
 # speed issue's targets are 8 (il, js, mmdp) and 16 (2observe). A change that adds kernels to
-# the step fails here, whatever the machine's noise.
-STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 21, "2observe": 52}
+# the step fails here, whatever the machine's noise. 2observe's count rose from 52 to 58 when
+# each step began choosing the next step's actions (the choice carried, not fused into its
+# consumers): 1.7-2x faster at every batch size measured, so the count is not the only cost.
+STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 58}
 
 
 # The paper's smallest map and the suite's largest (133 cells, 17,689 joint states): the

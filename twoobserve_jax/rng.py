@@ -26,14 +26,39 @@ def split_lane_keys(seeds) -> tuple[jax.Array, jax.Array]:
     return split[:, 0], split[:, 1]
 
 
-def block_words(keys: jax.Array, block: jax.Array, steps: int, words: int) -> jax.Array:
-    """[steps, lanes, words] uint32: lane l's words for block ``block`` of its run.
+def threefry2x32(key1, key2, x1, x2):
+    """The Threefry-2x32 hash (20 rounds; Salmon et al. 2011), as JAX computes it, written out
+    round by round: elementwise code that XLA fuses into one kernel (JAX's own CPU lowering
+    runs it as a five-trip loop that copies its arrays on every trip, about 4x slower at a
+    block's size). All arguments uint32, broadcast together; returns the two output words."""
+    rotations = ((13, 15, 26, 6), (17, 29, 16, 24))
+    ks = (key1, key2, key1 ^ key2 ^ jnp.uint32(0x1BD11BDA))
+    x1, x2 = x1 + ks[0], x2 + ks[1]
+    for i in range(5):
+        for r in rotations[i % 2]:
+            x1 = x1 + x2
+            x2 = (x2 << jnp.uint32(r)) | (x2 >> jnp.uint32(32 - r))
+            x2 = x1 ^ x2
+        x1 = x1 + ks[(i + 1) % 3]
+        x2 = x2 + ks[(i + 2) % 3] + jnp.uint32(i + 1)
+    return x1, x2
+
+
+def block_words(keys: jax.Array, block: jax.Array, steps: int, words: int,
+                first_step: int = 0) -> jax.Array:
+    """[steps, lanes, words] uint32: lane l's words for steps ``first_step`` ..
+    ``first_step + steps - 1`` of block ``block`` of its run; with ``first_step`` 0 bit for bit
+    ``jax.random.bits(jax.random.fold_in(key, block), (steps, words), jnp.uint32)`` (the
+    partitionable Threefry: word i hashes the counter (0, i)).
 
     A lane's words depend on its key and the block number only, never on
     the batch it ran in."""
-    def one(key):
-        return jax.random.bits(jax.random.fold_in(key, block), (steps, words), jnp.uint32)
-    return jnp.swapaxes(jax.vmap(one)(keys), 0, 1)
+    folded = jax.vmap(jax.random.fold_in, (0, None))(keys, block)  # [lanes, 2]
+    counter = jnp.arange(first_step * words, (first_step + steps) * words,
+                         dtype=jnp.uint32).reshape(steps, 1, words)
+    high, low = threefry2x32(folded[None, :, 0, None], folded[None, :, 1, None],
+                             jnp.zeros_like(counter), counter)
+    return high ^ low
 
 
 def low16(word: jax.Array) -> jax.Array:

@@ -34,6 +34,7 @@ import numpy as np
 from twoobserve_jax import env as environment
 from twoobserve_jax import rng
 from twoobserve_jax.learners import HParams, Learner
+from twoobserve_jax.learners.base import Decision
 
 BLOCK_STEPS = 512
 # No step cap: the paper does not bound episodes ("to allow agents to find the goal without
@@ -225,23 +226,30 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                          learner=learner_state, env=start, episode=episode,
                          counters=jnp.zeros((padded, 4 + n_agents), COUNTER_DTYPE))
 
-    # Inside a block, positions, active flags and the episode index travel as one int32 array
-    # [B, 2n + 1] (one carried array: one kernel to update instead of three).
-    def pack(state):
+    # Inside a block, positions, active flags, the episode index and the step's chosen actions
+    # and coordination flag travel as one int32 array [B, 3n + 2] (one carried array: one
+    # kernel to update instead of five).
+    def pack(state, actions, decision):
         ints = jnp.concatenate([state.env.pos, state.env.active.astype(jnp.int32),
-                                state.episode[:, None]], -1)
-        return state._replace(env=None, episode=None), ints
+                                state.episode[:, None], actions,
+                                decision.coordinated.astype(jnp.int32)[:, None]], -1)
+        return state._replace(env=None, episode=None), ints, decision.extra
 
-    def unpack(state, ints):
-        return state._replace(env=environment.EnvState(pos=ints[:, :n_agents],
-                                                       active=ints[:, n_agents:-1] != 0),
-                              episode=ints[:, -1])
+    def unpack(state, ints, extra):
+        n = n_agents
+        state = state._replace(env=environment.EnvState(pos=ints[:, :n],
+                                                        active=ints[:, n:2 * n] != 0),
+                               episode=ints[:, 2 * n])
+        return state, ints[:, 2 * n + 1:3 * n + 1], Decision(ints[:, -1] != 0, extra)
 
-    def lane_step(first, carry, words):
-        state, ints, rows = carry
-        state = unpack(state, ints)
+    def lane_step(first, carry, next_words):
+        """One step of every lane. The step's actions were chosen at the end of the step before
+        (carried): XLA:CPU otherwise fuses the choice into each of its consumers and computes
+        it again in each, per element of their outputs (2observe's three times, at 1024 lanes
+        half the step)."""
+        state, ints, extra, rows = carry
+        state, actions, decision = unpack(state, ints, extra)
         live = state.episode < episodes
-        actions, decision = learner.act(state.learner, tables, state.env, words, state.hp)
         next_env, result = environment.step(tables, state.env, actions)
         bumps = sum(result.bumped[:, i].astype(COUNTER_DTYPE) for i in range(n_agents))
         counters = state.counters + jnp.concatenate(
@@ -266,19 +274,27 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                                           next_env.active))
         state = state._replace(learner=learner_state, env=env_state,
                                episode=state.episode + ended, counters=counters * keep[:, None])
-        return (*pack(state), rows), None
+        return (*pack(state, *learner.act(state.learner, tables, state.env, next_words, state.hp)),
+                rows), None
 
     def device_block(size, state, block_index):
         """One device's block over its first ``size`` lanes."""
         part = jax.tree.map(lambda x: x[:size], state)
         first = part.episode
-        words = rng.block_words(part.key, block_index, BLOCK_STEPS, learner.n_words)
         # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
         rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
                                 (size, rows_per_block, n_metrics))
-        (part, ints, rows), _ = jax.lax.scan(functools.partial(lane_step, first),
-                                             (*pack(part), rows), words)
-        part = unpack(part, ints)
+        # Step 0's actions are chosen here, and each step t chooses step t + 1's from that
+        # step's words (the last step's choice, from words past the block, is not used: the
+        # next block chooses afresh from its own).
+        chosen = learner.act(part.learner, tables, part.env,
+                             rng.block_words(part.key, block_index, 1, learner.n_words)[0],
+                             part.hp)
+        next_words = rng.block_words(part.key, block_index, BLOCK_STEPS, learner.n_words,
+                                     first_step=1)
+        (part, ints, extra, rows), _ = jax.lax.scan(functools.partial(lane_step, first),
+                                                    (*pack(part, *chosen), rows), next_words)
+        part = unpack(part, ints, extra)[0]
         state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
                              state, part)
         running = state.episode < episodes
@@ -473,8 +489,12 @@ def step_kernels(program: Program) -> dict[str, int]:
             name = None
         elif name:
             lines.append(line)
+    # The scan's loop is the one that runs BLOCK_STEPS times (the random words' generator
+    # may have short loops of its own).
+    loops = re.findall(r"while\(.*?body=%?([\w.\-]+).*?\"known_trip_count\":\{\"n\":\"(\d+)\"", text)
+    scans = [body for body, trips in loops if int(trips) == BLOCK_STEPS]
     best: Counter = Counter()
-    for body in set(re.findall(r"while\(.*?body=%?([\w.\-]+)", text)):
+    for body in set(scans or re.findall(r"while\(.*?body=%?([\w.\-]+)", text)):
         ops = Counter(m.group(1) for m in (
             re.match(r"\s*(?:ROOT )?%?[\w.\-]+ = .*? ([a-z][\w\-]*)\(", line)
             for line in bodies.get(body, [])) if m and m.group(1) not in _FREE_OPS)
