@@ -16,6 +16,8 @@
 5. devices: a 200-lane il sweep on one device and split over two forced host devices.
 6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 16-lane step,
    and the steady-state step time at 1 and 16 lanes.
+7. profile (not in the default parts): per learner, the kernels that take a 1024-lane step's
+   time, from the JAX profiler's trace of one block.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
 Speed belongs here, never in a timed test: these machines are shared and noisy.
@@ -113,13 +115,16 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     result = run_experiment("tunnel_to_goal", learner, seeds=10, episodes=episodes,
                             grid={"alpha": alphas, "epsilon": epsilons}, max_steps=max_steps,
                             workers="auto")
-    # Workers compile side by side: the wait is the slowest worker's compile, not their sum.
+    # Workers compile side by side: the wait is the slowest worker's, not their sum (and what
+    # compiled in the background while a worker stepped is not a wait).
     compile_wait = max(p.compile_seconds for p in result.programs)
     run_seconds = result.wall_seconds - compile_wait
     return {"learner": learner, "lanes": 1000, "episodes": episodes,
             "workers": len(result.programs), "wall_seconds": result.wall_seconds,
             "compile_seconds": compile_wait,
             "compile_seconds_per_worker": [p.compile_seconds for p in result.programs],
+            "background_compile_seconds_per_worker": [p.background_compile_seconds
+                                                      for p in result.programs],
             "first_compile_seconds": max(p.first_compile_seconds for p in result.programs),
             "useful_steps": result.useful_steps, "utilisation": result.utilisation,
             "useful_steps_per_second": result.useful_steps / max(run_seconds, 1e-9),
@@ -189,6 +194,61 @@ def measure_maps(blocks: int = 8) -> dict:
     return out
 
 
+def measure_profile(lanes: int = 1024, top: int = 8) -> dict:
+    """Where a step's time goes: one steady-state block per learner at ``lanes`` lanes on
+    TunnelToGoal under the JAX profiler (XLA:CPU's per-kernel trace events, enabled by
+    ``--xla_cpu_enable_xprof_traceme``), the ``top`` kernels by time per step, each with the
+    source operation XLA names it after. The kernel that recomputes a value its neighbours
+    also compute shows up here, not in the kernel count."""
+    import collections
+    import glob
+    import re
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from twoobserve_jax import cores, env
+    from twoobserve_jax.gridmap import load_map
+    from twoobserve_jax.learners import HParams, make_learner
+    from twoobserve_jax.runner import BLOCK_STEPS, make_program
+
+    cores.pin()
+    out = {}
+    with jax.enable_x64(True), tempfile.TemporaryDirectory() as trace_dir:
+        tables = env.build_tables(load_map("tunnel_to_goal"))
+        for learner in LEARNERS:
+            hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
+            program = make_program(make_learner(learner, tables, dtype="float64"), tables, hp,
+                                   np.arange(lanes, dtype=np.uint32), 10**6)
+            block, state = program.block(0), program.init()
+            text = program.lower(0).compile().as_text()
+            origin = dict(re.findall(r"%([\w.\-]+) = \S+ fusion\(.*?op_name=\"([^\"]+)\"", text))
+            for b in range(3):
+                state, result = block(state, jnp.int32(b))
+            jax.block_until_ready(result.live)
+            where = os.path.join(trace_dir, learner)
+            jax.profiler.start_trace(where)
+            begin = time.perf_counter()
+            state, result = block(state, jnp.int32(3))
+            jax.block_until_ready(result.live)
+            wall = time.perf_counter() - begin
+            jax.profiler.stop_trace()
+            path = glob.glob(os.path.join(where, "**", "*.xplane.pb"), recursive=True)[0]
+            per_kernel = collections.Counter()
+            for plane in jax.profiler.ProfileData.from_file(path).planes:
+                for line in plane.lines:
+                    for event in line.events:
+                        if event.name in origin or event.name.startswith(("copy", "wrapped")):
+                            per_kernel[event.name] += event.duration_ns
+            out[learner] = {
+                "us_per_step_traced": 1e6 * wall / BLOCK_STEPS,
+                "kernels": [{"kernel": name, "us_per_step": ns / 1e3 / BLOCK_STEPS,
+                             "op": origin.get(name, "").split("/")[-1]}
+                            for name, ns in per_kernel.most_common(top)]}
+    return out
+
+
 def in_subprocess(args: list[str], env: dict) -> dict:
     proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
                           env=env)
@@ -227,6 +287,9 @@ def main() -> int:
         print(json.dumps(measure_devices(int(args._learner), args.sweep_episodes,
                                          args.sweep_max_steps)))
         return 0
+    if args._part == "profile":
+        print(json.dumps(measure_profile()))
+        return 0
     if args._part == "sweep":
         print(json.dumps(measure_sweep(args._learner, args.sweep_episodes, args.sweep_max_steps)))
         return 0
@@ -256,6 +319,9 @@ def main() -> int:
                                              env) for learner in ("il", "2observe")]
         if "maps" in parts:
             report["maps"] = in_subprocess(["--_part", "maps", *common], env)
+        if "profile" in parts:
+            traced = {**env, "XLA_FLAGS": "--xla_cpu_enable_xprof_traceme=true"}
+            report["profile"] = in_subprocess(["--_part", "profile", *common], traced)
         if "devices" in parts:
             forced = {**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
             report["devices"] = [in_subprocess(["--_part", "devices", "--_learner", str(d),
@@ -270,6 +336,10 @@ def main() -> int:
 def print_report(report: dict) -> None:
     m = report["machine"]
     print(f"machine: {m['platform']}, {m['cpus']} CPUs, backend {m['backend']}, jax {m['jax']}")
+    for learner, row in report.get("profile", {}).items():
+        print(f"\nprofile {learner}, 1024 lanes ({row['us_per_step_traced']:.0f} us a step "
+              f"traced): " + ", ".join(f"{k['kernel']} ({k['op']}) {k['us_per_step']:.1f} us"
+                                        for k in row["kernels"]))
     if "kernels" in report:
         print("\nkernels per step (16 lanes, tunnel_to_goal): " + ", ".join(
             f"{k} {sum(v.values())} ({v.get('fusion', 0)} fusions, {v.get('copy', 0)} copies)"

@@ -42,6 +42,7 @@ class ProgramStats:
     utilisation: float
     blocks: int
     first_compile_seconds: float = 0.0  # the first bucket's compile: the wait before step one
+    background_compile_seconds: float = 0.0  # compiled ahead while the run stepped
 
 
 @dataclasses.dataclass
@@ -239,15 +240,19 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
         report = None if progress is None else (
             lambda p, number=number, static=static: progress(number, len(planned), static, p))
         lane_rows = np.asarray([i * n_seeds + k for i, k in lanes])
+        # Shards of one run are programs of equal size: each compiles its share of the
+        # buckets, the others come from the shared compilation cache (runner.next_to_compile).
         state, _, stats = execute(program, report, sink=flat_metrics, lane_rows=lane_rows,
-                                  checkpoint=run_checkpoint and run_checkpoint.program(number))
+                                  checkpoint=run_checkpoint and run_checkpoint.program(number),
+                                  compile_share=(0, 1) if shard is None else check_shard(shard))
         programs.append(ProgramStats(static=static, lanes=program.n_lanes,
                                      wall_seconds=stats.wall_seconds,
                                      compile_seconds=stats.compile_seconds,
                                      useful_steps=stats.useful_steps,
                                      executed_lane_steps=stats.executed_lane_steps,
                                      utilisation=stats.utilisation, blocks=stats.blocks,
-                                     first_compile_seconds=stats.first_compile_seconds))
+                                     first_compile_seconds=stats.first_compile_seconds,
+                                     background_compile_seconds=stats.background_compile_seconds))
         if save_tables:
             for field, value in learner_arrays(state.learner).items():
                 per_point = final.setdefault(field, [None] * n_points)

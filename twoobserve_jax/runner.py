@@ -154,20 +154,62 @@ class Program:
     n_devices: int = 1
     lanes_per_device: int = 0
     compile_seconds: float = 0.0
+    background_compile_seconds: float = 0.0
     _compiled: dict = dataclasses.field(default_factory=dict)
+    _pending: dict = dataclasses.field(default_factory=dict)
 
     def lower(self, bucket: int):
         """The block of bucket ``bucket``, lowered (not compiled)."""
         state = jax.eval_shape(self.init)
         return self.bucket_block(bucket).lower(state, jax.ShapeDtypeStruct((), jnp.int32))
 
+    def _compile(self, bucket: int):
+        start = time.perf_counter()
+        with jax.enable_x64(True):  # a thread's own setting: a background one starts without it
+            compiled = self.lower(bucket).compile()
+        return compiled, time.perf_counter() - start
+
+    def prefetch(self, bucket: int) -> None:
+        """Start compiling bucket ``bucket``'s block in a background thread, unless it is
+        compiled, under way, or past the last bucket."""
+        if 0 <= bucket < len(self.sizes) and bucket not in self._compiled \
+                and bucket not in self._pending:
+            self._pending[bucket] = _background().submit(self._compile, bucket)
+
     def block(self, bucket: int):
-        """The compiled block of bucket ``bucket`` (compiled once, timed in compile_seconds)."""
+        """The compiled block of bucket ``bucket``, compiled once, here or by ``prefetch``.
+        ``compile_seconds`` adds the time the caller waited for it (nothing if a background
+        compile had finished), ``background_compile_seconds`` the background compiles' own
+        time (overlapping the run)."""
         if bucket not in self._compiled:
             start = time.perf_counter()
-            self._compiled[bucket] = self.lower(bucket).compile()
+            pending = self._pending.pop(bucket, None)
+            if pending is not None:
+                self._compiled[bucket], seconds = pending.result()
+                self.background_compile_seconds += seconds
+            else:
+                self._compiled[bucket], _ = self._compile(bucket)
             self.compile_seconds += time.perf_counter() - start
         return self._compiled[bucket]
+
+
+@functools.cache
+def _background():
+    import concurrent.futures
+    return concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="twoobserve-compile")
+
+
+def next_to_compile(bucket: int, n_buckets: int, share: tuple[int, int] = (0, 1)) -> int:
+    """The bucket a process running ``bucket`` compiles ahead: the next one below it of its
+    ``share`` (index, count) of buckets 1, 2, ... (bucket b is process (b - 1) % count's),
+    or -1. Processes that run the same program (a run's worker processes, each with its shard
+    of equal size) compile the same executables: each compiles its share once, ahead of
+    need, and takes the others' from the shared persistent compilation cache."""
+    index, count = share
+    for later in range(bucket + 1, n_buckets):
+        if (later - 1) % count == index:
+            return later
+    return -1
 
 
 def to_host(x) -> np.ndarray:
@@ -332,8 +374,10 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
 
 
 class RunStats(NamedTuple):
-    """compile_seconds: every bucket's block compiled (and the initial state built);
-    first_compile_seconds: the first bucket's, the wait before the first step."""
+    """compile_seconds: the time the run waited for compiling (its buckets' blocks, and the
+    initial state); first_compile_seconds: the first bucket's, the wait before the first step;
+    background_compile_seconds: the blocks compiled ahead in a background thread (their own
+    time, which overlaps the run's)."""
 
     wall_seconds: float
     compile_seconds: float
@@ -341,6 +385,7 @@ class RunStats(NamedTuple):
     executed_lane_steps: int
     blocks: int
     first_compile_seconds: float = 0.0
+    background_compile_seconds: float = 0.0
 
     @property
     def utilisation(self) -> float:
@@ -395,10 +440,12 @@ def write_rows(sink: np.ndarray, lane_rows: np.ndarray, offsets: np.ndarray, out
 
 def execute(program: Program, progress: Callable[[Progress], None] | None = None,
             sink: np.ndarray | None = None, lane_rows: np.ndarray | None = None,
-            checkpoint: Any = None):
+            checkpoint: Any = None, compile_share: tuple[int, int] = (0, 1)):
     """Run a program to the end, streaming each block's ended episodes into ``sink``
     ([R, E, M], a NumPy array or a memory map; default: a new [N, E, M] array), program lane j
-    into row ``lane_rows[j]`` (default j). ``checkpoint``, if given, has ``restore(state)``
+    into row ``lane_rows[j]`` (default j). While a bucket runs, the next bucket of this
+    process's ``compile_share`` compiles in a background thread (``next_to_compile``).
+    ``checkpoint``, if given, has ``restore(state)``
     (None, or the (state, Position) to go on from), ``due()`` and ``save(state, Position)``.
     Returns (final LaneState in lane order, sink, RunStats). KeyboardInterrupt propagates after
     the current block."""
@@ -437,6 +484,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                 state = program.compact(state)
                 bucket = wanted
         compiled = program.block(bucket)
+        program.prefetch(next_to_compile(bucket, len(sizes), compile_share))
         state, out = compiled(state, jnp.int32(block_index))
         size = sizes[bucket]
         offsets = np.repeat(np.arange(devices) * per_device, size)
@@ -451,6 +499,8 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                               int(to_host(out.longest).max()), block_index * BLOCK_STEPS))
         if checkpoint is not None and checkpoint.due():
             checkpoint.save(state, Position(block_index, executed, useful, bucket, elapsed))
+    for pending in program._pending.values():  # compiled ahead for a bucket the run never reached
+        pending.cancel()
     if checkpoint is not None:  # finished: a resume of a later program skips this one's work
         checkpoint.save(state, Position(block_index, executed, useful, bucket, elapsed))
     # The lane ids are per device; back to global lane order.
@@ -460,7 +510,8 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     stats = RunStats(wall_seconds=time.perf_counter() - start,
                      compile_seconds=program.compile_seconds + max(init_seconds, 0.0),
                      useful_steps=useful, executed_lane_steps=executed, blocks=block_index,
-                     first_compile_seconds=first_compile)
+                     first_compile_seconds=first_compile,
+                     background_compile_seconds=program.background_compile_seconds)
     return state, sink, stats
 
 
@@ -470,8 +521,8 @@ _FREE_OPS = {"parameter", "get-tuple-element", "tuple", "bitcast", "constant"}
 
 def step_kernels(program: Program) -> dict[str, int]:
     """The kernels one step of ``program`` launches, by kind ({"fusion": 20, "copy": 10, ...}),
-    read from the compiled text: the body of its largest while loop (the scan over a block's
-    steps; every bucket's scan compiles to the same body). On XLA:CPU each costs about 0.1 us whatever
+    read from the compiled text: the body of the scan over a block's steps (the while loop
+    of BLOCK_STEPS trips; every bucket's scan compiles to the same body). On XLA:CPU each costs about 0.1 us whatever
     the batch, so at small batches their count is the step's cost. Deterministic: a measure
     for tests, where a time is not."""
     import re
