@@ -174,7 +174,8 @@ def test_buckets_shrink_and_cover():
     for live in [1, 2, 4, 5, 15, 16, 17, 300, 999, 1000]:
         assert sizes[bucket_for(live, sizes)] >= live
     assert sizes[bucket_for(1, sizes)] == 1  # a last trapped lane runs alone
-    assert bucket_sizes(10) == (10, 1)
+    assert sizes[-2:] == (4, 1)  # a sweep's few capped lanes get a bucket of their own
+    assert bucket_sizes(10) == (10, 1)  # a paper program's tail is one lane
     assert bucket_sizes(1) == (1,)
 
 

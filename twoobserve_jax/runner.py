@@ -45,11 +45,13 @@ DEFAULT_MAX_STEPS = None
 COUNTER_DTYPE = jnp.int64
 BUCKET_RATIO = 2
 # Halving stops here; below it the tail buckets are TAIL_BUCKETS. A step of one lane costs a
-# quarter of a 16-lane step (pinned, 2observe: 3.7 against 13.7 us), and an unbounded run's
-# wall time is often one trapped lane's 10^7-10^8-step episode, so the last lane runs alone
-# (one more branch: about 0.5 s more compile for il).
+# third of a 16-lane step (pinned, 2observe: 2.8 against 8.4 us), and an unbounded run's
+# wall time is often one trapped lane's 10^7-10^8-step episode, so the last lane runs alone.
+# Where the halving reached MIN_BUCKET (a sweep), a few capped lanes often outlast the rest
+# (2observe, 1000 lanes, cap 10,000: 3-5 lanes for 4,800 blocks), so 4 lanes get a bucket too
+# (4.5 us a step).
 MIN_BUCKET = 16
-TAIL_BUCKETS = (1,)
+TAIL_BUCKETS = (4, 1)
 METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
 STEPS = 0  # LaneState.counters' columns: steps, collisions, wall bumps, coordinations, returns
 
@@ -84,10 +86,12 @@ class LaneState(NamedTuple):
 def bucket_sizes(n_lanes: int, ratio: int = BUCKET_RATIO, smallest: int = MIN_BUCKET,
                  tail: tuple[int, ...] = TAIL_BUCKETS) -> tuple[int, ...]:
     """Batch sizes the live lanes are moved between, largest first: n, n/ratio, ... while
-    above ``smallest``, then the ``tail`` sizes below the last."""
+    above ``smallest``, then the ``tail`` sizes below the last (only the last of them, a
+    single lane, for a run that never had more than ``smallest`` lanes)."""
     sizes = [n_lanes]
     while sizes[-1] > smallest:
         sizes.append(-(-sizes[-1] // ratio))
+    tail = tail if n_lanes > smallest else tail[-1:]
     sizes += [size for size in tail if size < sizes[-1]]
     return tuple(sizes)
 
