@@ -526,9 +526,9 @@ _FREE_OPS = {"parameter", "get-tuple-element", "tuple", "bitcast", "constant"}
 def step_kernels(program: Program) -> dict[str, int]:
     """The kernels one step of ``program`` launches, by kind ({"fusion": 20, "copy": 10, ...}),
     read from the compiled text: the body of the scan over a block's steps (the while loop
-    of BLOCK_STEPS trips; every bucket's scan compiles to the same body). On XLA:CPU each costs about 0.1 us whatever
-    the batch, so at small batches their count is the step's cost. Deterministic: a measure
-    for tests, where a time is not."""
+    of BLOCK_STEPS trips; every bucket's scan compiles to the same body). On XLA:CPU each
+    costs about 0.1 us whatever the batch, so at small batches their count is the step's cost.
+    Deterministic: a measure for tests, where a time is not."""
     import re
     from collections import Counter
 
@@ -546,7 +546,8 @@ def step_kernels(program: Program) -> dict[str, int]:
             lines.append(line)
     # The scan's loop is the one that runs BLOCK_STEPS times (the random words' generator
     # may have short loops of its own).
-    loops = re.findall(r"while\(.*?body=%?([\w.\-]+).*?\"known_trip_count\":\{\"n\":\"(\d+)\"", text)
+    loops = re.findall(r"while\(.*?body=%?([\w.\-]+).*?"
+                       r"\"known_trip_count\":\{\"n\":\"(\d+)\"", text)
     scans = [body for body, trips in loops if int(trips) == BLOCK_STEPS]
     best: Counter = Counter()
     for body in set(scans or re.findall(r"while\(.*?body=%?([\w.\-]+)", text)):
