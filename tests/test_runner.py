@@ -179,6 +179,22 @@ def test_buckets_shrink_and_cover():
     assert bucket_sizes(1) == (1,)
 
 
+def test_workers_split_the_buckets_they_compile_ahead():
+    from twoobserve_jax.runner import next_to_compile
+
+    n_buckets = len(bucket_sizes(1000))
+    for count in (1, 2, 3):
+        owned = {}
+        for index in range(count):
+            bucket = 0
+            while (bucket := next_to_compile(bucket, n_buckets, (index, count))) != -1:
+                owned.setdefault(bucket, []).append(index)
+        # every bucket after the first (which each process needs at once) has one owner
+        assert sorted(owned) == list(range(1, n_buckets))
+        assert all(len(v) == 1 for v in owned.values())
+    assert next_to_compile(n_buckets - 1, n_buckets) == -1
+
+
 # Kernels per step at 16 lanes, as compiled now (jax 0.10.2, XLA:CPU); the
 # speed issue's targets are 8 (il, js, mmdp) and 16 (2observe). A change that adds kernels to
 # the step fails here, whatever the machine's noise. 2observe's count rose from 52 to 58 when
