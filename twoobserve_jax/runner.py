@@ -447,8 +447,9 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
             checkpoint: Any = None, compile_share: tuple[int, int] = (0, 1)):
     """Run a program to the end, streaming each block's ended episodes into ``sink``
     ([R, E, M], a NumPy array or a memory map; default: a new [N, E, M] array), program lane j
-    into row ``lane_rows[j]`` (default j). While a bucket runs, the next bucket of this
-    process's ``compile_share`` compiles in a background thread (``next_to_compile``).
+    into row ``lane_rows[j]`` (default j). While a bucket runs, the later buckets of this
+    process's ``compile_share`` compile one after another in a background thread
+    (``next_to_compile``).
     ``checkpoint``, if given, has ``restore(state)``
     (None, or the (state, Position) to go on from), ``due()`` and ``save(state, Position)``.
     Returns (final LaneState in lane order, sink, RunStats). KeyboardInterrupt propagates after
@@ -488,7 +489,10 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                 state = program.compact(state)
                 bucket = wanted
         compiled = program.block(bucket)
-        program.prefetch(next_to_compile(bucket, len(sizes), compile_share))
+        later = next_to_compile(bucket, len(sizes), compile_share)
+        while later != -1:  # queued in order: the background thread works through them
+            program.prefetch(later)
+            later = next_to_compile(later, len(sizes), compile_share)
         state, out = compiled(state, jnp.int32(block_index))
         size = sizes[bucket]
         offsets = np.repeat(np.arange(devices) * per_device, size)
