@@ -39,24 +39,32 @@ MAPS = ("tunnel_to_goal", "two_robot", "isr")
 LEARNERS = ("il", "js", "mmdp", "2observe")
 
 
-def measure_kernels() -> dict:
-    import jax
+def default_program(learner: str, tables, lanes: int, episodes: int):
+    """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on SPEC's default
+    hyperparameters. Call inside ``jax.enable_x64(True)``."""
     import jax.numpy as jnp
     import numpy as np
 
+    from twoobserve_jax.learners import HParams, make_learner
+    from twoobserve_jax.runner import make_program
+
+    hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
+    return make_program(make_learner(learner, tables, dtype="float64"), tables, hp,
+                        np.arange(lanes, dtype=np.uint32), episodes)
+
+
+def measure_kernels() -> dict:
+    import jax
+
     from twoobserve_jax import env
     from twoobserve_jax.gridmap import load_map
-    from twoobserve_jax.learners import HParams, make_learner
-    from twoobserve_jax.runner import make_program, step_kernels
+    from twoobserve_jax.runner import step_kernels
 
     out = {}
     with jax.enable_x64(True):
         tables = env.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
-            hp = HParams(*[jnp.broadcast_to(x, (16,)) for x in HParams.make(dtype="float64")])
-            program = make_program(make_learner(learner, tables, dtype="float64"), tables, hp,
-                                   np.arange(16, dtype=np.uint32), 10)
-            out[learner] = step_kernels(program)
+            out[learner] = step_kernels(default_program(learner, tables, 16, 10))
     return out
 
 
@@ -158,12 +166,10 @@ def measure_maps(blocks: int = 8) -> dict:
 
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from twoobserve_jax import cores, env, memory
     from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-    from twoobserve_jax.learners import HParams, make_learner
-    from twoobserve_jax.runner import BLOCK_STEPS, make_program, step_kernels
+    from twoobserve_jax.runner import BLOCK_STEPS, step_kernels
 
     cores.pin()
     out = {}
@@ -173,10 +179,7 @@ def measure_maps(blocks: int = 8) -> dict:
             for learner in LEARNERS:
                 row = {}
                 for lanes in (1, 16):
-                    hp = HParams(*[jnp.broadcast_to(x, (lanes,))
-                                   for x in HParams.make(dtype="float64")])
-                    program = make_program(make_learner(learner, tables, dtype="float64"),
-                                           tables, hp, np.arange(lanes, dtype=np.uint32), 10**6)
+                    program = default_program(learner, tables, lanes, 10**6)
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
                     block = program.block(0)
                     state = program.init()
@@ -206,23 +209,19 @@ def measure_profile(lanes: int = 1024, top: int = 8) -> dict:
 
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from twoobserve_jax import cores, env
     from twoobserve_jax.gridmap import load_map
-    from twoobserve_jax.learners import HParams, make_learner
-    from twoobserve_jax.runner import BLOCK_STEPS, make_program
+    from twoobserve_jax.runner import BLOCK_STEPS
 
     cores.pin()
     out = {}
     with jax.enable_x64(True), tempfile.TemporaryDirectory() as trace_dir:
         tables = env.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
-            hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
-            program = make_program(make_learner(learner, tables, dtype="float64"), tables, hp,
-                                   np.arange(lanes, dtype=np.uint32), 10**6)
+            program = default_program(learner, tables, lanes, 10**6)
             block, state = program.block(0), program.init()
-            text = program.lower(0).compile().as_text()
+            text = block.as_text()
             origin = dict(re.findall(r"%([\w.\-]+) = \S+ fusion\(.*?op_name=\"([^\"]+)\"", text))
             for b in range(3):
                 state, result = block(state, jnp.int32(b))

@@ -470,6 +470,11 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     program.block(bucket)
     first_compile = program.compile_seconds
     init_seconds = time.perf_counter() - start - program.compile_seconds
+    # Buckets only shrink, so this process's later ones are queued once, in the order needed.
+    later = next_to_compile(bucket, len(sizes), compile_share)
+    while later != -1:
+        program.prefetch(later)
+        later = next_to_compile(later, len(sizes), compile_share)
     running = time.perf_counter()
     total = program.n_lanes * program.episodes
     padding_done = (devices * per_device - program.n_lanes) * program.episodes
@@ -489,10 +494,6 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                 state = program.compact(state)
                 bucket = wanted
         compiled = program.block(bucket)
-        later = next_to_compile(bucket, len(sizes), compile_share)
-        while later != -1:  # queued in order: the background thread works through them
-            program.prefetch(later)
-            later = next_to_compile(later, len(sizes), compile_share)
         state, out = compiled(state, jnp.int32(block_index))
         size = sizes[bucket]
         offsets = np.repeat(np.arange(devices) * per_device, size)
@@ -536,7 +537,7 @@ def step_kernels(program: Program) -> dict[str, int]:
     import re
     from collections import Counter
 
-    text = program.lower(0).compile().as_text()
+    text = program.block(0).as_text()  # compiled once, shared with the program's runs
     bodies, name, lines = {}, None, []
     for line in text.splitlines():
         head = re.match(r"^(?:ENTRY )?%?([\w.\-]+) \(.*\{$", line)
