@@ -25,6 +25,16 @@ def test_block_words_are_jax_random_bits(x64, steps, words):
             np.testing.assert_array_equal(ours, reference_words(keys, block, steps, words))
 
 
+@pytest.mark.parametrize("x64", [False, True])
+def test_fold_in_is_jax_random_fold_in(x64):
+    with jax.enable_x64(x64):
+        keys = rng.lane_keys(np.arange(9))
+        for data in (0, 1, 511, 2**31 - 1):
+            expected = jax.vmap(jax.random.fold_in, (0, None))(keys, data)
+            np.testing.assert_array_equal(np.asarray(rng.fold_in(keys, jnp.int32(data))),
+                                          np.asarray(expected))
+
+
 def test_first_step_selects_the_rows_of_the_block():
     keys = rng.lane_keys(np.arange(5))
     whole = np.asarray(rng.block_words(keys, jnp.int32(3), 16, 2))

@@ -26,6 +26,14 @@ def split_lane_keys(seeds) -> tuple[jax.Array, jax.Array]:
     return split[:, 0], split[:, 1]
 
 
+def fold_in(keys: jax.Array, data: jax.Array) -> jax.Array:
+    """[L, 2] uint32: each key folded with the scalar ``data``, bit for bit
+    ``jax.random.fold_in`` (Threefry of the counter (0, data)), in the unrolled hash."""
+    data = jnp.asarray(data).astype(jnp.uint32)
+    high, low = threefry2x32(keys[:, 0], keys[:, 1], jnp.zeros_like(data), data)
+    return jnp.stack([high, low], -1)
+
+
 def threefry2x32(key1, key2, x1, x2):
     """The Threefry-2x32 hash (20 rounds; Salmon et al. 2011), as JAX computes it, written out
     round by round: elementwise code that XLA fuses into one kernel (JAX's own CPU lowering
@@ -53,7 +61,7 @@ def block_words(keys: jax.Array, block: jax.Array, steps: int, words: int,
 
     A lane's words depend on its key and the block number only, never on
     the batch it ran in."""
-    folded = jax.vmap(jax.random.fold_in, (0, None))(keys, block)  # [lanes, 2]
+    folded = fold_in(keys, block)  # [lanes, 2]
     counter = jnp.arange(first_step * words, (first_step + steps) * words,
                          dtype=jnp.uint32).reshape(steps, 1, words)
     high, low = threefry2x32(folded[None, :, 0, None], folded[None, :, 1, None],

@@ -68,6 +68,10 @@ class LaneState(NamedTuple):
     counters: [B, 4 + n] int64, the current episode so far: steps, collisions, wall bumps,
       coordinations, then each agent's return. One array updated in one expression: XLA:CPU
       gives every carried array its own kernels, so 5 arrays cost 5x what one costs.
+    choice: [B, n + 1] int32, the next step's actions and whether it coordinates, and
+    extra: that choice's ``Decision.extra``: chosen at the end of the step before (for a
+      block's first step, at the end of the block before; for the run's first, by ``init``),
+      so a block compiles the learner's ``act`` once, in its loop.
     """
 
     lane: jnp.ndarray
@@ -77,6 +81,8 @@ class LaneState(NamedTuple):
     env: environment.EnvState
     episode: jnp.ndarray
     counters: jnp.ndarray
+    choice: jnp.ndarray
+    extra: Any
 
     @property
     def steps(self) -> jnp.ndarray:
@@ -268,25 +274,31 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         # Padding lanes start with every episode done: they never act or write.
         episode = jnp.where(jnp.arange(padded) < n_lanes, 0, episodes).astype(jnp.int32)
         local_lane = jnp.tile(jnp.arange(per_device, dtype=jnp.int32), n_devices)
+        # Block 0's first step, chosen from that step's words (block_words(key, 0, 1)[0]).
+        actions, decision = learner.act(learner_state, tables, start,
+                                        rng.block_words(stream, 0, 1, learner.n_words)[0],
+                                        lane_hp)
         return LaneState(lane=local_lane, key=stream, hp=lane_hp,
                          learner=learner_state, env=start, episode=episode,
-                         counters=jnp.zeros((padded, 4 + n_agents), COUNTER_DTYPE))
+                         counters=jnp.zeros((padded, 4 + n_agents), COUNTER_DTYPE),
+                         choice=encode_choice(actions, decision), extra=decision.extra)
 
-    # Inside a block, positions, active flags, the episode index and the step's chosen actions
-    # and coordination flag travel as one int32 array [B, 3n + 2] (one carried array: one
-    # kernel to update instead of five).
-    def pack(state, actions, decision):
+    def encode_choice(actions, decision):
+        return jnp.concatenate([actions, decision.coordinated.astype(jnp.int32)[:, None]], -1)
+
+    # Inside a block, positions, active flags, the episode index and the next step's chosen
+    # actions and coordination flag travel as one int32 array [B, 3n + 2] (one carried array:
+    # one kernel to update instead of five).
+    def pack(state):
         ints = jnp.concatenate([state.env.pos, state.env.active.astype(jnp.int32),
-                                state.episode[:, None], actions,
-                                decision.coordinated.astype(jnp.int32)[:, None]], -1)
-        return state._replace(env=None, episode=None), ints, decision.extra
+                                state.episode[:, None], state.choice], -1)
+        return state._replace(env=None, episode=None, choice=None, extra=None), ints, state.extra
 
     def unpack(state, ints, extra):
         n = n_agents
-        state = state._replace(env=environment.EnvState(pos=ints[:, :n],
-                                                        active=ints[:, n:2 * n] != 0),
-                               episode=ints[:, 2 * n])
-        return state, ints[:, 2 * n + 1:3 * n + 1], Decision(ints[:, -1] != 0, extra)
+        return state._replace(env=environment.EnvState(pos=ints[:, :n],
+                                                       active=ints[:, n:2 * n] != 0),
+                              episode=ints[:, 2 * n], choice=ints[:, 2 * n + 1:], extra=extra)
 
     def lane_step(first, carry, next_words):
         """One step of every lane. The step's actions were chosen at the end of the step before
@@ -294,7 +306,9 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         it again in each, per element of their outputs (2observe's three times, at 1024 lanes
         half the step)."""
         state, ints, extra, rows = carry
-        state, actions, decision = unpack(state, ints, extra)
+        state = unpack(state, ints, extra)
+        actions = state.choice[:, :n_agents]
+        decision = Decision(state.choice[:, n_agents] != 0, state.extra)
         live = state.episode < episodes
         next_env, result = environment.step(tables, state.env, actions)
         bumps = sum(result.bumped[:, i].astype(COUNTER_DTYPE) for i in range(n_agents))
@@ -318,10 +332,13 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         env_state = environment.EnvState(pos=jnp.where(ended[:, None], fresh.pos, next_env.pos),
                                          active=jnp.where(ended[:, None], fresh.active,
                                                           next_env.active))
+        next_actions, next_decision = learner.act(learner_state, tables, env_state, next_words,
+                                                  state.hp)
         state = state._replace(learner=learner_state, env=env_state,
-                               episode=state.episode + ended, counters=counters * keep[:, None])
-        return (*pack(state, *learner.act(state.learner, tables, state.env, next_words, state.hp)),
-                rows), None
+                               episode=state.episode + ended, counters=counters * keep[:, None],
+                               choice=encode_choice(next_actions, next_decision),
+                               extra=next_decision.extra)
+        return (*pack(state), rows), None
 
     def device_block(size, state, block_index):
         """One device's block over its first ``size`` lanes."""
@@ -330,17 +347,15 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
         rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
                                 (size, rows_per_block, n_metrics))
-        # Step 0's actions are chosen here, and each step t chooses step t + 1's from that
-        # step's words (the last step's choice, from words past the block, is not used: the
-        # next block chooses afresh from its own).
-        chosen = learner.act(part.learner, tables, part.env,
-                             rng.block_words(part.key, block_index, 1, learner.n_words)[0],
-                             part.hp)
-        next_words = rng.block_words(part.key, block_index, BLOCK_STEPS, learner.n_words,
-                                     first_step=1)
+        # Step t chooses step t + 1's actions from that step's words; the last step chooses the
+        # next block's first from its words (block_words(key, b + 1, 1)[0]).
+        next_words = jnp.concatenate(
+            [rng.block_words(part.key, block_index, BLOCK_STEPS - 1, learner.n_words,
+                             first_step=1),
+             rng.block_words(part.key, block_index + 1, 1, learner.n_words)], 0)
         (part, ints, extra, rows), _ = jax.lax.scan(functools.partial(lane_step, first),
-                                                    (*pack(part, *chosen), rows), next_words)
-        part = unpack(part, ints, extra)[0]
+                                                    (*pack(part), rows), next_words)
+        part = unpack(part, ints, extra)
         state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
                              state, part)
         running = state.episode < episodes
