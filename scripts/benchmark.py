@@ -3,8 +3,9 @@
 
     python scripts/benchmark.py [--json OUT] [--parts grid,sweep] [--episodes N] ...
 
-1. kernels: the kernels one step launches per learner (16 lanes, TunnelToGoal), read from the
-   compiled program: deterministic, and at small batches the step's cost.
+1. kernels: per learner (TunnelToGoal), the kernels one step of a 64-lane bucket launches on the
+   thunk runtime, and whether the 16- and 1-lane buckets' blocks compiled into one kernel,
+   read from the compiled program: deterministic, and at small batches the step's cost.
 2. latency: one lane's step per learner, dtype float32 and float64: 1 seed x 3,000 episodes on
    TunnelToGoal, cap 10,000, (wall - compile) / useful steps, in a process pinned to one core.
 3. grid: the paper grid (3 maps x 4 learners x S seeds x E episodes, unbounded episodes by
@@ -14,8 +15,8 @@
 4. sweep: a 1000-lane sweep on tunnel_to_goal (10 alphas x 10 epsilons x 10 seeds) for il and
    2observe: useful steps per second, utilisation, peak memory.
 5. devices: a 200-lane il sweep on one device and split over two forced host devices.
-6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 16-lane step,
-   and the steady-state step time at 1 and 16 lanes.
+6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 64-lane step,
+   whether a 16-lane block is one kernel, and the steady-state step time at 1, 16 and 64 lanes.
 7. profile (not in the default parts): per learner, the kernels that take a 1024-lane step's
    time, from the JAX profiler's trace of one block.
 
@@ -58,13 +59,16 @@ def measure_kernels() -> dict:
 
     from twoobserve_jax import env
     from twoobserve_jax.gridmap import load_map
-    from twoobserve_jax.runner import step_kernels
+    from twoobserve_jax.runner import block_in_one_kernel, step_kernels
 
     out = {}
     with jax.enable_x64(True):
         tables = env.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
-            out[learner] = step_kernels(default_program(learner, tables, 16, 10))
+            out[learner] = {"step_kernels_64": step_kernels(default_program(learner, tables,
+                                                                            64, 10)),
+                            **{f"one_kernel_{lanes}": block_in_one_kernel(
+                                default_program(learner, tables, lanes, 10)) for lanes in (16, 1)}}
     return out
 
 
@@ -159,9 +163,10 @@ def measure_devices(devices: int, episodes: int, max_steps: int) -> dict:
 
 
 def measure_maps(blocks: int = 8) -> dict:
-    """Per bundled map and learner: the lane state's bytes per lane, the kernels of a 16-lane
-    step, and the steady-state time of one step at 1 and at 16 lanes (``blocks`` blocks after
-    two of warm-up, unbounded episodes, pinned), float64."""
+    """Per bundled map and learner: the lane state's bytes per lane, the kernels of a 64-lane
+    step (thunk runtime), whether a 16-lane block is one kernel, and the steady-state time of
+    one step at 1, 16 and 64 lanes (``blocks`` blocks after two of warm-up, unbounded
+    episodes, pinned), float64."""
     import time
 
     import jax
@@ -169,7 +174,7 @@ def measure_maps(blocks: int = 8) -> dict:
 
     from twoobserve_jax import cores, env, memory
     from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-    from twoobserve_jax.runner import BLOCK_STEPS, step_kernels
+    from twoobserve_jax.runner import BLOCK_STEPS, block_in_one_kernel, step_kernels
 
     cores.pin()
     out = {}
@@ -178,7 +183,7 @@ def measure_maps(blocks: int = 8) -> dict:
             tables = env.build_tables(load_map(name))
             for learner in LEARNERS:
                 row = {}
-                for lanes in (1, 16):
+                for lanes in (1, 16, 64):
                     program = default_program(learner, tables, lanes, 10**6)
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
                     block = program.block(0)
@@ -191,8 +196,10 @@ def measure_maps(blocks: int = 8) -> dict:
                         timings.append(time.perf_counter() - begin)
                     row[f"us_per_step_{lanes}"] = 1e6 * min(timings[2:]) / BLOCK_STEPS
                     if lanes == 16:
-                        row["kernels_16"] = sum(step_kernels(program).values())
+                        row["one_kernel_16"] = block_in_one_kernel(program)
                         row["state_bytes_per_lane"] = state_bytes // lanes
+                    if lanes == 64:
+                        row["kernels_64"] = sum(step_kernels(program).values())
                 out[f"{name} {learner}"] = row
     return out
 
@@ -340,9 +347,12 @@ def print_report(report: dict) -> None:
               f"traced): " + ", ".join(f"{k['kernel']} ({k['op']}) {k['us_per_step']:.1f} us"
                                         for k in row["kernels"]))
     if "kernels" in report:
-        print("\nkernels per step (16 lanes, tunnel_to_goal): " + ", ".join(
-            f"{k} {sum(v.values())} ({v.get('fusion', 0)} fusions, {v.get('copy', 0)} copies)"
+        print("\nkernels per step (64 lanes, thunk runtime, tunnel_to_goal): " + ", ".join(
+            f"{k} {sum(v['step_kernels_64'].values())} ({v['step_kernels_64'].get('fusion', 0)} "
+            f"fusions, {v['step_kernels_64'].get('copy', 0)} copies)"
             for k, v in report["kernels"].items()))
+        print("block in one kernel (16 lanes / 1 lane): " + ", ".join(
+            f"{k} {v['one_kernel_16']} / {v['one_kernel_1']}" for k, v in report["kernels"].items()))
     if "latency" in report:
         print("\none lane's step (1 seed x 3,000 episodes, tunnel_to_goal, cap 10,000, pinned):")
         for k, v in report["latency"].items():
@@ -363,13 +373,16 @@ def print_report(report: dict) -> None:
                   f"{c['useful_steps']:13,} {c['longest_lane_steps']:12,} {c['utilisation']:5.2f}")
     if "maps" in report:
         print("\nper map and learner (float64, unbounded, pinned; state per lane, kernels of a "
-              "16-lane step, steady-state us per step at 1 and 16 lanes):")
-        print(f"  {'map':15} {'learner':9} {'state/lane':>11} {'kernels':>7} {'1 lane':>7} "
-              f"{'16 lanes':>8}")
+              "64-lane step, 16-lane block in one kernel, steady-state us per step at 1, 16 and "
+              "64 lanes):")
+        print(f"  {'map':15} {'learner':9} {'state/lane':>11} {'kernels':>7} {'1 kernel':>8} "
+              f"{'1 lane':>7} {'16 lanes':>8} {'64 lanes':>8}")
         for key, row in report["maps"].items():
             name, learner = key.split()
             print(f"  {name:15} {learner:9} {row['state_bytes_per_lane'] / 1e3:9.1f}KB "
-                  f"{row['kernels_16']:7d} {row['us_per_step_1']:7.2f} {row['us_per_step_16']:8.2f}")
+                  f"{row['kernels_64']:7d} {str(row['one_kernel_16']):>8} "
+                  f"{row['us_per_step_1']:7.2f} {row['us_per_step_16']:8.2f} "
+                  f"{row['us_per_step_64']:8.2f}")
     if "devices" in report:
         one, two = report["devices"]
         print(f"\n200-lane il sweep: 1 device {one['useful_steps_per_second'] / 1e6:.2f}M "

@@ -195,12 +195,26 @@ def test_workers_split_the_buckets_they_compile_ahead():
     assert next_to_compile(n_buckets - 1, n_buckets) == -1
 
 
-# Kernels per step at 16 lanes, as compiled now (jax 0.10.2, XLA:CPU); the
-# speed issue's targets are 8 (il, js, mmdp) and 16 (2observe). A change that adds kernels to
-# the step fails here, whatever the machine's noise. 2observe's count rose from 52 to 58 when
-# each step began choosing the next step's actions (the choice carried, not fused into its
-# consumers): 1.7-2x faster at every batch size measured, so the count is not the only cost.
+# Kernels per step of a bucket on the thunk runtime (64 lanes; at most 16 the block is one
+# kernel, below), as compiled now (jax 0.10.2, XLA:CPU); the speed issue's targets are 8 (il,
+# js, mmdp) and 16 (2observe). A change that adds kernels to the step fails here, whatever the
+# machine's noise. 2observe's count rose from 52 to 58 when each step began choosing the next
+# step's actions (the choice carried, not fused into its consumers): 1.7-2x faster at every
+# batch size measured, so the count is not the only cost.
 STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 58}
+
+
+def small_program(name, map_name, lanes):
+    import jax.numpy as jnp
+
+    from twoobserve_jax import env
+    from twoobserve_jax.learners import HParams, make_learner
+    from twoobserve_jax.runner import make_program
+
+    tables = env.build_tables(load_map(map_name))
+    learner = make_learner(name, tables, dtype="float64")
+    hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
+    return make_program(learner, tables, hp, np.arange(lanes, dtype=np.uint32), 10)
 
 
 # The paper's smallest map and the suite's largest (133 cells, 17,689 joint states): the
@@ -209,17 +223,45 @@ STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 58}
 @pytest.mark.parametrize("name", sorted(STEP_KERNELS))
 def test_step_kernel_count_does_not_grow(name, map_name):
     import jax
-    import jax.numpy as jnp
 
-    from twoobserve_jax import env
-    from twoobserve_jax.learners import HParams, make_learner
-    from twoobserve_jax.runner import make_program, step_kernels
+    from twoobserve_jax.runner import step_kernels
 
     with jax.enable_x64(True):
-        tables = env.build_tables(load_map(map_name))
-        learner = make_learner(name, tables, dtype="float64")
-        hp = HParams(*[jnp.broadcast_to(x, (16,)) for x in HParams.make(dtype="float64")])
-        program = make_program(learner, tables, hp, np.arange(16, dtype=np.uint32), 10)
-        kernels = step_kernels(program)
+        kernels = step_kernels(small_program(name, map_name, 64))
     assert kernels.get("fusion", 0) > 0
     assert sum(kernels.values()) <= STEP_KERNELS[name], kernels
+
+
+@pytest.mark.parametrize("name", sorted(STEP_KERNELS))
+def test_small_buckets_run_their_block_as_one_kernel(name):
+    import jax
+
+    from twoobserve_jax import backend, writes
+    from twoobserve_jax.runner import block_in_one_kernel, step_kernels
+
+    if not backend.small_loops_enabled():
+        pytest.skip("XLA_FLAGS set by the user: small loops stay on the thunk runtime")
+    with jax.enable_x64(True):
+        program = small_program(name, "tunnel_to_goal", writes.SEQUENTIAL_MAX_LANES * 4)
+        assert program.sizes[-3:] == (16, 4, 1)
+        assert not block_in_one_kernel(program, 0)
+        for bucket in range(len(program.sizes) - 3, len(program.sizes)):
+            assert block_in_one_kernel(program, bucket), program.sizes[bucket]
+            assert step_kernels(program, bucket) == {}
+
+
+@pytest.mark.parametrize("name,params", [("il", {}), ("js", {}), ("mmdp", {}),
+                                         ("2observe", {}), ("2observe", {"danger": "imminent"})])
+def test_one_kernel_blocks_give_the_thunk_runtimes_results_bit_for_bit(name, params, monkeypatch):
+    from twoobserve_jax import writes
+
+    # (a run where a fused multiply-add once made mmdp's table one ulp off)
+    kwargs = dict(seeds=4, episodes=150, max_steps=3_000, params=params, save_tables=True)
+    one_kernel = run_experiment("tunnel_to_goal", name, **kwargs)
+    monkeypatch.setattr(writes, "SEQUENTIAL_MAX_LANES", 0)  # scatters: the thunk runtime
+    scattered = run_experiment("tunnel_to_goal", name, **kwargs)
+    assert metrics_equal(one_kernel.metrics, scattered.metrics)
+    for field, value in scattered.final_state.items():
+        # bit for bit, the sign of zero included
+        assert np.asarray(one_kernel.final_state[field]).tobytes() == \
+            np.asarray(value).tobytes(), field

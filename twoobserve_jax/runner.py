@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from twoobserve_jax import env as environment
-from twoobserve_jax import rng
+from twoobserve_jax import rng, writes
 from twoobserve_jax.learners import HParams, Learner
 from twoobserve_jax.learners.base import Decision
 
@@ -324,9 +324,9 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                        next_env, result, state.hp, live, ended)
         row = jnp.concatenate([counters[:, :4], truncated.astype(COUNTER_DTYPE)[:, None],
                                counters[:, 4:]], -1)
-        # Lanes whose episode goes on write past the block's rows, which mode="drop" discards.
+        # Lanes whose episode goes on write the spare row past the block's rows.
         slot = jnp.where(ended, state.episode - first, rows_per_block)
-        rows = rows.at[jnp.arange(slot.shape[0]), slot].set(row, mode="drop")
+        rows = writes.set_rows(rows, slot, row)
         keep = ~ended
         fresh = environment.reset(tables, ended.shape)
         env_state = environment.EnvState(pos=jnp.where(ended[:, None], fresh.pos, next_env.pos),
@@ -346,7 +346,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         first = part.episode
         # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
         rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
-                                (size, rows_per_block, n_metrics))
+                                (size, rows_per_block + 1, n_metrics))
         # Step t chooses step t + 1's actions from that step's words; the last step chooses the
         # next block's first from its words (block_words(key, b + 1, 1)[0]).
         next_words = jnp.concatenate(
@@ -360,7 +360,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                              state, part)
         running = state.episode < episodes
         longest = jnp.where(running, state.steps, 0).max()
-        return state, BlockOutput(rows=rows, lane=part.lane, first=first,
+        return state, BlockOutput(rows=rows[:, :rows_per_block], lane=part.lane, first=first,
                                   ended=part.episode - first, live=running.sum()[None],
                                   episodes_done=state.episode.sum()[None], longest=longest[None])
 
@@ -543,16 +543,10 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
 _FREE_OPS = {"parameter", "get-tuple-element", "tuple", "bitcast", "constant"}
 
 
-def step_kernels(program: Program) -> dict[str, int]:
-    """The kernels one step of ``program`` launches, by kind ({"fusion": 20, "copy": 10, ...}),
-    read from the compiled text: the body of the scan over a block's steps (the while loop
-    of BLOCK_STEPS trips; every bucket's scan compiles to the same body). On XLA:CPU each
-    costs about 0.1 us whatever the batch, so at small batches their count is the step's cost.
-    Deterministic: a measure for tests, where a time is not."""
+def _computations(text: str) -> dict[str, list[str]]:
+    """A compiled HLO text's computations: name -> instruction lines."""
     import re
-    from collections import Counter
 
-    text = program.block(0).as_text()  # compiled once, shared with the program's runs
     bodies, name, lines = {}, None, []
     for line in text.splitlines():
         head = re.match(r"^(?:ENTRY )?%?([\w.\-]+) \(.*\{$", line)
@@ -564,13 +558,47 @@ def step_kernels(program: Program) -> dict[str, int]:
             name = None
         elif name:
             lines.append(line)
-    # The scan's loop is the one that runs BLOCK_STEPS times (the random words' generator
-    # may have short loops of its own).
+    return bodies
+
+
+def _scan_loops(text: str) -> list[str]:
+    """The bodies of the scan over a block's steps: the while loops of BLOCK_STEPS trips (the
+    random words' generator may have short loops of its own)."""
+    import re
+
     loops = re.findall(r"while\(.*?body=%?([\w.\-]+).*?"
                        r"\"known_trip_count\":\{\"n\":\"(\d+)\"", text)
-    scans = [body for body, trips in loops if int(trips) == BLOCK_STEPS]
+    return [body for body, trips in loops if int(trips) == BLOCK_STEPS] \
+        or re.findall(r"while\(.*?body=%?([\w.\-]+)", text)
+
+
+def block_in_one_kernel(program: Program, bucket: int = 0) -> bool:
+    """Whether XLA:CPU compiled bucket ``bucket``'s scan into one function (a "small call",
+    :mod:`twoobserve_jax.backend`): the block then launches one kernel, not a few per step."""
+    import re
+
+    text = program.block(bucket).as_text()
+    bodies = _computations(text)
+    hoisted = set(re.findall(r"to_apply=%?([\w.\-]+)[^\n]*xla_cpu_small_call=\"true\"", text))
+    scans = set(_scan_loops(text))
+    return any(any(f"body=%{scan}" in line or f"body={scan}" in line
+                   for line in bodies.get(call, []) for scan in scans) for call in hoisted)
+
+
+def step_kernels(program: Program, bucket: int = 0) -> dict[str, int]:
+    """The kernels one step of bucket ``bucket`` launches, by kind ({"fusion": 20, "copy": 10,
+    ...}), read from the compiled text: the body of the scan over a block's steps. On the
+    thunk runtime each costs about 0.1 us whatever the batch, so at small batches their count
+    is the step's cost; a block in one kernel (``block_in_one_kernel``) launches none per step
+    ({}). Deterministic: a measure for tests, where a time is not."""
+    import re
+    from collections import Counter
+
+    if block_in_one_kernel(program, bucket):
+        return {}
+    bodies = _computations(program.block(bucket).as_text())
     best: Counter = Counter()
-    for body in set(scans or re.findall(r"while\(.*?body=%?([\w.\-]+)", text)):
+    for body in set(_scan_loops(program.block(bucket).as_text())):
         ops = Counter(m.group(1) for m in (
             re.match(r"\s*(?:ROOT )?%?[\w.\-]+ = .*? ([a-z][\w\-]*)\(", line)
             for line in bodies.get(body, [])) if m and m.group(1) not in _FREE_OPS)

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from twoobserve_jax import rng
+from twoobserve_jax import rng, writes
 
 
 def row_max(values: jnp.ndarray) -> jnp.ndarray:
@@ -61,8 +61,8 @@ def td_delta(q_sa: jnp.ndarray, reward: jnp.ndarray, q_next_max: jnp.ndarray,
 
 
 # Q tables are [B, K, S, A]: B lanes, K tables per lane (one per agent, or one), S states,
-# A actions. Reads and writes go through flat indices, which XLA's CPU gather and scatter
-# handle faster than batched index dimensions.
+# A actions. Reads go through flat indices, which XLA's CPU gather handles faster than
+# batched index dimensions; writes through ``writes.add_at``.
 
 
 def _flat_rows(q: jnp.ndarray, states: jnp.ndarray) -> jnp.ndarray:
@@ -81,8 +81,11 @@ def q_rows(q: jnp.ndarray, states: jnp.ndarray) -> jnp.ndarray:
 def q_add(q: jnp.ndarray, states: jnp.ndarray, actions: jnp.ndarray,
           delta: jnp.ndarray) -> jnp.ndarray:
     """q with delta [B, K] added at each table's (state, action)."""
-    index = (_flat_rows(q, states) * q.shape[-1] + actions).reshape(-1)
-    return q.reshape(-1).at[index].add(delta.reshape(-1), unique_indices=True).reshape(q.shape)
+    lanes, tables = states.shape
+    lane = jnp.broadcast_to(jnp.arange(lanes, dtype=jnp.int32)[:, None], states.shape)
+    table = jnp.broadcast_to(jnp.arange(tables, dtype=jnp.int32)[None, :], states.shape)
+    coords = (lane, table, states.astype(jnp.int32), actions.astype(jnp.int32))
+    return writes.add_at(q, tuple(c.reshape(-1) for c in coords), delta.reshape(-1))
 
 
 class CachedQ(NamedTuple):
