@@ -80,7 +80,7 @@ def device_limit_bytes(device) -> int | None:
 def program_device_bytes(program) -> int:
     """One program's peak device bytes per device: its lane state, copied while a block runs,
     plus the largest bucket's output rows and random words."""
-    state = jax.eval_shape(program.init)
+    state = program.state_shape()
     state_bytes = sum(np.prod(leaf.shape, dtype=np.int64) * leaf.dtype.itemsize
                       for leaf in jax.tree.leaves(state)) // program.n_devices
     lanes = program.sizes[0]

@@ -167,11 +167,18 @@ class Program:
     background_compile_seconds: float = 0.0
     _compiled: dict = dataclasses.field(default_factory=dict)
     _pending: dict = dataclasses.field(default_factory=dict)
+    _shapes: dict = dataclasses.field(default_factory=dict)
+
+    def state_shape(self):
+        """The lane state's shapes and dtypes (``init`` traced once, not run)."""
+        if "state" not in self._shapes:
+            self._shapes["state"] = jax.eval_shape(self.init)
+        return self._shapes["state"]
 
     def lower(self, bucket: int):
         """The block of bucket ``bucket``, lowered (not compiled)."""
-        state = jax.eval_shape(self.init)
-        return self.bucket_block(bucket).lower(state, jax.ShapeDtypeStruct((), jnp.int32))
+        return self.bucket_block(bucket).lower(self.state_shape(),
+                                               jax.ShapeDtypeStruct((), jnp.int32))
 
     def _compile(self, bucket: int):
         start = time.perf_counter()
@@ -509,7 +516,8 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                 state = program.compact(state)
                 bucket = wanted
         compiled = program.block(bucket)
-        state, out = compiled(state, jnp.int32(block_index))
+        # A NumPy scalar: making a JAX one costs a dispatch (0.2 ms) a block.
+        state, out = compiled(state, np.int32(block_index))
         size = sizes[bucket]
         offsets = np.repeat(np.arange(devices) * per_device, size)
         useful += write_rows(sink, lane_rows, offsets, out, program.n_lanes)
