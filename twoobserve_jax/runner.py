@@ -167,13 +167,13 @@ class Program:
     background_compile_seconds: float = 0.0
     _compiled: dict = dataclasses.field(default_factory=dict)
     _pending: dict = dataclasses.field(default_factory=dict)
-    _shapes: dict = dataclasses.field(default_factory=dict)
+    _state_shape: Any = None
 
     def state_shape(self):
         """The lane state's shapes and dtypes (``init`` traced once, not run)."""
-        if "state" not in self._shapes:
-            self._shapes["state"] = jax.eval_shape(self.init)
-        return self._shapes["state"]
+        if self._state_shape is None:
+            self._state_shape = jax.eval_shape(self.init)
+        return self._state_shape
 
     def lower(self, bucket: int):
         """The block of bucket ``bucket``, lowered (not compiled)."""
@@ -580,17 +580,21 @@ def _scan_loops(text: str) -> list[str]:
         or re.findall(r"while\(.*?body=%?([\w.\-]+)", text)
 
 
-def block_in_one_kernel(program: Program, bucket: int = 0) -> bool:
-    """Whether XLA:CPU compiled bucket ``bucket``'s scan into one function (a "small call",
-    :mod:`twoobserve_jax.backend`): the block then launches one kernel, not a few per step."""
+def _one_kernel(text: str) -> bool:
+    """Whether a compiled block's scan sits inside a "small call" (one function)."""
     import re
 
-    text = program.block(bucket).as_text()
     bodies = _computations(text)
     hoisted = set(re.findall(r"to_apply=%?([\w.\-]+)[^\n]*xla_cpu_small_call=\"true\"", text))
     scans = set(_scan_loops(text))
     return any(any(f"body=%{scan}" in line or f"body={scan}" in line
                    for line in bodies.get(call, []) for scan in scans) for call in hoisted)
+
+
+def block_in_one_kernel(program: Program, bucket: int = 0) -> bool:
+    """Whether XLA:CPU compiled bucket ``bucket``'s scan into one function (a "small call",
+    :mod:`twoobserve_jax.backend`): the block then launches one kernel, not a few per step."""
+    return _one_kernel(program.block(bucket).as_text())
 
 
 def step_kernels(program: Program, bucket: int = 0) -> dict[str, int]:
@@ -602,11 +606,12 @@ def step_kernels(program: Program, bucket: int = 0) -> dict[str, int]:
     import re
     from collections import Counter
 
-    if block_in_one_kernel(program, bucket):
+    text = program.block(bucket).as_text()  # compiled once, shared with the program's runs
+    if _one_kernel(text):
         return {}
-    bodies = _computations(program.block(bucket).as_text())
+    bodies = _computations(text)
     best: Counter = Counter()
-    for body in set(_scan_loops(program.block(bucket).as_text())):
+    for body in set(_scan_loops(text)):
         ops = Counter(m.group(1) for m in (
             re.match(r"\s*(?:ROOT )?%?[\w.\-]+ = .*? ([a-z][\w\-]*)\(", line)
             for line in bodies.get(body, [])) if m and m.group(1) not in _FREE_OPS)
