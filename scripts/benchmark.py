@@ -191,7 +191,7 @@ def measure_maps(blocks: int = 8) -> dict:
                     timings = []
                     for b in range(blocks + 2):
                         begin = time.perf_counter()
-                        state, result = block(state, jnp.int32(b))
+                        state, result = block(state, jnp.int32(b), program.limits)
                         jax.block_until_ready(result.live)
                         timings.append(time.perf_counter() - begin)
                     row[f"us_per_step_{lanes}"] = 1e6 * min(timings[2:]) / BLOCK_STEPS
@@ -231,12 +231,12 @@ def measure_profile(lanes: int = 1024, top: int = 8) -> dict:
             text = block.as_text()
             origin = dict(re.findall(r"%([\w.\-]+) = \S+ fusion\(.*?op_name=\"([^\"]+)\"", text))
             for b in range(3):
-                state, result = block(state, jnp.int32(b))
+                state, result = block(state, jnp.int32(b), program.limits)
             jax.block_until_ready(result.live)
             where = os.path.join(trace_dir, learner)
             jax.profiler.start_trace(where)
             begin = time.perf_counter()
-            state, result = block(state, jnp.int32(3))
+            state, result = block(state, jnp.int32(3), program.limits)
             jax.block_until_ready(result.live)
             wall = time.perf_counter() - begin
             jax.profiler.stop_trace()

@@ -144,9 +144,11 @@ class Program:
     """One experiment's program and its inputs.
 
     ``init()`` gives the first lane state; ``block(bucket)`` the compiled block for bucket
-    ``sizes[bucket]`` ((state, block index) -> (state, BlockOutput)), compiled on first use,
-    so a run compiles only the buckets it reaches; ``compact(state)`` moves each device's live
-    lanes to the front. ``sizes`` are the buckets of one device's ``lanes_per_device`` lanes
+    ``sizes[bucket]`` ((state, block index, limits) -> (state, BlockOutput)), compiled on
+    first use, so a run compiles only the buckets it reaches; ``compact(state, limits)`` moves
+    each device's live lanes to the front. ``limits`` ([2] int64: episodes per lane, step cap
+    or 0) are inputs, not constants: programs that differ only in them compile to the same
+    executables, which the persistent compilation cache then shares. ``sizes`` are the buckets of one device's ``lanes_per_device`` lanes
     (the last device's tail is padded with lanes that start finished). The episodes' metrics
     leave the program block by block (``BlockOutput.rows``): device memory depends on the
     lanes, not on the episodes."""
@@ -168,6 +170,7 @@ class Program:
     _compiled: dict = dataclasses.field(default_factory=dict)
     _pending: dict = dataclasses.field(default_factory=dict)
     _state_shape: Any = None
+    limits: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2, np.int64))
 
     def state_shape(self):
         """The lane state's shapes and dtypes (``init`` traced once, not run)."""
@@ -178,7 +181,8 @@ class Program:
     def lower(self, bucket: int):
         """The block of bucket ``bucket``, lowered (not compiled)."""
         return self.bucket_block(bucket).lower(self.state_shape(),
-                                               jax.ShapeDtypeStruct((), jnp.int32))
+                                               jax.ShapeDtypeStruct((), jnp.int32),
+                                               jax.ShapeDtypeStruct((2,), jnp.int64))
 
     def _compile(self, bucket: int):
         start = time.perf_counter()
@@ -307,7 +311,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                                        active=ints[:, n:2 * n] != 0),
                               episode=ints[:, 2 * n], choice=ints[:, 2 * n + 1:], extra=extra)
 
-    def lane_step(first, carry, next_words):
+    def lane_step(first, limits, carry, next_words):
         """One step of every lane. The step's actions were chosen at the end of the step before
         (carried): XLA:CPU otherwise fuses the choice into each of its consumers and computes
         it again in each, per element of their outputs (2observe's three times, at 1024 lanes
@@ -316,7 +320,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         state = unpack(state, ints, extra)
         actions = state.choice[:, :n_agents]
         decision = Decision(state.choice[:, n_agents] != 0, state.extra)
-        live = state.episode < episodes
+        live = state.episode < limits[0]
         next_env, result = environment.step(tables, state.env, actions)
         bumps = sum(result.bumped[:, i].astype(COUNTER_DTYPE) for i in range(n_agents))
         counters = state.counters + jnp.concatenate(
@@ -325,7 +329,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
              result.reward.astype(COUNTER_DTYPE)], -1)
         steps = counters[:, STEPS]
         truncated = (jnp.zeros_like(result.done) if max_steps is None
-                     else ~result.done & (steps >= max_steps))
+                     else ~result.done & (steps >= limits[1]))
         ended = (result.done | truncated) & live
         learner_state = learner.update(state.learner, tables, state.env, actions, decision,
                                        next_env, result, state.hp, live, ended)
@@ -347,8 +351,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                extra=next_decision.extra)
         return (*pack(state), rows), None
 
-    def device_block(size, state, block_index):
-        """One device's block over its first ``size`` lanes."""
+    def device_block(size, state, block_index, limits):
+        """One device's block over its first ``size`` lanes (``limits``: see ``Program``)."""
         part = jax.tree.map(lambda x: x[:size], state)
         first = part.episode
         # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
@@ -360,19 +364,19 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
             [rng.block_words(part.key, block_index, BLOCK_STEPS - 1, learner.n_words,
                              first_step=1),
              rng.block_words(part.key, block_index + 1, 1, learner.n_words)], 0)
-        (part, ints, extra, rows), _ = jax.lax.scan(functools.partial(lane_step, first),
-                                                    (*pack(part), rows), next_words)
+        step = functools.partial(lane_step, first, limits)
+        (part, ints, extra, rows), _ = jax.lax.scan(step, (*pack(part), rows), next_words)
         part = unpack(part, ints, extra)
         state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
                              state, part)
-        running = state.episode < episodes
+        running = state.episode < limits[0]
         longest = jnp.where(running, state.steps, 0).max()
         return state, BlockOutput(rows=rows[:, :rows_per_block], lane=part.lane, first=first,
                                   ended=part.episode - first, live=running.sum()[None],
                                   episodes_done=state.episode.sum()[None], longest=longest[None])
 
-    def live_first(state):
-        order = jnp.argsort(state.episode >= episodes, stable=True)
+    def live_first(state, limits):
+        order = jnp.argsort(state.episode >= limits[0], stable=True)
         return jax.tree.map(lambda x: x[order], state)
 
     lane_sharding = None
@@ -386,8 +390,10 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         lane_sharding = jax.sharding.NamedSharding(mesh, lanes)
         per_bucket = lambda size: jax.shard_map(  # noqa: E731
             functools.partial(device_block, size), mesh=mesh,
-            in_specs=(lanes, jax.sharding.PartitionSpec()), out_specs=(lanes, lanes))
-        compact = jax.shard_map(live_first, mesh=mesh, in_specs=lanes, out_specs=lanes)
+            in_specs=(lanes, jax.sharding.PartitionSpec(), jax.sharding.PartitionSpec()),
+            out_specs=(lanes, lanes))
+        compact = jax.shard_map(live_first, mesh=mesh,
+                                in_specs=(lanes, jax.sharding.PartitionSpec()), out_specs=lanes)
         # Each process builds only its own devices' lanes.
         init_fn = jax.jit(init, out_shardings=lane_sharding)
     # Donated: the lane state is updated in place, not copied per block.
@@ -396,7 +402,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                    init=init_fn, compact=jax.jit(compact, donate_argnums=0),
                    bucket_block=lambda bucket: jax.jit(per_bucket(sizes[bucket]),
                                                        donate_argnums=0),
-                   n_devices=n_devices, lanes_per_device=per_device)
+                   n_devices=n_devices, lanes_per_device=per_device,
+                   limits=np.asarray([episodes, max_steps or 0], np.int64))
 
 
 class RunStats(NamedTuple):
@@ -513,11 +520,11 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
             # One bucket for every device: the block lasts as long as its largest one anyway.
             wanted = min(bucket_for(max(int(n), 1), sizes) for n in live)
             if wanted != bucket:
-                state = program.compact(state)
+                state = program.compact(state, program.limits)
                 bucket = wanted
         compiled = program.block(bucket)
         # A NumPy scalar: making a JAX one costs a dispatch (0.2 ms) a block.
-        state, out = compiled(state, np.int32(block_index))
+        state, out = compiled(state, np.int32(block_index), program.limits)
         size = sizes[bucket]
         offsets = np.repeat(np.arange(devices) * per_device, size)
         useful += write_rows(sink, lane_rows, offsets, out, program.n_lanes)
