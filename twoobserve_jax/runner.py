@@ -587,13 +587,12 @@ def _scan_loops(text: str) -> list[str]:
         or re.findall(r"while\(.*?body=%?([\w.\-]+)", text)
 
 
-def _one_kernel(text: str) -> bool:
-    """Whether a compiled block's scan sits inside a "small call" (one function)."""
+def _one_kernel(text: str, bodies: dict[str, list[str]], scans: set[str]) -> bool:
+    """Whether a compiled block's scan (``scans``, its loop bodies; ``bodies``: the text's
+    computations) sits inside a "small call" (one function)."""
     import re
 
-    bodies = _computations(text)
     hoisted = set(re.findall(r"to_apply=%?([\w.\-]+)[^\n]*xla_cpu_small_call=\"true\"", text))
-    scans = set(_scan_loops(text))
     return any(any(f"body=%{scan}" in line or f"body={scan}" in line
                    for line in bodies.get(call, []) for scan in scans) for call in hoisted)
 
@@ -601,7 +600,8 @@ def _one_kernel(text: str) -> bool:
 def block_in_one_kernel(program: Program, bucket: int = 0) -> bool:
     """Whether XLA:CPU compiled bucket ``bucket``'s scan into one function (a "small call",
     :mod:`twoobserve_jax.backend`): the block then launches one kernel, not a few per step."""
-    return _one_kernel(program.block(bucket).as_text())
+    text = program.block(bucket).as_text()
+    return _one_kernel(text, _computations(text), set(_scan_loops(text)))
 
 
 def step_kernels(program: Program, bucket: int = 0) -> dict[str, int]:
@@ -614,11 +614,11 @@ def step_kernels(program: Program, bucket: int = 0) -> dict[str, int]:
     from collections import Counter
 
     text = program.block(bucket).as_text()  # compiled once, shared with the program's runs
-    if _one_kernel(text):
+    bodies, scans = _computations(text), set(_scan_loops(text))
+    if _one_kernel(text, bodies, scans):
         return {}
-    bodies = _computations(text)
     best: Counter = Counter()
-    for body in set(_scan_loops(text)):
+    for body in scans:
         ops = Counter(m.group(1) for m in (
             re.match(r"\s*(?:ROOT )?%?[\w.\-]+ = .*? ([a-z][\w\-]*)\(", line)
             for line in bodies.get(body, [])) if m and m.group(1) not in _FREE_OPS)
