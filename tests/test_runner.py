@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import td
+from helpers import small_program, td
 from twoobserve_jax import load_map
 from twoobserve_jax.api import run_experiment
 from twoobserve_jax.cli import main
@@ -179,6 +179,51 @@ def test_buckets_shrink_and_cover():
     assert bucket_sizes(1) == (1,)
 
 
+def test_chunk_plans_cover_the_live_lanes_and_shrink():
+    from twoobserve_jax.runner import chunk_sizes, plan_chunks
+
+    assert chunk_sizes(1000) == (256, 64, 16, 4, 1)
+    assert chunk_sizes(64) == (64, 16, 4, 1) and chunk_sizes(40) == (16, 4, 1)
+    assert chunk_sizes(10) == (10, 1) and chunk_sizes(1) == (1,)  # a paper program's
+    for n in (1000, 40, 10):
+        sizes, previous = chunk_sizes(n), n + 256
+        for live in range(n, -1, -1):
+            plan = plan_chunks(live, sizes)
+            assert sum(plan) >= live and set(plan) <= set(sizes)
+            assert list(plan) == sorted(plan, reverse=True)
+            if plan:  # no chunk is all padding
+                assert sum(plan) - plan[-1] < live
+            assert sum(plan) <= previous  # plans only shrink as lanes finish
+            previous = sum(plan)
+    assert plan_chunks(1, chunk_sizes(1000)) == (1,)  # a last trapped lane runs alone
+    assert plan_chunks(500, chunk_sizes(1000)) == (256, 256)
+    assert plan_chunks(300, chunk_sizes(1000)) == (256, 64)
+    assert plan_chunks(0, chunk_sizes(1000)) == ()
+
+
+def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(monkeypatch):
+    from twoobserve_jax import runner
+
+    deals = []
+    deal = runner._Chunks._deal
+    monkeypatch.setattr(runner._Chunks, "_deal",
+                        lambda self, layout: (deals.append(layout), deal(self, layout))[1])
+    epsilons = [0.05, 0.4]
+    kwargs = dict(episodes=60, max_steps=2_000, save_tables=True)
+    many = run_experiment("tunnel_to_goal", "il", seeds=20, grid={"epsilon": epsilons},
+                          **kwargs)
+    # 40 lanes in chunks of 16 and 4, dealt anew as they finish, down to single lanes
+    assert deals[0] == (16, 16, 4, 4) and len(deals) >= 3 and deals[-1][-1] < 16, deals
+    for point, seed in [(0, 0), (0, 13), (1, 19)]:
+        alone = run_experiment("tunnel_to_goal", "il", seeds=[seed],
+                               params={"epsilon": epsilons[point]}, **kwargs)
+        for name in alone.metrics:
+            assert np.array_equal(alone.metrics[name][0, 0], many.metrics[name][point, seed])
+        for field, value in alone.final_state.items():
+            assert np.asarray(value[0, 0]).tobytes() == \
+                np.asarray(many.final_state[field][point, seed]).tobytes(), field
+
+
 def test_workers_split_the_buckets_they_compile_ahead():
     from twoobserve_jax.runner import next_to_compile
 
@@ -202,19 +247,6 @@ def test_workers_split_the_buckets_they_compile_ahead():
 # step's actions (the choice carried, not fused into its consumers): 1.7-2x faster at every
 # batch size measured, so the count is not the only cost.
 STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 58}
-
-
-def small_program(name, map_name, lanes):
-    import jax.numpy as jnp
-
-    from twoobserve_jax import env
-    from twoobserve_jax.learners import HParams, make_learner
-    from twoobserve_jax.runner import make_program
-
-    tables = env.build_tables(load_map(map_name))
-    learner = make_learner(name, tables, dtype="float64")
-    hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
-    return make_program(learner, tables, hp, np.arange(lanes, dtype=np.uint32), 10)
 
 
 # The paper's smallest map and the suite's largest (133 cells, 17,689 joint states): the

@@ -80,7 +80,7 @@ def test_a_run_too_large_is_refused_before_compiling(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
-RUN = ["--map", "tunnel_to_goal", "--learner", "il", "--seeds", "4", "--episodes", "4000",
+RUN = ["--map", "tunnel_to_goal", "--learner", "il", "--seeds", "4", "--episodes", "100000",
        "--set", "epsilon=0.2", "--quiet", "--no-cache"]
 
 

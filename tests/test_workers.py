@@ -59,3 +59,32 @@ def test_main_called_from_python_leaves_the_callers_cores_alone(tmp_path):
     assert main(["run", "--map", "isr", "--learner", "il", "--seeds", "1", "--episodes", "3",
                  "--workers", "1", "--quiet", "--no-cache", "--out", str(tmp_path / "o")]) == 0
     assert os.sched_getaffinity(0) == before
+
+
+def test_a_block_one_worker_published_is_loaded_not_compiled(tmp_path, monkeypatch):
+    import jax
+
+    from helpers import small_program
+    from twoobserve_jax.runner import BlockExchange
+
+    with jax.enable_x64(True):
+        first, second = (small_program("il", "tunnel_to_goal", 20) for _ in range(2))
+        first.exchange = second.exchange = BlockExchange(tmp_path, "program0")
+        state_first = first.init()
+        first.block(0)  # claimed, compiled and published
+        assert (tmp_path / "program0-0.exe").exists()
+        other = small_program("il", "tunnel_to_goal", 3)  # another program under the same name
+        other.exchange = BlockExchange(tmp_path, "program0")
+        assert other.exchange.unavailable(0, other.exchange.key(other.lower(0)))
+
+        def no_compiling(self, *args, **kwargs):
+            raise AssertionError("compiled a block another worker published")
+        monkeypatch.setattr(jax.stages.Lowered, "compile", no_compiling)
+        loaded = second.block(0)
+        chunk = lambda state: jax.tree.map(lambda x: x[:16], state)  # noqa: E731
+        ran = [program.block(0)(chunk(program.init() if program is second else state_first),
+                                np.int32(0), program.limits)
+               for program in (first, second)]
+        assert loaded is not first.block(0)
+    for a, b in zip(jax.tree.leaves(ran[0]), jax.tree.leaves(ran[1])):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()

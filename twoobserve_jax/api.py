@@ -12,6 +12,8 @@ one after another; the result keeps the grid's row-major order.
 from __future__ import annotations
 
 import dataclasses
+import shutil
+import tempfile
 import time
 from typing import Any, Callable, Mapping, Sequence
 
@@ -26,7 +28,8 @@ from twoobserve_jax.env import build_tables
 from twoobserve_jax.gridmap import GridMap, load_map
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
 from twoobserve_jax.learners.qlearning import CACHE_FIELDS
-from twoobserve_jax.runner import DEFAULT_MAX_STEPS, METRIC_NAMES, Progress, execute, make_program
+from twoobserve_jax.runner import (DEFAULT_MAX_STEPS, METRIC_NAMES, BlockExchange, Progress, execute,
+                                   make_program)
 
 
 @dataclasses.dataclass
@@ -123,7 +126,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    dtype: str = cfg.DEFAULT_DTYPE,
                    workers: int | str = 1,
                    checkpoint: "Checkpointing | None" = None,
-                   _metrics_file: str | None = None) -> ExperimentResult:
+                   _metrics_file: str | None = None,
+                   _exchange_dir: str | None = None) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
     The run enables 64-bit JAX types for its own duration only (``jax.enable_x64(True)`` as a
@@ -180,12 +184,13 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
             init_state=init_state, dtype=dtype), progress is not None, checkpoint)
     with jax.enable_x64(True):
         return _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables,
-                    progress, init_state, shard, devices, dtype, checkpoint, _metrics_file)
+                    progress, init_state, shard, devices, dtype, checkpoint, _metrics_file,
+                    _exchange_dir)
 
 
 def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_tables, progress,
          init_state, shard, devices, dtype, checkpoint=None,
-         metrics_file=None) -> ExperimentResult:
+         metrics_file=None, exchange_dir=None) -> ExperimentResult:
     float_dtype = jnp.dtype(dtype)
     device_list = resolve_devices(devices)
     n_points, n_seeds = len(points), len(seed_list)
@@ -240,11 +245,15 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
         report = None if progress is None else (
             lambda p, number=number, static=static: progress(number, len(planned), static, p))
         lane_rows = np.asarray([i * n_seeds + k for i, k in lanes])
-        # Shards of one run are programs of equal size: each compiles its share of the
+        # A run's worker processes share their compiled blocks through a directory of the
+        # run's (runner.BlockExchange); shards run apart each compile their share of the
         # buckets, the others come from the shared compilation cache (runner.next_to_compile).
+        exchange = (BlockExchange(exchange_dir, f"program{number}")
+                    if exchange_dir is not None else None)
         state, _, stats = execute(program, report, sink=flat_metrics, lane_rows=lane_rows,
                                   checkpoint=run_checkpoint and run_checkpoint.program(number),
-                                  compile_share=(0, 1) if shard is None else check_shard(shard))
+                                  compile_share=(0, 1) if shard is None else check_shard(shard),
+                                  exchange=exchange)
         programs.append(ProgramStats(static=static, lanes=program.n_lanes,
                                      wall_seconds=stats.wall_seconds,
                                      compile_seconds=stats.compile_seconds,
@@ -373,7 +382,7 @@ def resolve_workers(workers, lanes: int, shard=None, devices=None, params=None, 
 
 
 def _worker_run(kwargs: dict, shard: tuple[int, int], show_progress: bool,
-                checkpoint, metrics_file) -> ExperimentResult:
+                checkpoint, metrics_file, exchange_dir=None) -> ExperimentResult:
     """One worker's shard. Without a checkpoint its metrics go straight into the parent's
     memory map ``metrics_file`` and the result comes back without them (nothing big is
     pickled); with one they live in the worker's checkpoint and come back with the result."""
@@ -382,7 +391,8 @@ def _worker_run(kwargs: dict, shard: tuple[int, int], show_progress: bool,
         from twoobserve_jax.progress import ProgressPrinter
         progress = ProgressPrinter(f"worker {shard[0] + 1}/{shard[1]}", tty=False)
     result = run_experiment(**kwargs, shard=shard, progress=progress, checkpoint=checkpoint,
-                            _metrics_file=None if checkpoint else metrics_file)
+                            _metrics_file=None if checkpoint else metrics_file,
+                            _exchange_dir=exchange_dir)
     if checkpoint is None:
         result.metrics = None
     return result
@@ -400,13 +410,15 @@ def _run_in_workers(count: int, kwargs: dict, show_progress: bool,
         * len(kwargs["seeds"])
     shape = (n_lanes, kwargs["episodes"], len(METRIC_NAMES) + grid_map.n_agents)
     flat = _temporary_memmap(shape, keep_file=True)
+    exchange_dir = tempfile.mkdtemp(prefix="twoobserve-blocks-")
     try:
         parts = PinnedPool(count).run(_worker_run, [
             (kwargs, (i, count), show_progress, checkpoint and checkpoint.for_worker(i, count),
-             flat.filename) for i in range(count)])
+             flat.filename, exchange_dir) for i in range(count)])
     finally:
         import os
         os.unlink(flat.filename)  # the mapping lives on; the space goes with the arrays
+        shutil.rmtree(exchange_dir, ignore_errors=True)
     first = parts[0]
     n_points, n_seeds = first.lane_mask.shape
     merged = flat.reshape(n_points, n_seeds, *shape[1:])

@@ -19,12 +19,13 @@ import jax
 import numpy as np
 
 from twoobserve_jax.config import ConfigError
-from twoobserve_jax.runner import BLOCK_STEPS, METRIC_NAMES
+from twoobserve_jax.runner import BLOCK_STEPS, METRIC_NAMES, plan_chunks
 
 # Metrics go to a memory map once they would take more than this share of available memory.
 HOST_SHARE = 0.5
-# A block's working set besides its state: the sliced bucket is a copy, and drawing the random
-# words holds about twice their size.
+# A block's working set besides its state: the sliced bucket (a one-device run: the host's copy
+# of every lane beside the device's chunks) is a copy, and drawing the random words holds about
+# twice their size.
 STATE_COPIES = 2
 WORD_COPIES = 2
 
@@ -79,11 +80,14 @@ def device_limit_bytes(device) -> int | None:
 
 def program_device_bytes(program) -> int:
     """One program's peak device bytes per device: its lane state, copied while a block runs,
-    plus the largest bucket's output rows and random words."""
+    plus the largest bucket's output rows and random words (a one-device run: all its first
+    chunks', which are dispatched together and may pad the lanes up)."""
     state = program.state_shape()
-    state_bytes = sum(np.prod(leaf.shape, dtype=np.int64) * leaf.dtype.itemsize
-                      for leaf in jax.tree.leaves(state)) // program.n_devices
     lanes = program.sizes[0]
+    if program.chunked:
+        lanes = sum(plan_chunks(program.lanes_per_device, program.sizes))
+    state_bytes = sum(np.prod(leaf.shape[1:], dtype=np.int64) * leaf.dtype.itemsize
+                      for leaf in jax.tree.leaves(state)) * max(lanes, program.lanes_per_device)
     n_metrics = len(METRIC_NAMES) + program.tables.n_agents
     rows = lanes * program.rows_per_block * n_metrics * 8
     words = BLOCK_STEPS * lanes * program.learner.n_words * 4

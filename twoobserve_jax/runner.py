@@ -7,15 +7,17 @@ advances a batch of lanes ``BLOCK_STEPS`` steps (a ``lax.scan``; no
 ``while_loop`` or ``cond`` under ``vmap``: finished lanes are masked
 arithmetically). Between blocks the Python driver copies the ended episodes'
 rows into the host's metrics array (memory or a memory map: the device holds
-no [lanes, E] buffer), reports progress, and, when the live lanes fit a smaller
-bucket, moves them to the front and from then on runs the block compiled for
-that many lanes (each bucket's block compiles on first use), so work follows
-the live lanes.
+no [lanes, E] buffer) and reports progress. Work follows the live lanes: on one
+device they run as chunks of a few fixed sizes (``CHUNK_SIZES``; one compiled
+block per size, called once per chunk), dealt anew into fewer or smaller chunks
+as lanes finish (``plan_chunks``); over several devices, when each device's live
+lanes fit a smaller bucket they move to the front and that bucket's block runs.
+Each size's block compiles on first use.
 
 Random numbers: lane (g, s) owns a key derived from seed s alone; block b's
 words are drawn in bulk from fold_in(key, b), so a seed's results never
-depend on which other seeds or grid points ran beside it, nor on the bucket
-it ran in. ``BLOCK_STEPS`` is part of that stream's definition.
+depend on which other seeds or grid points ran beside it, nor on the chunk or
+bucket it ran in. ``BLOCK_STEPS`` is part of that stream's definition.
 
 Data flow: tables (env) + learner -> LaneState -> block rows -> metrics [lanes, E, M].
 """
@@ -52,6 +54,14 @@ BUCKET_RATIO = 2
 # (4.5 us a step).
 MIN_BUCKET = 16
 TAIL_BUCKETS = (4, 1)
+# A one-device run steps its live lanes as chunks of these sizes (largest first), each size one
+# executable called once per chunk: a chunk's block depends on its size alone, never on the
+# run's lane count, so a run compiles at most five blocks (a halving run of 1000 lanes
+# compiled nine) and runs of other sizes or grids on the same map and learner reuse them
+# through the persistent cache. Per lane a 256-lane step costs what a 500-lane one does
+# (il 0.083 against 0.085 us, 2observe 0.33 against 0.33; pinned, float64), a 64-lane one
+# il 0.09 and 2observe 0.42; 16 lanes and fewer run as one kernel (``writes``).
+CHUNK_SIZES = (256, 64, 16, 4, 1)
 METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
 STEPS = 0  # LaneState.counters' columns: steps, collisions, wall bumps, coordinations, returns
 
@@ -102,6 +112,28 @@ def bucket_sizes(n_lanes: int, ratio: int = BUCKET_RATIO, smallest: int = MIN_BU
     return tuple(sizes)
 
 
+def chunk_sizes(n_lanes: int) -> tuple[int, ...]:
+    """The chunk sizes of a one-device run of ``n_lanes`` lanes, largest first: those of
+    ``CHUNK_SIZES`` up to ``n_lanes``; a run of at most ``MIN_BUCKET`` lanes has its own size
+    and single lanes (a paper program's ten lanes, then its last trapped one alone)."""
+    if n_lanes <= MIN_BUCKET:
+        return (n_lanes, 1) if n_lanes > 1 else (1,)
+    return tuple(size for size in CHUNK_SIZES if size <= n_lanes)
+
+
+def plan_chunks(live: int, sizes: Sequence[int]) -> tuple[int, ...]:
+    """The chunks (their sizes, largest first) that ``live`` lanes run in: as many of the
+    largest size as they fill, then the rest in smaller ones, except that a rest over half a
+    size takes one more chunk of it (a few idle lanes cost less than more calls)."""
+    layout, rest = [], live
+    for index, size in enumerate(sizes):
+        count, rest = divmod(rest, size)
+        if rest and (index == len(sizes) - 1 or 2 * rest > size):
+            count, rest = count + 1, 0
+        layout += [size] * count
+    return tuple(layout)
+
+
 def bucket_for(live: int, sizes: Sequence[int]) -> int:
     """The index of the smallest bucket that holds ``live`` lanes."""
     return max(i for i, size in enumerate(sizes) if size >= live)
@@ -145,8 +177,11 @@ class Program:
 
     ``init()`` gives the first lane state; ``block(bucket)`` the compiled block for bucket
     ``sizes[bucket]`` ((state, block index, limits) -> (state, BlockOutput)), compiled on
-    first use, so a run compiles only the buckets it reaches; ``compact(state, limits)`` moves
-    each device's live lanes to the front. ``limits`` ([2] int64: episodes per lane, step cap
+    first use, so a run compiles only the buckets it reaches. A ``chunked`` (one-device)
+    program's block takes a chunk of exactly that many lanes, and ``execute`` keeps the live
+    lanes in chunks of ``sizes`` (``plan_chunks``); a multi-device program's takes the whole
+    state and runs its first ``sizes[bucket]`` lanes per device, and ``compact(state, limits)``
+    moves each device's live lanes to the front. ``limits`` ([2] int64: episodes per lane, step cap
     or 0) are inputs, not constants: programs that differ only in them compile to the same
     executables, which the persistent compilation cache then shares. ``sizes`` are the buckets of one device's ``lanes_per_device`` lanes
     (the last device's tail is padded with lanes that start finished). The episodes' metrics
@@ -165,8 +200,10 @@ class Program:
     bucket_block: Callable
     n_devices: int = 1
     lanes_per_device: int = 0
+    chunked: bool = False
     compile_seconds: float = 0.0
     background_compile_seconds: float = 0.0
+    exchange: "BlockExchange | None" = None
     _compiled: dict = dataclasses.field(default_factory=dict)
     _pending: dict = dataclasses.field(default_factory=dict)
     _state_shape: Any = None
@@ -178,24 +215,66 @@ class Program:
             self._state_shape = jax.eval_shape(self.init)
         return self._state_shape
 
+    def chunk_shape(self, lanes: int):
+        """The shapes of a chunk of ``lanes`` lanes of the lane state."""
+        return jax.tree.map(lambda leaf: jax.ShapeDtypeStruct((lanes, *leaf.shape[1:]),
+                                                              leaf.dtype), self.state_shape())
+
     def lower(self, bucket: int):
-        """The block of bucket ``bucket``, lowered (not compiled)."""
-        return self.bucket_block(bucket).lower(self.state_shape(),
-                                               jax.ShapeDtypeStruct((), jnp.int32),
+        """The block of bucket ``bucket``, lowered (not compiled): over the whole lane state,
+        or, for a chunked program, over a chunk of ``sizes[bucket]`` lanes."""
+        state = self.chunk_shape(self.sizes[bucket]) if self.chunked else self.state_shape()
+        return self.bucket_block(bucket).lower(state, jax.ShapeDtypeStruct((), jnp.int32),
                                                jax.ShapeDtypeStruct((2,), jnp.int64))
 
-    def _compile(self, bucket: int):
+    def _compile(self, bucket: int, waiting: bool = True):
+        """(compiled block, seconds). With an ``exchange``: the block another worker published,
+        or this one's compile (claimed, then published); if another worker has claimed it,
+        ``waiting`` waits for it, compiling meanwhile a later block nobody has claimed, and a
+        background call returns (None, seconds) instead."""
         start = time.perf_counter()
         with jax.enable_x64(True):  # a thread's own setting: a background one starts without it
-            compiled = self.lower(bucket).compile()
-        return compiled, time.perf_counter() - start
+            lowered = self.lower(bucket)
+            exchange = self.exchange
+            if exchange is None:
+                return lowered.compile(), time.perf_counter() - start
+            key = exchange.key(lowered)
+            while True:
+                found = exchange.load(bucket, key)
+                if found is not None:
+                    return found, time.perf_counter() - start
+                if exchange.claim(bucket):
+                    compiled = lowered.compile()
+                    exchange.publish(bucket, key, compiled)
+                    return compiled, time.perf_counter() - start
+                if exchange.unavailable(bucket, key):  # a foreign or unpublishable block
+                    return lowered.compile(), time.perf_counter() - start
+                if not waiting:
+                    return None, time.perf_counter() - start
+                if not self._compile_unclaimed(after=bucket):
+                    time.sleep(0.02)
+
+    def _compile_unclaimed(self, after: int) -> bool:
+        """Compile (and publish) the first block after bucket ``after`` that no worker has
+        claimed and this one has not compiled or queued; False if there is none."""
+        for later in range(after + 1, len(self.sizes)):
+            if later in self._compiled or later in self._pending \
+                    or self.exchange.claimed(later):
+                continue
+            lowered = self.lower(later)
+            if self.exchange.claim(later):
+                compiled = lowered.compile()
+                self.exchange.publish(later, self.exchange.key(lowered), compiled)
+                self._compiled[later] = compiled
+                return True
+        return False
 
     def prefetch(self, bucket: int) -> None:
         """Start compiling bucket ``bucket``'s block in a background thread, unless it is
         compiled, under way, or past the last bucket."""
         if 0 <= bucket < len(self.sizes) and bucket not in self._compiled \
                 and bucket not in self._pending:
-            self._pending[bucket] = _background().submit(self._compile, bucket)
+            self._pending[bucket] = _background().submit(self._compile, bucket, False)
 
     def block(self, bucket: int):
         """The compiled block of bucket ``bucket``, compiled once, here or by ``prefetch``.
@@ -205,13 +284,89 @@ class Program:
         if bucket not in self._compiled:
             start = time.perf_counter()
             pending = self._pending.pop(bucket, None)
+            compiled = None
             if pending is not None:
-                self._compiled[bucket], seconds = pending.result()
+                compiled, seconds = pending.result()
                 self.background_compile_seconds += seconds
-            else:
-                self._compiled[bucket], _ = self._compile(bucket)
+            if compiled is None:  # not queued, or another worker's claim: wait for it here
+                compiled, _ = self._compile(bucket)
+            self._compiled[bucket] = compiled
             self.compile_seconds += time.perf_counter() - start
         return self._compiled[bucket]
+
+
+class BlockExchange:
+    """Compiled blocks shared by the worker processes of one run, through a directory of the
+    run's. The workers build the same programs, so their chunks' blocks are the same
+    executables: a worker claims a block (creates a file exclusively) before compiling it and
+    publishes it there serialized; the others load it instead of compiling it, and a worker
+    that needs a block another has claimed compiles a later unclaimed one while it waits.
+    ``name`` tells the run's programs apart; a block is loaded only if its lowered text's
+    digest (``key``) matches the loader's, so a worker whose program differs compiles its
+    own."""
+
+    def __init__(self, directory, name: str):
+        import pathlib
+
+        self.directory, self.name = pathlib.Path(directory), name
+
+    def _path(self, bucket: int, suffix: str):
+        return self.directory / f"{self.name}-{bucket}.{suffix}"
+
+    @staticmethod
+    def key(lowered) -> str:
+        import hashlib
+        return hashlib.sha256(lowered.as_text().encode()).hexdigest()
+
+    def claimed(self, bucket: int) -> bool:
+        return self._path(bucket, "claim").exists()
+
+    def claim(self, bucket: int) -> bool:
+        import os
+        try:
+            os.close(os.open(self._path(bucket, "claim"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            return False
+        return True
+
+    def publish(self, bucket: int, key: str, compiled) -> None:
+        import os
+        import pickle
+
+        from jax.experimental import serialize_executable
+
+        try:
+            payload = pickle.dumps((key, *serialize_executable.serialize(compiled)))
+        except Exception:  # a backend that cannot serialize: the others compile their own
+            self._path(bucket, "failed").touch()
+            return
+        temporary = self._path(bucket, "tmp")
+        temporary.write_bytes(payload)
+        os.replace(temporary, self._path(bucket, "exe"))
+
+    def load(self, bucket: int, key: str):
+        """The published block if there is one and its key is ``key``, else None."""
+        import pickle
+
+        from jax.experimental import serialize_executable
+
+        path = self._path(bucket, "exe")
+        if not path.exists():
+            return None
+        saved, payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+        if saved != key:
+            return None
+        return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+
+    def unavailable(self, bucket: int, key: str) -> bool:
+        """Whether the block will never come from another worker: its publisher failed, or
+        published another program's block under this name."""
+        import pickle
+
+        if self._path(bucket, "failed").exists():
+            return True
+        path = self._path(bucket, "exe")
+        return path.exists() and pickle.loads(path.read_bytes())[0] != key
 
 
 @functools.cache
@@ -267,7 +422,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
     n_devices = len(devices)
     per_device = -(-n_lanes // n_devices)
     padded = per_device * n_devices
-    sizes = bucket_sizes(per_device)
+    chunked = n_devices == 1
+    sizes = chunk_sizes(per_device) if chunked else bucket_sizes(per_device)
     n_metrics = len(METRIC_NAMES) + n_agents
 
     def pad(x):
@@ -402,7 +558,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                    init=init_fn, compact=jax.jit(compact, donate_argnums=0),
                    bucket_block=lambda bucket: jax.jit(per_bucket(sizes[bucket]),
                                                        donate_argnums=0),
-                   n_devices=n_devices, lanes_per_device=per_device,
+                   n_devices=n_devices, lanes_per_device=per_device, chunked=chunked,
                    limits=np.asarray([episodes, max_steps or 0], np.int64))
 
 
@@ -464,21 +620,152 @@ def write_rows(sink: np.ndarray, lane_rows: np.ndarray, offsets: np.ndarray, out
         return 0
     position, k = np.nonzero(np.arange(out.rows.shape[1]) < ended[:, None])
     lane = to_host(out.lane)[position] + offsets[position]
-    real = lane < n_lanes  # padding lanes never end an episode; this is a guard
+    real = (lane >= 0) & (lane < n_lanes)  # padding lanes never end an episode; a guard
     position, k, lane = position[real], k[real], lane[real]
     rows = to_host(out.rows)[position, k]
     sink[lane_rows[lane], to_host(out.first)[position] + k] = rows
     return int(rows[:, 0].sum(dtype=np.int64))
 
 
+class _Buckets:
+    """A multi-device program's lanes: one state, each device's live lanes moved to the front
+    (``Program.compact``) when they fit a smaller bucket, whose block then runs."""
+
+    def __init__(self, program: Program, state, position: Position, restored: bool):
+        self.program, self.state, self.bucket = program, state, position.bucket
+        self.live = None  # lanes still running per device, known after a block
+        if restored:
+            self.live = (to_host(state.episode).reshape(program.n_devices, -1)
+                         < program.episodes).sum(1)
+
+    def first_bucket(self) -> int:
+        return self.bucket
+
+    def done(self) -> bool:
+        return self.live is not None and self.live.sum() == 0
+
+    def live_lanes(self) -> int:
+        return int(self.live.sum())
+
+    def episodes_done(self, outs) -> int:
+        padding = self.program.n_devices * self.program.lanes_per_device - self.program.n_lanes
+        return (sum(int(to_host(out.episodes_done).sum()) for out, _ in outs)
+                - padding * self.program.episodes)
+
+    def run_block(self, block_index: int):
+        """One block of the live lanes: [(output, offsets)], lanes run per device."""
+        program = self.program
+        if self.live is not None:
+            # One bucket for every device: the block lasts as long as its largest one anyway.
+            wanted = min(bucket_for(max(int(n), 1), program.sizes) for n in self.live)
+            if wanted != self.bucket:
+                self.state = program.compact(self.state, program.limits)
+                self.bucket = wanted
+        compiled = program.block(self.bucket)
+        # A NumPy scalar: making a JAX one costs a dispatch (0.2 ms) a block.
+        self.state, out = compiled(self.state, np.int32(block_index), program.limits)
+        size = program.sizes[self.bucket]
+        self.live = to_host(out.live)
+        offsets = np.repeat(np.arange(program.n_devices) * program.lanes_per_device, size)
+        return [(out, offsets)], size * program.n_devices
+
+    def lane_state(self):
+        """The whole lane state as it stands (device arrays, in the order the lanes run)."""
+        return self.state
+
+
+class _Chunks:
+    """A one-device program's lanes: every lane's state on the host in lane order, the live
+    ones also in device chunks of ``Program.sizes`` (``plan_chunks``), each chunk's block its
+    size's executable. When the live lanes fit a cheaper plan, the chunks come back to the
+    host and the live lanes are dealt into new ones; finished lanes stay on the host. A chunk
+    is filled up with padding lanes (lane id -1, every episode done), which never act or
+    write."""
+
+    def __init__(self, program: Program, state, position: Position, restored: bool):
+        del position, restored
+        self.program = program
+        host = jax.tree.map(lambda leaf: np.array(to_host(leaf)), state)
+        # A checkpoint of a multi-device run may hold its lanes permuted; here lane id = row.
+        order = np.argsort(host.lane, kind="stable")
+        self.host = jax.tree.map(lambda leaf: leaf[order], host)
+        self.chunks: list = []  # device chunk states
+        self.lane_ids: list[np.ndarray] = []  # each chunk's lane ids (-1: padding)
+        self.layout: tuple[int, ...] = ()
+        self.live = int((self.host.episode < program.episodes).sum())
+
+    bucket = 0  # a checkpoint's Position.bucket: the chunks are planned anew on resuming
+
+    def first_bucket(self) -> int:
+        plan = plan_chunks(self.live, self.program.sizes)
+        return self.program.sizes.index(plan[0]) if plan else 0
+
+    def done(self) -> bool:
+        return self.live == 0
+
+    def live_lanes(self) -> int:
+        return self.live
+
+    def _to_host(self) -> None:
+        """Copy every chunk's real lanes into the host state."""
+        for chunk, ids in zip(self.chunks, self.lane_ids):
+            real = ids >= 0
+            for whole, part in zip(jax.tree.leaves(self.host), jax.tree.leaves(chunk)):
+                whole[ids[real]] = to_host(part)[real]
+
+    def _deal(self, layout: tuple[int, ...]) -> None:
+        self._to_host()
+        live = np.flatnonzero(self.host.episode < self.program.episodes)
+        ids = np.full(sum(layout), -1, np.int64)
+        ids[:len(live)] = live
+        self.lane_ids = np.split(ids, np.cumsum(layout)[:-1])
+        self.chunks = [jax.device_put(self._chunk(ids)) for ids in self.lane_ids]
+        self.layout = layout
+
+    def _chunk(self, ids: np.ndarray):
+        padding = ids < 0
+        part = jax.tree.map(lambda leaf: leaf[np.where(padding, 0, ids)], self.host)
+        return part._replace(lane=np.where(padding, -1, part.lane).astype(part.lane.dtype),
+                             episode=np.where(padding, self.program.episodes,
+                                              part.episode).astype(part.episode.dtype))
+
+    def run_block(self, block_index: int):
+        program = self.program
+        plan = plan_chunks(self.live, program.sizes)
+        if plan != self.layout:
+            self._deal(plan)
+        outs = []
+        for i, size in enumerate(self.layout):  # dispatched one after another, run async
+            compiled = program.block(program.sizes.index(size))
+            self.chunks[i], out = compiled(self.chunks[i], np.int32(block_index),
+                                           program.limits)
+            outs.append((out, np.zeros(size, np.int64)))
+        self.live = sum(int(to_host(out.live).sum()) for out, _ in outs)
+        return outs, sum(self.layout)
+
+    def episodes_done(self, outs) -> int:
+        """The chunks' episodes done (their padding lanes' not counted) and the finished
+        lanes' on the host."""
+        in_chunks = sum(int((ids >= 0).sum()) for ids in self.lane_ids)
+        padding = sum(self.layout) - in_chunks
+        return (sum(int(to_host(out.episodes_done).sum()) for out, _ in outs)
+                + (self.program.n_lanes - in_chunks - padding) * self.program.episodes)
+
+    def lane_state(self):
+        self._to_host()
+        return self.host
+
+
 def execute(program: Program, progress: Callable[[Progress], None] | None = None,
             sink: np.ndarray | None = None, lane_rows: np.ndarray | None = None,
-            checkpoint: Any = None, compile_share: tuple[int, int] = (0, 1)):
+            checkpoint: Any = None, compile_share: tuple[int, int] = (0, 1),
+            exchange: BlockExchange | None = None):
     """Run a program to the end, streaming each block's ended episodes into ``sink``
     ([R, E, M], a NumPy array or a memory map; default: a new [N, E, M] array), program lane j
     into row ``lane_rows[j]`` (default j). While a bucket runs, the later buckets of this
     process's ``compile_share`` compile one after another in a background thread
-    (``next_to_compile``).
+    (``next_to_compile``); with an ``exchange`` (the worker processes of one run) every
+    later bucket is tried, and the workers' claims decide who compiles it.
     ``checkpoint``, if given, has ``restore(state)``
     (None, or the (state, Position) to go on from), ``due()`` and ``save(state, Position)``.
     Returns (final LaneState in lane order, sink, RunStats). KeyboardInterrupt propagates after
@@ -493,57 +780,50 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     restored = checkpoint.restore(state) if checkpoint is not None else None
     if restored is not None:
         state, position = restored
-    devices, sizes = program.n_devices, program.sizes
-    per_device = program.lanes_per_device
-    bucket = position.bucket
-    program.block(bucket)
+    lanes = (_Chunks if program.chunked else _Buckets)(program, state, position,
+                                                       restored is not None)
+    first = lanes.first_bucket()
+    program.exchange = exchange
+    if exchange is not None:
+        compile_share = (0, 1)
+    program.block(first)
     first_compile = program.compile_seconds
     init_seconds = time.perf_counter() - start - program.compile_seconds
     # Buckets only shrink, so this process's later ones are queued once, in the order needed.
-    later = next_to_compile(bucket, len(sizes), compile_share)
+    later = next_to_compile(first, len(program.sizes), compile_share)
     while later != -1:
         program.prefetch(later)
-        later = next_to_compile(later, len(sizes), compile_share)
+        later = next_to_compile(later, len(program.sizes), compile_share)
     running = time.perf_counter()
     total = program.n_lanes * program.episodes
-    padding_done = (devices * per_device - program.n_lanes) * program.episodes
     executed, block_index = position.executed_lane_steps, position.block_index
     useful = position.useful_steps
     elapsed = position.elapsed
-    live = None  # lanes still running per device, known after a block
-    if restored is not None:
-        live = (to_host(state.episode).reshape(devices, per_device) < program.episodes).sum(1)
-    while True:
-        if live is not None:
-            if live.sum() == 0:
-                break
-            # One bucket for every device: the block lasts as long as its largest one anyway.
-            wanted = min(bucket_for(max(int(n), 1), sizes) for n in live)
-            if wanted != bucket:
-                state = program.compact(state, program.limits)
-                bucket = wanted
-        compiled = program.block(bucket)
-        # A NumPy scalar: making a JAX one costs a dispatch (0.2 ms) a block.
-        state, out = compiled(state, np.int32(block_index), program.limits)
-        size = sizes[bucket]
-        offsets = np.repeat(np.arange(devices) * per_device, size)
-        useful += write_rows(sink, lane_rows, offsets, out, program.n_lanes)
-        executed += size * devices * BLOCK_STEPS
+
+    def where() -> Position:
+        return Position(block_index, executed, useful, lanes.bucket, elapsed)
+
+    while not lanes.done():
+        outs, lanes_run = lanes.run_block(block_index)
+        for out, offsets in outs:
+            useful += write_rows(sink, lane_rows, offsets, out, program.n_lanes)
+        executed += lanes_run * BLOCK_STEPS
         block_index += 1
-        live = to_host(out.live)
         elapsed = position.elapsed + time.perf_counter() - running
         if progress is not None:
-            progress(Progress(int(to_host(out.episodes_done).sum()) - padding_done, total,
-                              executed, int(live.sum()), elapsed,
-                              int(to_host(out.longest).max()), block_index * BLOCK_STEPS))
+            progress(Progress(lanes.episodes_done(outs), total, executed, lanes.live_lanes(),
+                              elapsed, max(int(to_host(out.longest).max()) for out, _ in outs),
+                              block_index * BLOCK_STEPS))
         if checkpoint is not None and checkpoint.due():
-            checkpoint.save(state, Position(block_index, executed, useful, bucket, elapsed))
+            checkpoint.save(lanes.lane_state(), where())
     for pending in program._pending.values():  # compiled ahead for a bucket the run never reached
         pending.cancel()
+    state = lanes.lane_state()
     if checkpoint is not None:  # finished: a resume of a later program skips this one's work
-        checkpoint.save(state, Position(block_index, executed, useful, bucket, elapsed))
+        checkpoint.save(state, where())
     # The lane ids are per device; back to global lane order.
-    offsets = np.repeat(np.arange(devices) * per_device, per_device)
+    offsets = np.repeat(np.arange(program.n_devices) * program.lanes_per_device,
+                        program.lanes_per_device)
     order = np.argsort(to_host(state.lane) + offsets)[:program.n_lanes]
     state = jax.tree.map(lambda x: to_host(x)[order], state)
     stats = RunStats(wall_seconds=time.perf_counter() - start,
