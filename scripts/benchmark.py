@@ -3,9 +3,10 @@
 
     python scripts/benchmark.py [--json OUT] [--parts grid,sweep] [--episodes N] ...
 
-1. kernels: per learner (TunnelToGoal), the kernels one step of a 64-lane bucket launches on the
-   thunk runtime, and whether the 16- and 1-lane buckets' blocks compiled into one kernel,
-   read from the compiled program: deterministic, and at small batches the step's cost.
+1. kernels: per learner (TunnelToGoal), the kernels one step of a 16-lane chunk launches on the
+   thunk runtime (its scatters kept), and whether the 16- and 1-lane chunks' blocks compiled
+   into one kernel (as they run), read from the compiled program: deterministic, and at small
+   batches the step's cost.
 2. latency: one lane's step per learner, dtype float32 and float64: 1 seed x 3,000 episodes on
    TunnelToGoal, cap 10,000, (wall - compile) / useful steps, in a process pinned to one core.
 3. grid: the paper grid (3 maps x 4 learners x S seeds x E episodes, unbounded episodes by
@@ -15,9 +16,10 @@
 4. sweep: a 1000-lane sweep on tunnel_to_goal (10 alphas x 10 epsilons x 10 seeds) for il and
    2observe: useful steps per second, utilisation, peak memory.
 5. devices: a 200-lane il sweep on one device and split over two forced host devices.
-6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 64-lane step,
-   whether a 16-lane block is one kernel, and the steady-state step time at 1, 16 and 64 lanes.
-7. profile (not in the default parts): per learner, the kernels that take a 1024-lane step's
+6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 16-lane step on
+   the thunk runtime, whether a 16-lane block is one kernel, and the steady-state step time at
+   1, 16 and 256 lanes (a chunk of each size).
+7. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
    time, from the JAX profiler's trace of one block.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
@@ -54,19 +56,37 @@ def default_program(learner: str, tables, lanes: int, episodes: int):
                         np.arange(lanes, dtype=np.uint32), episodes)
 
 
+def thunk_step_kernels(learner: str, tables, lanes: int = 16) -> dict:
+    """The kernels a step of a ``lanes``-lane chunk launches with its scatters kept (the thunk
+    runtime; a chunk of at most 16 lanes otherwise runs as one kernel)."""
+    from twoobserve_jax import writes
+    from twoobserve_jax.runner import step_kernels
+
+    kept, writes.SEQUENTIAL_MAX_LANES = writes.SEQUENTIAL_MAX_LANES, 0
+    try:
+        return step_kernels(default_program(learner, tables, lanes, 10))
+    finally:
+        writes.SEQUENTIAL_MAX_LANES = kept
+
+
+def chunk_of(program, state, lanes: int):
+    """The first ``lanes`` lanes of a lane state: the chunk a block of that size takes."""
+    import jax
+    return jax.tree.map(lambda leaf: leaf[:lanes], state)
+
+
 def measure_kernels() -> dict:
     import jax
 
     from twoobserve_jax import env
     from twoobserve_jax.gridmap import load_map
-    from twoobserve_jax.runner import block_in_one_kernel, step_kernels
+    from twoobserve_jax.runner import block_in_one_kernel
 
     out = {}
     with jax.enable_x64(True):
         tables = env.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
-            out[learner] = {"step_kernels_64": step_kernels(default_program(learner, tables,
-                                                                            64, 10)),
+            out[learner] = {"step_kernels_16": thunk_step_kernels(learner, tables),
                             **{f"one_kernel_{lanes}": block_in_one_kernel(
                                 default_program(learner, tables, lanes, 10)) for lanes in (16, 1)}}
     return out
@@ -174,7 +194,7 @@ def measure_maps(blocks: int = 8) -> dict:
 
     from twoobserve_jax import cores, env, memory
     from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-    from twoobserve_jax.runner import BLOCK_STEPS, block_in_one_kernel, step_kernels
+    from twoobserve_jax.runner import BLOCK_STEPS, block_in_one_kernel
 
     cores.pin()
     out = {}
@@ -183,11 +203,11 @@ def measure_maps(blocks: int = 8) -> dict:
             tables = env.build_tables(load_map(name))
             for learner in LEARNERS:
                 row = {}
-                for lanes in (1, 16, 64):
+                for lanes in (1, 16, 256):
                     program = default_program(learner, tables, lanes, 10**6)
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
                     block = program.block(0)
-                    state = program.init()
+                    state = chunk_of(program, program.init(), program.sizes[0])
                     timings = []
                     for b in range(blocks + 2):
                         begin = time.perf_counter()
@@ -198,13 +218,13 @@ def measure_maps(blocks: int = 8) -> dict:
                     if lanes == 16:
                         row["one_kernel_16"] = block_in_one_kernel(program)
                         row["state_bytes_per_lane"] = state_bytes // lanes
-                    if lanes == 64:
-                        row["kernels_64"] = sum(step_kernels(program).values())
+                    if lanes == 16:
+                        row["kernels_16_thunk"] = sum(thunk_step_kernels(learner, tables).values())
                 out[f"{name} {learner}"] = row
     return out
 
 
-def measure_profile(lanes: int = 1024, top: int = 8) -> dict:
+def measure_profile(lanes: int = 256, top: int = 8) -> dict:
     """Where a step's time goes: one steady-state block per learner at ``lanes`` lanes on
     TunnelToGoal under the JAX profiler (XLA:CPU's per-kernel trace events, enabled by
     ``--xla_cpu_enable_xprof_traceme``), the ``top`` kernels by time per step, each with the
@@ -227,7 +247,8 @@ def measure_profile(lanes: int = 1024, top: int = 8) -> dict:
         tables = env.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
             program = default_program(learner, tables, lanes, 10**6)
-            block, state = program.block(0), program.init()
+            block = program.block(0)
+            state = chunk_of(program, program.init(), program.sizes[0])
             text = block.as_text()
             origin = dict(re.findall(r"%([\w.\-]+) = \S+ fusion\(.*?op_name=\"([^\"]+)\"", text))
             for b in range(3):
@@ -343,13 +364,13 @@ def print_report(report: dict) -> None:
     m = report["machine"]
     print(f"machine: {m['platform']}, {m['cpus']} CPUs, backend {m['backend']}, jax {m['jax']}")
     for learner, row in report.get("profile", {}).items():
-        print(f"\nprofile {learner}, 1024 lanes ({row['us_per_step_traced']:.0f} us a step "
+        print(f"\nprofile {learner}, 256 lanes ({row['us_per_step_traced']:.0f} us a step "
               f"traced): " + ", ".join(f"{k['kernel']} ({k['op']}) {k['us_per_step']:.1f} us"
                                         for k in row["kernels"]))
     if "kernels" in report:
-        print("\nkernels per step (64 lanes, thunk runtime, tunnel_to_goal): " + ", ".join(
-            f"{k} {sum(v['step_kernels_64'].values())} ({v['step_kernels_64'].get('fusion', 0)} "
-            f"fusions, {v['step_kernels_64'].get('copy', 0)} copies)"
+        print("\nkernels per step (16 lanes, thunk runtime, tunnel_to_goal): " + ", ".join(
+            f"{k} {sum(v['step_kernels_16'].values())} ({v['step_kernels_16'].get('fusion', 0)} "
+            f"fusions, {v['step_kernels_16'].get('copy', 0)} copies)"
             for k, v in report["kernels"].items()))
         print("block in one kernel (16 lanes / 1 lane): " + ", ".join(
             f"{k} {v['one_kernel_16']} / {v['one_kernel_1']}" for k, v in report["kernels"].items()))
@@ -373,16 +394,16 @@ def print_report(report: dict) -> None:
                   f"{c['useful_steps']:13,} {c['longest_lane_steps']:12,} {c['utilisation']:5.2f}")
     if "maps" in report:
         print("\nper map and learner (float64, unbounded, pinned; state per lane, kernels of a "
-              "64-lane step, 16-lane block in one kernel, steady-state us per step at 1, 16 and "
-              "64 lanes):")
+              "16-lane step on the thunk runtime, 16-lane block in one kernel, steady-state us per "
+              "step at 1, 16 and 256 lanes):")
         print(f"  {'map':15} {'learner':9} {'state/lane':>11} {'kernels':>7} {'1 kernel':>8} "
-              f"{'1 lane':>7} {'16 lanes':>8} {'64 lanes':>8}")
+              f"{'1 lane':>7} {'16 lanes':>8} {'256 lanes':>9}")
         for key, row in report["maps"].items():
             name, learner = key.split()
             print(f"  {name:15} {learner:9} {row['state_bytes_per_lane'] / 1e3:9.1f}KB "
-                  f"{row['kernels_64']:7d} {str(row['one_kernel_16']):>8} "
+                  f"{row['kernels_16_thunk']:7d} {str(row['one_kernel_16']):>8} "
                   f"{row['us_per_step_1']:7.2f} {row['us_per_step_16']:8.2f} "
-                  f"{row['us_per_step_64']:8.2f}")
+                  f"{row['us_per_step_256']:9.2f}")
     if "devices" in report:
         one, two = report["devices"]
         print(f"\n200-lane il sweep: 1 device {one['useful_steps_per_second'] / 1e6:.2f}M "

@@ -182,8 +182,8 @@ def test_buckets_shrink_and_cover():
 def test_chunk_plans_cover_the_live_lanes_and_shrink():
     from twoobserve_jax.runner import chunk_sizes, plan_chunks
 
-    assert chunk_sizes(1000) == (256, 64, 16, 4, 1)
-    assert chunk_sizes(64) == (64, 16, 4, 1) and chunk_sizes(40) == (16, 4, 1)
+    assert chunk_sizes(1000) == (256, 16, 1)
+    assert chunk_sizes(256) == (256, 16, 1) and chunk_sizes(40) == (16, 1)
     assert chunk_sizes(10) == (10, 1) and chunk_sizes(1) == (1,)  # a paper program's
     for n in (1000, 40, 10):
         sizes, previous = chunk_sizes(n), n + 256
@@ -197,7 +197,8 @@ def test_chunk_plans_cover_the_live_lanes_and_shrink():
             previous = sum(plan)
     assert plan_chunks(1, chunk_sizes(1000)) == (1,)  # a last trapped lane runs alone
     assert plan_chunks(500, chunk_sizes(1000)) == (256, 256)
-    assert plan_chunks(300, chunk_sizes(1000)) == (256, 64)
+    assert plan_chunks(300, chunk_sizes(1000)) == (256, 16, 16, 16)
+    assert plan_chunks(40, chunk_sizes(1000)) == (16, 16) + (1,) * 8
     assert plan_chunks(0, chunk_sizes(1000)) == ()
 
 
@@ -212,8 +213,8 @@ def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(monkeypatch):
     kwargs = dict(episodes=60, max_steps=2_000, save_tables=True)
     many = run_experiment("tunnel_to_goal", "il", seeds=20, grid={"epsilon": epsilons},
                           **kwargs)
-    # 40 lanes in chunks of 16 and 4, dealt anew as they finish, down to single lanes
-    assert deals[0] == (16, 16, 4, 4) and len(deals) >= 3 and deals[-1][-1] < 16, deals
+    # 40 lanes in chunks of 16 and single lanes, dealt anew as they finish
+    assert deals[0] == (16, 16) + (1,) * 8 and len(deals) >= 3 and 16 not in deals[-1], deals
     for point, seed in [(0, 0), (0, 13), (1, 19)]:
         alone = run_experiment("tunnel_to_goal", "il", seeds=[seed],
                                params={"epsilon": epsilons[point]}, **kwargs)
@@ -240,10 +241,10 @@ def test_workers_split_the_buckets_they_compile_ahead():
     assert next_to_compile(n_buckets - 1, n_buckets) == -1
 
 
-# Kernels per step of a bucket on the thunk runtime (64 lanes; at most 16 the block is one
-# kernel, below), as compiled now (jax 0.10.2, XLA:CPU); the speed issue's targets are 8 (il,
-# js, mmdp) and 16 (2observe). A change that adds kernels to the step fails here, whatever the
-# machine's noise. 2observe's count rose from 52 to 58 when each step began choosing the next
+# Kernels per step of a 16-lane chunk on the thunk runtime (its scatters kept; by default it
+# runs as one kernel, below), as compiled now (jax 0.10.2, XLA:CPU; the same at 64 lanes); the
+# speed issue's targets are 8 (il, js, mmdp) and 16 (2observe). A change that adds kernels to
+# the step fails here, whatever the machine's noise. 2observe's count rose from 52 to 58 when each step began choosing the next
 # step's actions (the choice carried, not fused into its consumers): 1.7-2x faster at every
 # batch size measured, so the count is not the only cost.
 STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 58}
@@ -253,13 +254,15 @@ STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 58}
 # step's kernels do not depend on the map's size.
 @pytest.mark.parametrize("map_name", ["tunnel_to_goal", "cmu"])
 @pytest.mark.parametrize("name", sorted(STEP_KERNELS))
-def test_step_kernel_count_does_not_grow(name, map_name):
+def test_step_kernel_count_does_not_grow(name, map_name, monkeypatch):
     import jax
 
+    from twoobserve_jax import writes
     from twoobserve_jax.runner import step_kernels
 
+    monkeypatch.setattr(writes, "SEQUENTIAL_MAX_LANES", 0)  # the 16-lane chunk's thunk runtime
     with jax.enable_x64(True):
-        kernels = step_kernels(small_program(name, map_name, 64))
+        kernels = step_kernels(small_program(name, map_name, 16))
     assert kernels.get("fusion", 0) > 0
     assert sum(kernels.values()) <= STEP_KERNELS[name], kernels
 
@@ -274,10 +277,10 @@ def test_small_buckets_run_their_block_as_one_kernel(name):
     if not backend.small_loops_enabled():
         pytest.skip("XLA_FLAGS set by the user: small loops stay on the thunk runtime")
     with jax.enable_x64(True):
-        program = small_program(name, "tunnel_to_goal", writes.SEQUENTIAL_MAX_LANES * 4)
-        assert program.sizes[-3:] == (16, 4, 1)
+        program = small_program(name, "tunnel_to_goal", 300)
+        assert program.sizes == (256, writes.SEQUENTIAL_MAX_LANES, 1)
         assert not block_in_one_kernel(program, 0)
-        for bucket in range(len(program.sizes) - 3, len(program.sizes)):
+        for bucket in (1, 2):
             assert block_in_one_kernel(program, bucket), program.sizes[bucket]
             assert step_kernels(program, bucket) == {}
 

@@ -1,6 +1,7 @@
 """Runs split over worker processes equal the one-process run bit for bit."""
 
 import numpy as np
+import pytest
 
 from twoobserve_jax.api import resolve_workers, run_experiment
 from twoobserve_jax.cli import main
@@ -61,7 +62,20 @@ def test_main_called_from_python_leaves_the_callers_cores_alone(tmp_path):
     assert os.sched_getaffinity(0) == before
 
 
-def test_a_block_one_worker_published_is_loaded_not_compiled(tmp_path, monkeypatch):
+@pytest.fixture
+def no_persistent_cache():
+    """The persistent compilation cache off (a test before may have turned it on): with it,
+    workers leave a block to the cache instead of publishing it."""
+    import jax
+
+    before = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    yield
+    jax.config.update("jax_enable_compilation_cache", before)
+
+
+def test_a_block_one_worker_published_is_loaded_not_compiled(tmp_path, monkeypatch,
+                                                               no_persistent_cache):
     import jax
 
     from helpers import small_program
@@ -88,3 +102,19 @@ def test_a_block_one_worker_published_is_loaded_not_compiled(tmp_path, monkeypat
         assert loaded is not first.block(0)
     for a, b in zip(jax.tree.leaves(ran[0]), jax.tree.leaves(ran[1])):
         assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+
+
+def test_lanes_handed_to_an_idle_worker_give_the_one_process_result():
+    # Worker 0 gets lanes 0 and 2 (greedy, quickly done), worker 1 lanes 1 and 3 (random
+    # walkers at the cap): worker 0 runs out first and takes one of worker 1's.
+    kwargs = dict(seeds=1, episodes=300, grid={"epsilon": [0.05, 1.0, 0.05, 1.0]},
+                  max_steps=3_000, save_tables=True)
+    one = run_experiment("tunnel_to_goal", "il", **kwargs)
+    two = run_experiment("tunnel_to_goal", "il", workers=2, **kwargs)
+    assert sum(p.lanes_handed_off for p in two.programs) >= 1
+    assert two.useful_steps == one.useful_steps
+    for name in one.metrics:
+        assert np.array_equal(one.metrics[name], two.metrics[name]), name
+    for field in one.final_state:
+        assert np.asarray(one.final_state[field]).tobytes() == \
+            np.asarray(two.final_state[field]).tobytes(), field

@@ -28,8 +28,8 @@ from twoobserve_jax.env import build_tables
 from twoobserve_jax.gridmap import GridMap, load_map
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
 from twoobserve_jax.learners.qlearning import CACHE_FIELDS
-from twoobserve_jax.runner import (DEFAULT_MAX_STEPS, METRIC_NAMES, BlockExchange, Progress, execute,
-                                   make_program)
+from twoobserve_jax.runner import (DEFAULT_MAX_STEPS, METRIC_NAMES, BlockExchange, LaneTransfers,
+                                   Progress, execute, make_program)
 
 
 @dataclasses.dataclass
@@ -46,6 +46,7 @@ class ProgramStats:
     blocks: int
     first_compile_seconds: float = 0.0  # the first bucket's compile: the wait before step one
     background_compile_seconds: float = 0.0  # compiled ahead while the run stepped
+    lanes_handed_off: int = 0  # live lanes another worker ran to their end (LaneTransfers)
 
 
 @dataclasses.dataclass
@@ -241,6 +242,12 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
 
     final: dict[str, np.ndarray] = {}
     programs = []
+    # A run's workers hand live lanes to one that has run out (runner.LaneTransfers); their
+    # metrics go straight to the shared metrics file, which a checkpoint's run does not have.
+    transfers = None
+    if exchange_dir is not None and run_checkpoint is None and metrics_file is not None \
+            and len(device_list) == 1:
+        transfers = LaneTransfers(exchange_dir, *check_shard(shard))
     for number, (static, program, lanes) in enumerate(planned):
         report = None if progress is None else (
             lambda p, number=number, static=static: progress(number, len(planned), static, p))
@@ -248,12 +255,12 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
         # A run's worker processes share their compiled blocks through a directory of the
         # run's (runner.BlockExchange); shards run apart each compile their share of the
         # buckets, the others come from the shared compilation cache (runner.next_to_compile).
-        exchange = (BlockExchange(exchange_dir, f"program{number}")
+        exchange = (BlockExchange(exchange_dir, program_name(static))
                     if exchange_dir is not None else None)
         state, _, stats = execute(program, report, sink=flat_metrics, lane_rows=lane_rows,
                                   checkpoint=run_checkpoint and run_checkpoint.program(number),
                                   compile_share=(0, 1) if shard is None else check_shard(shard),
-                                  exchange=exchange)
+                                  exchange=exchange, transfers=transfers)
         programs.append(ProgramStats(static=static, lanes=program.n_lanes,
                                      wall_seconds=stats.wall_seconds,
                                      compile_seconds=stats.compile_seconds,
@@ -261,7 +268,8 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
                                      executed_lane_steps=stats.executed_lane_steps,
                                      utilisation=stats.utilisation, blocks=stats.blocks,
                                      first_compile_seconds=stats.first_compile_seconds,
-                                     background_compile_seconds=stats.background_compile_seconds))
+                                     background_compile_seconds=stats.background_compile_seconds,
+                                     lanes_handed_off=stats.lanes_handed_off))
         if save_tables:
             for field, value in learner_arrays(state.learner).items():
                 per_point = final.setdefault(field, [None] * n_points)
@@ -269,6 +277,10 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
                     if per_point[i] is None:
                         per_point[i] = np.zeros((n_seeds, *value.shape[1:]), value.dtype)
                     per_point[i][k] = value[j]
+    if transfers is not None:  # nothing of its own left: run other workers' lanes
+        transfers.finished()
+        transfers.serve({program_name(static): program for static, program, _ in planned},
+                        flat_metrics)
     out = {name: metrics[..., i] for i, name in enumerate(METRIC_NAMES)}
     out["returns"] = metrics[..., len(METRIC_NAMES):]
     return ExperimentResult(map=grid_map, learner=learner, seeds=seed_list, episodes=episodes,
@@ -278,6 +290,16 @@ def _run(grid_map, learner, seed_list, points, axes, episodes, max_steps, save_t
                                          if save_tables else None),
                             shard=None if shard is None else tuple(shard), lane_mask=lane_mask,
                             dtype=dtype, memory=need)
+
+
+def program_name(static: dict) -> str:
+    """A name for a program of a run that every worker of the run gives it: its static
+    options' digest (a worker's programs are those of the static options its lanes have)."""
+    import hashlib
+    import json
+
+    text = json.dumps({k: str(v) for k, v in sorted(static.items())})
+    return "program-" + hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def _temporary_memmap(shape, keep_file: bool = False) -> np.ndarray:

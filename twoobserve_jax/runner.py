@@ -56,12 +56,15 @@ MIN_BUCKET = 16
 TAIL_BUCKETS = (4, 1)
 # A one-device run steps its live lanes as chunks of these sizes (largest first), each size one
 # executable called once per chunk: a chunk's block depends on its size alone, never on the
-# run's lane count, so a run compiles at most five blocks (a halving run of 1000 lanes
+# run's lane count, so a run compiles at most three blocks (a halving run of 1000 lanes
 # compiled nine) and runs of other sizes or grids on the same map and learner reuse them
 # through the persistent cache. Per lane a 256-lane step costs what a 500-lane one does
-# (il 0.083 against 0.085 us, 2observe 0.33 against 0.33; pinned, float64), a 64-lane one
-# il 0.09 and 2observe 0.42; 16 lanes and fewer run as one kernel (``writes``).
-CHUNK_SIZES = (256, 64, 16, 4, 1)
+# (il 0.083 against 0.085 us, 2observe 0.33 against 0.33; pinned, float64); 16 lanes and
+# fewer run as one kernel (``writes``: il 0.10-0.13, 2observe 0.49 us a lane). Measured on the
+# 1000-lane sweep (2 workers, cold cache): (256, 64, 16, 4, 1) took il 14.8 s and 2observe
+# 20.7 s, (256, 16, 1) 14.1 and 16.0 s, (16, 1) 14.6 and 15.3 s: each size's compile (il about
+# 1 s, 2observe 2-3 s) costs more than the finer sizes save.
+CHUNK_SIZES = (256, 16, 1)
 METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
 STEPS = 0  # LaneState.counters' columns: steps, collisions, wall bumps, coordinations, returns
 
@@ -335,6 +338,12 @@ class BlockExchange:
 
         from jax.experimental import serialize_executable
 
+        # With the persistent compilation cache on, the others' compile is a cache hit; and an
+        # executable the cache served, serialized again, lost its kernels ("Function
+        # broadcast_multiply_fusion.1 not found" when a loader ran it): publish nothing then.
+        if jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir:
+            self._path(bucket, "failed").touch()
+            return
         try:
             payload = pickle.dumps((key, *serialize_executable.serialize(compiled)))
         except Exception:  # a backend that cannot serialize: the others compile their own
@@ -356,17 +365,137 @@ class BlockExchange:
         saved, payload, in_tree, out_tree = pickle.loads(path.read_bytes())
         if saved != key:
             return None
-        return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+        try:
+            return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+        except Exception:  # seen once: "Function ... not found" loading a CPU executable
+            self._path(bucket, "failed").touch()
+            return None
 
     def unavailable(self, bucket: int, key: str) -> bool:
-        """Whether the block will never come from another worker: its publisher failed, or
-        published another program's block under this name."""
+        """Whether the block will never come from another worker: its publisher left it to
+        the persistent cache or could not serialize it, or published another program's block
+        under this name."""
         import pickle
 
         if self._path(bucket, "failed").exists():
             return True
         path = self._path(bucket, "exe")
         return path.exists() and pickle.loads(path.read_bytes())[0] != key
+
+
+class LaneTransfers:
+    """Live lanes moved between the worker processes of one run, through the directory of its
+    ``BlockExchange``, so that a worker whose lanes have all finished takes over half of a
+    busy worker's instead of waiting for it (a sweep's few trapped lanes often sit in one
+    worker). A worker with nothing left to run marks itself idle; a busy one seeing that
+    offers half its live lanes (their state, sink rows and the block they are at) and runs on
+    with the rest; the idle one takes the offer, runs those lanes to their end with its own
+    program of the same static options (the same blocks, so the same random stream and the
+    same bits), writing their metrics into the run's shared metrics file, and returns their
+    final state; the offering worker takes it back before it returns. Files: ``idle-W``,
+    ``NAME-W-K.offer`` (renamed ``.taken`` by the worker that takes it), ``NAME-W-K.back``,
+    ``finished-W``."""
+
+    def __init__(self, directory, worker: int, workers: int):
+        import pathlib
+
+        self.directory, self.worker, self.workers = pathlib.Path(directory), worker, workers
+        self.outstanding: list = []  # (ids, path of the return) of this worker's offers
+        self.count = 0
+        self._checked = 0.0
+
+    def someone_idle(self) -> bool:
+        """Whether another worker waits for work (looked up at most every 0.1 s)."""
+        now = time.monotonic()
+        if now - self._checked < 0.1:
+            return False
+        self._checked = now
+        return any(self.directory.glob("idle-*"))
+
+    def awaiting(self) -> bool:
+        """Whether an offer of this worker's is still being run elsewhere."""
+        return any(not back.exists() for _, back in self.outstanding)
+
+    def offer(self, name: str, ids, leaves, sink_rows, block_index: int) -> None:
+        import os
+
+        stem = f"{name}-{self.worker}-{self.count}"
+        self.count += 1
+        temporary = self.directory / f"{stem}.tmp"
+        with open(temporary, "wb") as handle:
+            np.savez(handle, sink_rows=sink_rows, block_index=np.int64(block_index),
+                     **{f"leaf_{i}": leaf for i, leaf in enumerate(leaves)})
+        os.replace(temporary, self.directory / f"{stem}.offer")
+        self.outstanding.append((ids, self.directory / f"{stem}.back"))
+
+    def returned(self):
+        """Wait for every offer's return: [(ids, leaves, useful steps, executed lane steps)]."""
+        out = []
+        for ids, path in self.outstanding:
+            while not path.exists():
+                time.sleep(0.01)
+            with np.load(path) as data:
+                leaves = [data[f"leaf_{i}"] for i in range(len(data.files) - 2)]
+                out.append((ids, leaves, int(data["useful"]), int(data["executed"])))
+        self.outstanding = []
+        return out
+
+    def serve(self, programs: dict, sink: np.ndarray) -> None:
+        """Take other workers' offers and run them (``programs``: name -> Program) until every
+        other worker has finished."""
+        import os
+
+        idle = self.directory / f"idle-{self.worker}"
+        others = [self.directory / f"finished-{w}" for w in range(self.workers)
+                  if w != self.worker]
+        idle.touch()
+        while not all(path.exists() for path in others):
+            taken = None
+            for offer in sorted(self.directory.glob("*.offer")):
+                if offer.name.rsplit("-", 2)[0] not in programs:
+                    continue  # a program this worker does not have: another worker's to take
+                claim = offer.with_suffix(f".taken{self.worker}")
+                try:
+                    os.rename(offer, claim)
+                except OSError:  # another worker took it
+                    continue
+                taken = claim
+                break
+            if taken is None:
+                time.sleep(0.01)
+                continue
+            idle.unlink()
+            name = taken.name.rsplit("-", 2)[0]
+            self._run_offer(programs[name], taken, sink)
+            idle.touch()
+        idle.unlink()
+
+    def _run_offer(self, program: "Program", path, sink: np.ndarray) -> None:
+        import os
+
+        with np.load(path) as data:
+            sink_rows, block_index = data["sink_rows"], int(data["block_index"])
+            leaves = [data[f"leaf_{i}"] for i in range(len(data.files) - 2)]
+        state = jax.tree.unflatten(jax.tree.structure(program.state_shape()), leaves)
+        state = state._replace(lane=np.arange(len(sink_rows), dtype=state.lane.dtype))
+        lanes = _Chunks(program, state, Position(), False)
+        useful = executed = 0
+        while not lanes.done():
+            outs, lanes_run = lanes.run_block(block_index)
+            for out, offsets in outs:
+                useful += write_rows(sink, sink_rows, offsets, out, len(sink_rows))
+            executed += lanes_run * BLOCK_STEPS
+            block_index += 1
+        final = jax.tree.leaves(lanes.lane_state())
+        back = path.with_suffix(".back")
+        temporary = path.with_suffix(".backtmp")
+        with open(temporary, "wb") as handle:
+            np.savez(handle, useful=np.int64(useful), executed=np.int64(executed),
+                     **{f"leaf_{i}": leaf for i, leaf in enumerate(final)})
+        os.replace(temporary, back)
+
+    def finished(self) -> None:
+        (self.directory / f"finished-{self.worker}").touch()
 
 
 @functools.cache
@@ -575,6 +704,7 @@ class RunStats(NamedTuple):
     blocks: int
     first_compile_seconds: float = 0.0
     background_compile_seconds: float = 0.0
+    lanes_handed_off: int = 0
 
     @property
     def utilisation(self) -> float:
@@ -692,6 +822,7 @@ class _Chunks:
         self.chunks: list = []  # device chunk states
         self.lane_ids: list[np.ndarray] = []  # each chunk's lane ids (-1: padding)
         self.layout: tuple[int, ...] = ()
+        self.away = np.zeros(len(order), bool)  # lanes another worker runs (``hand_off``)
         self.live = int((self.host.episode < program.episodes).sum())
 
     bucket = 0  # a checkpoint's Position.bucket: the chunks are planned anew on resuming
@@ -715,7 +846,7 @@ class _Chunks:
 
     def _deal(self, layout: tuple[int, ...]) -> None:
         self._to_host()
-        live = np.flatnonzero(self.host.episode < self.program.episodes)
+        live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
         ids = np.full(sum(layout), -1, np.int64)
         ids[:len(live)] = live
         self.lane_ids = np.split(ids, np.cumsum(layout)[:-1])
@@ -743,9 +874,26 @@ class _Chunks:
         self.live = sum(int(to_host(out.live).sum()) for out, _ in outs)
         return outs, sum(self.layout)
 
+    def hand_off(self, count: int):
+        """Take ``count`` live lanes out of this run for another worker: (lane ids, their
+        state as NumPy leaves). They are dealt no more; ``take_back`` returns them."""
+        self._to_host()
+        live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
+        ids = live[1::2][:count]  # every other one: the two halves alike
+        self.away[ids] = True
+        self.live -= len(ids)
+        self.layout = None  # dealt anew before the next block
+        return ids, [leaf[ids] for leaf in jax.tree.leaves(self.host)]
+
+    def take_back(self, ids: np.ndarray, leaves: list) -> None:
+        """The final state of lanes handed off, run to their end elsewhere."""
+        for whole, part in zip(jax.tree.leaves(self.host), leaves):
+            whole[ids] = part
+        self.away[ids] = False
+
     def episodes_done(self, outs) -> int:
         """The chunks' episodes done (their padding lanes' not counted) and the finished
-        lanes' on the host."""
+        lanes' on the host (lanes run elsewhere count as finished)."""
         in_chunks = sum(int((ids >= 0).sum()) for ids in self.lane_ids)
         padding = sum(self.layout) - in_chunks
         return (sum(int(to_host(out.episodes_done).sum()) for out, _ in outs)
@@ -759,13 +907,15 @@ class _Chunks:
 def execute(program: Program, progress: Callable[[Progress], None] | None = None,
             sink: np.ndarray | None = None, lane_rows: np.ndarray | None = None,
             checkpoint: Any = None, compile_share: tuple[int, int] = (0, 1),
-            exchange: BlockExchange | None = None):
+            exchange: BlockExchange | None = None, transfers: LaneTransfers | None = None):
     """Run a program to the end, streaming each block's ended episodes into ``sink``
     ([R, E, M], a NumPy array or a memory map; default: a new [N, E, M] array), program lane j
     into row ``lane_rows[j]`` (default j). While a bucket runs, the later buckets of this
     process's ``compile_share`` compile one after another in a background thread
     (``next_to_compile``); with an ``exchange`` (the worker processes of one run) every
-    later bucket is tried, and the workers' claims decide who compiles it.
+    later bucket is tried, and the workers' claims decide who compiles it. With
+    ``transfers`` (a chunked program, no checkpoint), half the live lanes go to a worker that
+    has run out of work (``LaneTransfers``).
     ``checkpoint``, if given, has ``restore(state)``
     (None, or the (state, Position) to go on from), ``due()`` and ``save(state, Position)``.
     Returns (final LaneState in lane order, sink, RunStats). KeyboardInterrupt propagates after
@@ -816,8 +966,18 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                               block_index * BLOCK_STEPS))
         if checkpoint is not None and checkpoint.due():
             checkpoint.save(lanes.lane_state(), where())
+        if transfers is not None and lanes.live >= 2 and transfers.someone_idle() \
+                and not transfers.awaiting():
+            ids, leaves = lanes.hand_off(lanes.live // 2)
+            transfers.offer(exchange.name, ids, leaves, lane_rows[ids], block_index)
     for pending in program._pending.values():  # compiled ahead for a bucket the run never reached
         pending.cancel()
+    handed_off = 0
+    if transfers is not None:
+        for ids, leaves, their_useful, their_executed in transfers.returned():
+            lanes.take_back(ids, leaves)
+            useful, executed = useful + their_useful, executed + their_executed
+            handed_off += len(ids)
     state = lanes.lane_state()
     if checkpoint is not None:  # finished: a resume of a later program skips this one's work
         checkpoint.save(state, where())
@@ -830,7 +990,8 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                      compile_seconds=program.compile_seconds + max(init_seconds, 0.0),
                      useful_steps=useful, executed_lane_steps=executed, blocks=block_index,
                      first_compile_seconds=first_compile,
-                     background_compile_seconds=program.background_compile_seconds)
+                     background_compile_seconds=program.background_compile_seconds,
+                     lanes_handed_off=handed_off)
     return state, sink, stats
 
 
