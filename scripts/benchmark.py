@@ -8,7 +8,8 @@
    into one kernel (as they run), read from the compiled program: deterministic, and at small
    batches the step's cost.
 2. latency: one lane's step per learner, dtype float32 and float64: 1 seed x 3,000 episodes on
-   TunnelToGoal, cap 10,000, (wall - compile) / useful steps, in a process pinned to one core.
+   TunnelToGoal, cap 10,000, (wall - compile) / useful steps, in a process pinned to one core,
+   after an untimed one-episode run of the same learner (a process's first run imports).
 3. grid: the paper grid (3 maps x 4 learners x S seeds x E episodes, unbounded episodes by
    default), run twice in fresh processes sharing a new persistent compilation cache: cold
    (compiles) and warm (cache hits). Per program: compile seconds, useful steps, the longest
@@ -102,6 +103,10 @@ def measure_latency() -> dict:
     out = {}
     for learner in LEARNERS:
         for dtype in ("float32", "float64"):
+            # Untimed first: a process's first run of a learner also imports what it needs
+            # (optax for 2observe, about 0.3 s), which is not the step.
+            run_experiment("tunnel_to_goal", learner, seeds=1, episodes=1, max_steps=10_000,
+                           dtype=dtype)
             result = run_experiment("tunnel_to_goal", learner, seeds=1, episodes=3_000,
                                     max_steps=10_000, dtype=dtype)
             run = result.wall_seconds - result.compile_seconds
@@ -134,14 +139,15 @@ def measure_grid(seeds: int, episodes: int, max_steps: int | None) -> dict:
 
 
 def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
-    """The 1000-lane sweep as a user runs it: every core (``workers="auto"``: one pinned worker
-    process per core, each compiling its own buckets at the same time as the other)."""
+    """The 1000-lane sweep as a user runs it the first time: every core (``workers="auto"``: one
+    pinned worker process per core; they share their compiled blocks and hand lanes to an idle
+    one), a new (cold) persistent compilation cache."""
     import numpy as np
 
     from twoobserve_jax.api import run_experiment
     from twoobserve_jax.cache import enable_compilation_cache
 
-    enable_compilation_cache()
+    enable_compilation_cache(tempfile.mkdtemp(prefix="twoobserve-benchmark-cache-"))
     alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]
     epsilons = [round(float(e), 4) for e in np.linspace(0.02, 0.2, 10)]
     result = run_experiment("tunnel_to_goal", learner, seeds=10, episodes=episodes,

@@ -61,9 +61,10 @@ TAIL_BUCKETS = (4, 1)
 # through the persistent cache. Per lane a 256-lane step costs what a 500-lane one does
 # (il 0.083 against 0.085 us, 2observe 0.33 against 0.33; pinned, float64); 16 lanes and
 # fewer run as one kernel (``writes``: il 0.10-0.13, 2observe 0.49 us a lane). Measured on the
-# 1000-lane sweep (2 workers, cold cache): (256, 64, 16, 4, 1) took il 14.8 s and 2observe
-# 20.7 s, (256, 16, 1) 14.1 and 16.0 s, (16, 1) 14.6 and 15.3 s: each size's compile (il about
-# 1 s, 2observe 2-3 s) costs more than the finer sizes save.
+# 1000-lane sweep (2 workers, each run a new compile cache): (256, 64, 16, 4, 1) took il 14.9 s
+# and 2observe 20.6 s, (256, 16, 1) 13.5-14.5 and 15.3-16.7 s, (16, 1) 14.2 and 14.0 s: each
+# size's compile (il about 1 s, 2observe 2-3 s) costs more than the finer sizes save; 256
+# keeps the widest batches' lower cost per lane once compiled.
 CHUNK_SIZES = (256, 16, 1)
 METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
 STEPS = 0  # LaneState.counters' columns: steps, collisions, wall bumps, coordinations, returns
@@ -213,9 +214,12 @@ class Program:
     limits: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2, np.int64))
 
     def state_shape(self):
-        """The lane state's shapes and dtypes (``init`` traced once, not run)."""
+        """The lane state's shapes and dtypes (``init`` traced once, not run; the trace counts
+        as compiling)."""
         if self._state_shape is None:
+            begin = time.perf_counter()
             self._state_shape = jax.eval_shape(self.init)
+            self.compile_seconds += time.perf_counter() - begin
         return self._state_shape
 
     def chunk_shape(self, lanes: int):
@@ -692,8 +696,9 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
 
 
 class RunStats(NamedTuple):
-    """compile_seconds: the time the run waited for compiling (its buckets' blocks, and the
-    initial state); first_compile_seconds: the first bucket's, the wait before the first step;
+    """compile_seconds: the time the run waited for tracing and compiling (its chunks' or
+    buckets' blocks, the initial state, the lane state's shapes); first_compile_seconds: up to
+    the first block's, the wait before the first step;
     background_compile_seconds: the blocks compiled ahead in a background thread (their own
     time, which overlaps the run's)."""
 
@@ -921,6 +926,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     Returns (final LaneState in lane order, sink, RunStats). KeyboardInterrupt propagates after
     the current block."""
     start = time.perf_counter()
+    traced = program.compile_seconds  # before the run: its state traced for the memory estimate
     n_metrics = len(METRIC_NAMES) + program.tables.n_agents
     if sink is None:
         sink = np.zeros((program.n_lanes, program.episodes, n_metrics), np.int64)
@@ -938,7 +944,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         compile_share = (0, 1)
     program.block(first)
     first_compile = program.compile_seconds
-    init_seconds = time.perf_counter() - start - program.compile_seconds
+    init_seconds = time.perf_counter() - start - (program.compile_seconds - traced)
     # Buckets only shrink, so this process's later ones are queued once, in the order needed.
     later = next_to_compile(first, len(program.sizes), compile_share)
     while later != -1:
