@@ -63,45 +63,48 @@ def test_main_called_from_python_leaves_the_callers_cores_alone(tmp_path):
 
 
 @pytest.fixture
-def no_persistent_cache():
-    """The persistent compilation cache off (a test before may have turned it on): with it,
-    workers leave a block to the cache instead of publishing it."""
+def fresh_persistent_cache(tmp_path):
+    """A new persistent compilation cache for the test, the caller's setting restored."""
     import jax
 
-    before = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)
+    before = (jax.config.jax_enable_compilation_cache, jax.config.jax_compilation_cache_dir)
+    from twoobserve_jax.cache import enable_compilation_cache
+    enable_compilation_cache(tmp_path / "cache")
+    jax.config.update("jax_enable_compilation_cache", True)
     yield
-    jax.config.update("jax_enable_compilation_cache", before)
+    jax.config.update("jax_enable_compilation_cache", before[0])
+    jax.config.update("jax_compilation_cache_dir", before[1])
 
 
-def test_a_block_one_worker_published_is_loaded_not_compiled(tmp_path, monkeypatch,
-                                                               no_persistent_cache):
+def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persistent_cache):
     import jax
+    import jax.monitoring
 
     from helpers import small_program
     from twoobserve_jax.runner import BlockExchange
 
+    hits = []
+    jax.monitoring.register_event_listener(
+        lambda event, **kwargs: hits.append(event) if event.endswith("/cache_hits") else None)
     with jax.enable_x64(True):
         first, second = (small_program("il", "tunnel_to_goal", 20) for _ in range(2))
         first.exchange = second.exchange = BlockExchange(tmp_path, "program0")
-        state_first = first.init()
-        first.block(0)  # claimed, compiled and published
-        assert (tmp_path / "program0-0.exe").exists()
-        other = small_program("il", "tunnel_to_goal", 3)  # another program under the same name
-        other.exchange = BlockExchange(tmp_path, "program0")
-        assert other.exchange.unavailable(0, other.exchange.key(other.lower(0)))
-
-        def no_compiling(self, *args, **kwargs):
-            raise AssertionError("compiled a block another worker published")
-        monkeypatch.setattr(jax.stages.Lowered, "compile", no_compiling)
-        loaded = second.block(0)
-        chunk = lambda state: jax.tree.map(lambda x: x[:16], state)  # noqa: E731
-        ran = [program.block(0)(chunk(program.init() if program is second else state_first),
-                                np.int32(0), program.limits)
-               for program in (first, second)]
-        assert loaded is not first.block(0)
-    for a, b in zip(jax.tree.leaves(ran[0]), jax.tree.leaves(ran[1])):
-        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+        assert first.exchange.active
+        state = first.initial_state()  # claimed and compiled: the cache holds it
+        first.block(0)
+        assert first.exchange.compiled("init") and first.exchange.compiled(0)
+        assert not hits
+        second_state = second.initial_state()
+        second.block(0)
+        assert len(hits) == 2  # neither compiled again
+        for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(second_state)):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+        # a worker that finds a block claimed but not compiled yet compiles a later one
+        third = small_program("il", "tunnel_to_goal", 20)
+        third.exchange = BlockExchange(tmp_path, "program1")
+        assert third.exchange.claim(0)
+        assert third._compile(0, waiting=False)[0] is None
+        assert third._compile_unclaimed(after=0) and 1 in third._compiled
 
 
 def test_lanes_handed_to_an_idle_worker_give_the_one_process_result():

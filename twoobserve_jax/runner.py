@@ -235,46 +235,59 @@ class Program:
                                                jax.ShapeDtypeStruct((2,), jnp.int64))
 
     def _compile(self, bucket: int, waiting: bool = True):
-        """(compiled block, seconds). With an ``exchange``: the block another worker published,
-        or this one's compile (claimed, then published); if another worker has claimed it,
-        ``waiting`` waits for it, compiling meanwhile a later block nobody has claimed, and a
-        background call returns (None, seconds) instead."""
+        """(compiled block, seconds). With an ``exchange`` (``BlockExchange``): this worker's
+        compile if it claims the block, a cache hit once the worker that claimed it has
+        compiled it; until then ``waiting`` waits, compiling meanwhile a later block nobody
+        has claimed, and a background call returns (None, seconds) instead."""
         start = time.perf_counter()
         with jax.enable_x64(True):  # a thread's own setting: a background one starts without it
-            lowered = self.lower(bucket)
-            exchange = self.exchange
-            if exchange is None:
-                return lowered.compile(), time.perf_counter() - start
-            key = exchange.key(lowered)
-            while True:
-                found = exchange.load(bucket, key)
-                if found is not None:
-                    return found, time.perf_counter() - start
-                if exchange.claim(bucket):
-                    compiled = lowered.compile()
-                    exchange.publish(bucket, key, compiled)
-                    return compiled, time.perf_counter() - start
-                if exchange.unavailable(bucket, key):  # a foreign or unpublishable block
-                    return lowered.compile(), time.perf_counter() - start
-                if not waiting:
-                    return None, time.perf_counter() - start
-                if not self._compile_unclaimed(after=bucket):
-                    time.sleep(0.02)
+            compiled = self._obtain(bucket, self.lower(bucket), waiting, after=bucket)
+        return compiled, time.perf_counter() - start
+
+    def _obtain(self, what, lowered, waiting: bool, after: int):
+        """``lowered`` compiled, coordinated with the other workers by the exchange under the
+        name ``what`` (see ``_compile``); while waiting, blocks after bucket ``after`` are
+        compiled."""
+        exchange = self.exchange
+        if exchange is None or not exchange.active:
+            return lowered.compile()
+        while True:
+            if exchange.compiled(what):
+                return lowered.compile()  # a cache hit
+            if exchange.claim(what):
+                compiled = lowered.compile()
+                exchange.mark_compiled(what)
+                return compiled
+            if not waiting:
+                return None
+            if not self._compile_unclaimed(after=after):
+                time.sleep(0.02)
 
     def _compile_unclaimed(self, after: int) -> bool:
-        """Compile (and publish) the first block after bucket ``after`` that no worker has
-        claimed and this one has not compiled or queued; False if there is none."""
+        """Compile the first block after bucket ``after`` that no worker has claimed and this
+        one has not compiled or queued; False if there is none."""
         for later in range(after + 1, len(self.sizes)):
             if later in self._compiled or later in self._pending \
                     or self.exchange.claimed(later):
                 continue
-            lowered = self.lower(later)
             if self.exchange.claim(later):
-                compiled = lowered.compile()
-                self.exchange.publish(later, self.exchange.key(lowered), compiled)
-                self._compiled[later] = compiled
+                with jax.enable_x64(True):
+                    self._compiled[later] = self.lower(later).compile()
+                self.exchange.mark_compiled(later)
                 return True
         return False
+
+    def initial_state(self):
+        """``init()``'s lane state. With an ``exchange`` its compile is coordinated like a
+        block's: the shards of one run have equal sizes, and seeds and hyperparameters are
+        arguments, so theirs is one executable; a worker that finds it claimed compiles the
+        first blocks meanwhile."""
+        if self.exchange is None or not self.exchange.active \
+                or not isinstance(self.init, functools.partial):
+            return self.init()
+        jitted, args = self.init.func, self.init.args
+        with jax.enable_x64(True):
+            return self._obtain("init", jitted.lower(*args), True, after=-1)(*args)
 
     def prefetch(self, bucket: int) -> None:
         """Start compiling bucket ``bucket``'s block in a background thread, unless it is
@@ -303,88 +316,50 @@ class Program:
 
 
 class BlockExchange:
-    """Compiled blocks shared by the worker processes of one run, through a directory of the
-    run's. The workers build the same programs, so their chunks' blocks are the same
-    executables: a worker claims a block (creates a file exclusively) before compiling it and
-    publishes it there serialized; the others load it instead of compiling it, and a worker
-    that needs a block another has claimed compiles a later unclaimed one while it waits.
-    ``name`` tells the run's programs apart; a block is loaded only if its lowered text's
-    digest (``key``) matches the loader's, so a worker whose program differs compiles its
-    own."""
+    """Who compiles which block, among the worker processes of one run, through a directory of
+    the run's. The workers build the same programs, so their chunks' blocks (and the initial
+    state's program) are the same executables: a worker claims one (creates a file
+    exclusively) before compiling it and marks it compiled after, so the persistent
+    compilation cache holds it; the others then compile it as a cache hit instead of
+    compiling it again at the same time, and a worker that needs one another has claimed
+    compiles a later unclaimed block while it waits. Only used with the persistent cache on.
+    (Passing the executables themselves, serialized, was tried: a loaded executable sometimes
+    lacked a kernel, "Function broadcast_multiply_fusion.1 not found", when it ran.)
+    ``name`` tells the run's programs apart; a worker whose program differs under the same
+    name only misses the cache."""
 
     def __init__(self, directory, name: str):
         import pathlib
 
         self.directory, self.name = pathlib.Path(directory), name
 
-    def _path(self, bucket: int, suffix: str):
-        return self.directory / f"{self.name}-{bucket}.{suffix}"
+    def _path(self, what, suffix: str):
+        return self.directory / f"{self.name}-{what}.{suffix}"
 
-    @staticmethod
-    def key(lowered) -> str:
-        import hashlib
-        return hashlib.sha256(lowered.as_text().encode()).hexdigest()
+    @property
+    def active(self) -> bool:
+        """Whether compiles are coordinated: the persistent compilation cache is on (without
+        it another worker's compile saves this one nothing)."""
+        return bool(jax.config.jax_enable_compilation_cache
+                    and jax.config.jax_compilation_cache_dir)
 
-    def claimed(self, bucket: int) -> bool:
-        return self._path(bucket, "claim").exists()
+    def claimed(self, what) -> bool:
+        return self._path(what, "claim").exists()
 
-    def claim(self, bucket: int) -> bool:
+    def claim(self, what) -> bool:
         import os
         try:
-            os.close(os.open(self._path(bucket, "claim"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+            os.close(os.open(self._path(what, "claim"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
         except FileExistsError:
             return False
         return True
 
-    def publish(self, bucket: int, key: str, compiled) -> None:
-        import os
-        import pickle
+    def mark_compiled(self, what) -> None:
+        self._path(what, "compiled").touch()
 
-        from jax.experimental import serialize_executable
-
-        # With the persistent compilation cache on, the others' compile is a cache hit; and an
-        # executable the cache served, serialized again, lost its kernels ("Function
-        # broadcast_multiply_fusion.1 not found" when a loader ran it): publish nothing then.
-        if jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir:
-            self._path(bucket, "failed").touch()
-            return
-        try:
-            payload = pickle.dumps((key, *serialize_executable.serialize(compiled)))
-        except Exception:  # a backend that cannot serialize: the others compile their own
-            self._path(bucket, "failed").touch()
-            return
-        temporary = self._path(bucket, "tmp")
-        temporary.write_bytes(payload)
-        os.replace(temporary, self._path(bucket, "exe"))
-
-    def load(self, bucket: int, key: str):
-        """The published block if there is one and its key is ``key``, else None."""
-        import pickle
-
-        from jax.experimental import serialize_executable
-
-        path = self._path(bucket, "exe")
-        if not path.exists():
-            return None
-        saved, payload, in_tree, out_tree = pickle.loads(path.read_bytes())
-        if saved != key:
-            return None
-        try:
-            return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
-        except Exception:  # seen once: "Function ... not found" loading a CPU executable
-            self._path(bucket, "failed").touch()
-            return None
-
-    def unavailable(self, bucket: int, key: str) -> bool:
-        """Whether the block will never come from another worker: its publisher left it to
-        the persistent cache or could not serialize it, or published another program's block
-        under this name."""
-        import pickle
-
-        if self._path(bucket, "failed").exists():
-            return True
-        path = self._path(bucket, "exe")
-        return path.exists() and pickle.loads(path.read_bytes())[0] != key
+    def compiled(self, what) -> bool:
+        """Whether the worker that claimed ``what`` has compiled it (into the cache)."""
+        return self._path(what, "compiled").exists()
 
 
 class LaneTransfers:
@@ -564,11 +539,11 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         return jnp.concatenate([x, jnp.repeat(x[-1:], padded - n_lanes, 0)]) \
             if padded > n_lanes else x
 
-    def init():
-        stream, init_keys = rng.split_lane_keys(pad(seeds))
-        lane_hp = jax.tree.map(pad, hp)
-        learner_state = (learner.init(init_keys, tables, lane_hp) if init_learner is None
-                         else jax.tree.map(pad, init_learner))
+    def init_from(lane_seeds, lane_hp, lane_init):
+        stream, init_keys = rng.split_lane_keys(pad(lane_seeds))
+        lane_hp = jax.tree.map(pad, lane_hp)
+        learner_state = (learner.init(init_keys, tables, lane_hp) if lane_init is None
+                         else jax.tree.map(pad, lane_init))
         start = environment.reset(tables, (padded,))
         learner_state = learner.sync(learner_state, tables, start)
         # Padding lanes start with every episode done: they never act or write.
@@ -672,7 +647,10 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
     if n_devices == 1:
         per_bucket = lambda size: functools.partial(device_block, size)  # noqa: E731
         compact = live_first
-        init_fn = jax.jit(init)
+        # Seeds and hyperparameters are arguments, not constants: runs of equal lane counts
+        # share the executable (a run's workers, the persistent cache).
+        init_fn = functools.partial(jax.jit(init_from), np.asarray(seeds, np.uint32), hp,
+                                    init_learner)
     else:
         lanes = jax.sharding.PartitionSpec("lanes")
         mesh = jax.sharding.Mesh(np.asarray(devices), ("lanes",))
@@ -684,7 +662,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         compact = jax.shard_map(live_first, mesh=mesh,
                                 in_specs=(lanes, jax.sharding.PartitionSpec()), out_specs=lanes)
         # Each process builds only its own devices' lanes.
-        init_fn = jax.jit(init, out_shardings=lane_sharding)
+        init_fn = functools.partial(jax.jit(init_from, out_shardings=lane_sharding),
+                                    np.asarray(seeds, np.uint32), hp, init_learner)
     # Donated: the lane state is updated in place, not copied per block.
     return Program(learner=learner, tables=tables, n_lanes=n_lanes, episodes=episodes,
                    max_steps=max_steps, sizes=sizes, rows_per_block=rows_per_block,
@@ -931,7 +910,8 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     if sink is None:
         sink = np.zeros((program.n_lanes, program.episodes, n_metrics), np.int64)
     lane_rows = np.arange(program.n_lanes) if lane_rows is None else np.asarray(lane_rows)
-    state = program.init()
+    program.exchange = exchange
+    state = program.initial_state()
     position = Position()
     restored = checkpoint.restore(state) if checkpoint is not None else None
     if restored is not None:
@@ -939,8 +919,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     lanes = (_Chunks if program.chunked else _Buckets)(program, state, position,
                                                        restored is not None)
     first = lanes.first_bucket()
-    program.exchange = exchange
-    if exchange is not None:
+    if exchange is not None and exchange.active:
         compile_share = (0, 1)
     program.block(first)
     first_compile = program.compile_seconds
