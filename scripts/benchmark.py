@@ -70,7 +70,7 @@ def thunk_step_kernels(learner: str, tables, lanes: int = 16) -> dict:
         writes.SEQUENTIAL_MAX_LANES = kept
 
 
-def chunk_of(program, state, lanes: int):
+def chunk_of(state, lanes: int):
     """The first ``lanes`` lanes of a lane state: the chunk a block of that size takes."""
     import jax
     return jax.tree.map(lambda leaf: leaf[:lanes], state)
@@ -213,7 +213,7 @@ def measure_maps(blocks: int = 8) -> dict:
                     program = default_program(learner, tables, lanes, 10**6)
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
                     block = program.block(0)
-                    state = chunk_of(program, program.init(), program.sizes[0])
+                    state = chunk_of(program.init(), program.sizes[0])
                     timings = []
                     for b in range(blocks + 2):
                         begin = time.perf_counter()
@@ -254,7 +254,7 @@ def measure_profile(lanes: int = 256, top: int = 8) -> dict:
         for learner in LEARNERS:
             program = default_program(learner, tables, lanes, 10**6)
             block = program.block(0)
-            state = chunk_of(program, program.init(), program.sizes[0])
+            state = chunk_of(program.init(), program.sizes[0])
             text = block.as_text()
             origin = dict(re.findall(r"%([\w.\-]+) = \S+ fusion\(.*?op_name=\"([^\"]+)\"", text))
             for b in range(3):

@@ -270,10 +270,10 @@ class Program:
             if later in self._compiled or later in self._pending \
                     or self.exchange.claimed(later):
                 continue
-            if self.exchange.claim(later):
-                with jax.enable_x64(True):
-                    self._compiled[later] = self.lower(later).compile()
-                self.exchange.mark_compiled(later)
+            with jax.enable_x64(True):
+                compiled = self._obtain(later, self.lower(later), False, after=later)
+            if compiled is not None:
+                self._compiled[later] = compiled
                 return True
         return False
 
@@ -460,10 +460,9 @@ class LaneTransfers:
         lanes = _Chunks(program, state, Position(), False)
         useful = executed = 0
         while not lanes.done():
-            outs, lanes_run = lanes.run_block(block_index)
-            for out, offsets in outs:
-                useful += write_rows(sink, sink_rows, offsets, out, len(sink_rows))
-            executed += lanes_run * BLOCK_STEPS
+            _, their_useful, their_executed = _step(lanes, block_index, sink, sink_rows,
+                                                    len(sink_rows))
+            useful, executed = useful + their_useful, executed + their_executed
             block_index += 1
         final = jax.tree.leaves(lanes.lane_state())
         back = path.with_suffix(".back")
@@ -741,6 +740,14 @@ def write_rows(sink: np.ndarray, lane_rows: np.ndarray, offsets: np.ndarray, out
     return int(rows[:, 0].sum(dtype=np.int64))
 
 
+def _step(lanes, block_index: int, sink: np.ndarray, lane_rows: np.ndarray, n_lanes: int):
+    """Block ``block_index`` of ``lanes`` (``_Buckets`` or ``_Chunks``), its ended episodes
+    written into ``sink``: (outputs, useful steps, executed lane steps)."""
+    outs, lanes_run = lanes.run_block(block_index)
+    useful = sum(write_rows(sink, lane_rows, offsets, out, n_lanes) for out, offsets in outs)
+    return outs, useful, lanes_run * BLOCK_STEPS
+
+
 class _Buckets:
     """A multi-device program's lanes: one state, each device's live lanes moved to the front
     (``Program.compact``) when they fit a smaller bucket, whose block then runs."""
@@ -862,11 +869,12 @@ class _Chunks:
         """Take ``count`` live lanes out of this run for another worker: (lane ids, their
         state as NumPy leaves). They are dealt no more; ``take_back`` returns them."""
         self._to_host()
+        # Every lane is on the host now: the next block deals new chunks without copying these.
+        self.chunks, self.lane_ids, self.layout = [], [], None
         live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
         ids = live[1::2][:count]  # every other one: the two halves alike
         self.away[ids] = True
         self.live -= len(ids)
-        self.layout = None  # dealt anew before the next block
         return ids, [leaf[ids] for leaf in jax.tree.leaves(self.host)]
 
     def take_back(self, ids: np.ndarray, leaves: list) -> None:
@@ -939,10 +947,9 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         return Position(block_index, executed, useful, lanes.bucket, elapsed)
 
     while not lanes.done():
-        outs, lanes_run = lanes.run_block(block_index)
-        for out, offsets in outs:
-            useful += write_rows(sink, lane_rows, offsets, out, program.n_lanes)
-        executed += lanes_run * BLOCK_STEPS
+        outs, block_useful, block_executed = _step(lanes, block_index, sink, lane_rows,
+                                                   program.n_lanes)
+        useful, executed = useful + block_useful, executed + block_executed
         block_index += 1
         elapsed = position.elapsed + time.perf_counter() - running
         if progress is not None:
