@@ -43,9 +43,10 @@ MAPS = ("tunnel_to_goal", "two_robot", "isr")
 LEARNERS = ("il", "js", "mmdp", "2observe")
 
 
-def default_program(learner: str, tables, lanes: int, episodes: int):
+def default_program(learner: str, tables, lanes: int, episodes: int, chunk: int | None = None):
     """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on SPEC's default
-    hyperparameters. Call inside ``jax.enable_x64(True)``."""
+    hyperparameters, its first chunk size ``chunk`` (default: the runner's). Call inside
+    ``jax.enable_x64(True)``."""
     import jax.numpy as jnp
     import numpy as np
 
@@ -53,8 +54,9 @@ def default_program(learner: str, tables, lanes: int, episodes: int):
     from twoobserve_jax.runner import make_program
 
     hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
+    chunks = None if chunk is None else tuple(sorted({chunk, 1}, reverse=True))
     return make_program(make_learner(learner, tables, dtype="float64"), tables, hp,
-                        np.arange(lanes, dtype=np.uint32), episodes)
+                        np.arange(lanes, dtype=np.uint32), episodes, chunks=chunks)
 
 
 def thunk_step_kernels(learner: str, tables, lanes: int = 16) -> dict:
@@ -65,7 +67,7 @@ def thunk_step_kernels(learner: str, tables, lanes: int = 16) -> dict:
 
     kept, writes.SEQUENTIAL_MAX_LANES = writes.SEQUENTIAL_MAX_LANES, 0
     try:
-        return step_kernels(default_program(learner, tables, lanes, 10))
+        return step_kernels(default_program(learner, tables, lanes, 10, chunk=lanes))
     finally:
         writes.SEQUENTIAL_MAX_LANES = kept
 
@@ -89,7 +91,8 @@ def measure_kernels() -> dict:
         for learner in LEARNERS:
             out[learner] = {"step_kernels_16": thunk_step_kernels(learner, tables),
                             **{f"one_kernel_{lanes}": block_in_one_kernel(
-                                default_program(learner, tables, lanes, 10)) for lanes in (16, 1)}}
+                                default_program(learner, tables, lanes, 10, chunk=lanes))
+                                for lanes in (16, 1)}}
     return out
 
 
@@ -200,7 +203,7 @@ def measure_maps(blocks: int = 8) -> dict:
 
     from twoobserve_jax import cores, env, memory
     from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-    from twoobserve_jax.runner import BLOCK_STEPS, block_in_one_kernel
+    from twoobserve_jax.runner import BLOCK_STEPS, block_in_one_kernel, blocks_per_call
 
     cores.pin()
     out = {}
@@ -210,17 +213,19 @@ def measure_maps(blocks: int = 8) -> dict:
             for learner in LEARNERS:
                 row = {}
                 for lanes in (1, 16, 256):
-                    program = default_program(learner, tables, lanes, 10**6)
+                    program = default_program(learner, tables, lanes, 10**6, chunk=lanes)
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
                     block = program.block(0)
                     state = chunk_of(program.init(), program.sizes[0])
+                    per_call = blocks_per_call(program.sizes[0])  # as a run calls it
                     timings = []
                     for b in range(blocks + 2):
                         begin = time.perf_counter()
-                        state, result = block(state, jnp.int32(b), program.limits)
+                        state, result = block(state, jnp.int32(b * per_call), program.limits,
+                                              jnp.int32(per_call))
                         jax.block_until_ready(result.live)
                         timings.append(time.perf_counter() - begin)
-                    row[f"us_per_step_{lanes}"] = 1e6 * min(timings[2:]) / BLOCK_STEPS
+                    row[f"us_per_step_{lanes}"] = 1e6 * min(timings[2:]) / BLOCK_STEPS / per_call
                     if lanes == 16:
                         row["one_kernel_16"] = block_in_one_kernel(program)
                         row["state_bytes_per_lane"] = state_bytes // lanes
@@ -252,18 +257,18 @@ def measure_profile(lanes: int = 256, top: int = 8) -> dict:
     with jax.enable_x64(True), tempfile.TemporaryDirectory() as trace_dir:
         tables = env.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
-            program = default_program(learner, tables, lanes, 10**6)
+            program = default_program(learner, tables, lanes, 10**6, chunk=lanes)
             block = program.block(0)
             state = chunk_of(program.init(), program.sizes[0])
             text = block.as_text()
             origin = dict(re.findall(r"%([\w.\-]+) = \S+ fusion\(.*?op_name=\"([^\"]+)\"", text))
             for b in range(3):
-                state, result = block(state, jnp.int32(b), program.limits)
+                state, result = block(state, jnp.int32(b), program.limits, jnp.int32(1))
             jax.block_until_ready(result.live)
             where = os.path.join(trace_dir, learner)
             jax.profiler.start_trace(where)
             begin = time.perf_counter()
-            state, result = block(state, jnp.int32(3), program.limits)
+            state, result = block(state, jnp.int32(3), program.limits, jnp.int32(1))
             jax.block_until_ready(result.live)
             wall = time.perf_counter() - begin
             jax.profiler.stop_trace()

@@ -38,13 +38,14 @@ def td(q, r, q_next_max, terminal):
     return q + np.float32(ALPHA) * (target - q)
 
 
-def small_program(name, map_name, lanes, episodes=10):
-    """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on SPEC's defaults. Call it
-    inside ``jax.enable_x64(True)``."""
+def small_program(name, map_name, lanes, episodes=10, chunks=None):
+    """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on SPEC's defaults, in chunks
+    of ``chunks`` (default: the runner's). Call it inside ``jax.enable_x64(True)``."""
     from twoobserve_jax.learners import make_learner
     from twoobserve_jax.runner import make_program
 
     tables = build_tables(load_map(map_name))
     learner = make_learner(name, tables, dtype="float64")
     hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
-    return make_program(learner, tables, hp, np.arange(lanes, dtype=np.uint32), episodes)
+    return make_program(learner, tables, hp, np.arange(lanes, dtype=np.uint32), episodes,
+                        chunks=chunks)

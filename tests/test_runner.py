@@ -182,10 +182,10 @@ def test_buckets_shrink_and_cover():
 def test_chunk_plans_cover_the_live_lanes_and_shrink():
     from twoobserve_jax.runner import chunk_sizes, plan_chunks
 
-    assert chunk_sizes(1000) == (256, 16, 1)
-    assert chunk_sizes(256) == (256, 16, 1) and chunk_sizes(40) == (16, 1)
-    assert chunk_sizes(10) == (10, 1) and chunk_sizes(1) == (1,)  # a paper program's
-    for n in (1000, 40, 10):
+    assert chunk_sizes(1000) == (256, 1)
+    assert chunk_sizes(256) == (256, 1) and chunk_sizes(40) == (1,)
+    assert chunk_sizes(10) == (1,) and chunk_sizes(1) == (1,)  # a paper program's
+    for n in (1000, 300, 40):
         sizes, previous = chunk_sizes(n), n + 256
         for live in range(n, -1, -1):
             plan = plan_chunks(live, sizes)
@@ -197,8 +197,9 @@ def test_chunk_plans_cover_the_live_lanes_and_shrink():
             previous = sum(plan)
     assert plan_chunks(1, chunk_sizes(1000)) == (1,)  # a last trapped lane runs alone
     assert plan_chunks(500, chunk_sizes(1000)) == (256, 256)
-    assert plan_chunks(300, chunk_sizes(1000)) == (256, 16, 16, 16)
-    assert plan_chunks(40, chunk_sizes(1000)) == (16, 16) + (1,) * 8
+    assert plan_chunks(300, chunk_sizes(1000)) == (256,) + (1,) * 44
+    assert plan_chunks(200, chunk_sizes(1000)) == (256,)  # over half a chunk: padded
+    assert plan_chunks(128, chunk_sizes(1000)) == (1,) * 128
     assert plan_chunks(0, chunk_sizes(1000)) == ()
 
 
@@ -209,6 +210,9 @@ def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(monkeypatch):
     deal = runner._Chunks._deal
     monkeypatch.setattr(runner._Chunks, "_deal",
                         lambda self, layout: (deals.append(layout), deal(self, layout))[1])
+    # A menu whose wide chunk 40 lanes fill (the default's is 256), padded as lanes finish;
+    # while a wide chunk runs the single lanes run one block a call, then several.
+    monkeypatch.setattr(runner, "CHUNK_SIZES", (16, 1))
     epsilons = [0.05, 0.4]
     kwargs = dict(episodes=60, max_steps=2_000, save_tables=True)
     many = run_experiment("tunnel_to_goal", "il", seeds=20, grid={"epsilon": epsilons},
@@ -262,7 +266,7 @@ def test_step_kernel_count_does_not_grow(name, map_name, monkeypatch):
 
     monkeypatch.setattr(writes, "SEQUENTIAL_MAX_LANES", 0)  # the 16-lane chunk's thunk runtime
     with jax.enable_x64(True):
-        kernels = step_kernels(small_program(name, map_name, 16))
+        kernels = step_kernels(small_program(name, map_name, 16, chunks=(16, 1)))
     assert kernels.get("fusion", 0) > 0
     assert sum(kernels.values()) <= STEP_KERNELS[name], kernels
 
@@ -277,10 +281,10 @@ def test_small_buckets_run_their_block_as_one_kernel(name):
     if not backend.small_loops_enabled():
         pytest.skip("XLA_FLAGS set by the user: small loops stay on the thunk runtime")
     with jax.enable_x64(True):
-        program = small_program(name, "tunnel_to_goal", 300)
-        assert program.sizes == (256, writes.SEQUENTIAL_MAX_LANES, 1)
+        program = small_program(name, "tunnel_to_goal", 300,
+                                chunks=(256, writes.SEQUENTIAL_MAX_LANES, 1))
         assert not block_in_one_kernel(program, 0)
-        for bucket in (1, 2):
+        for bucket in (1, 2):  # 16 lanes, one block a call; one lane, several
             assert block_in_one_kernel(program, bucket), program.sizes[bucket]
             assert step_kernels(program, bucket) == {}
 

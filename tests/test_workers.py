@@ -87,7 +87,8 @@ def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persiste
     jax.monitoring.register_event_listener(
         lambda event, **kwargs: hits.append(event) if event.endswith("/cache_hits") else None)
     with jax.enable_x64(True):
-        first, second = (small_program("il", "tunnel_to_goal", 20) for _ in range(2))
+        first, second = (small_program("il", "tunnel_to_goal", 20, chunks=(16, 1))
+                         for _ in range(2))
         first.exchange = second.exchange = BlockExchange(tmp_path, "program0")
         assert first.exchange.active
         state = first.initial_state()  # claimed and compiled: the cache holds it
@@ -100,7 +101,7 @@ def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persiste
         for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(second_state)):
             assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
         # a worker that finds a block claimed but not compiled yet compiles a later one
-        third = small_program("il", "tunnel_to_goal", 20)
+        third = small_program("il", "tunnel_to_goal", 20, chunks=(16, 1))
         third.exchange = BlockExchange(tmp_path, "program1")
         assert third.exchange.claim(0)
         assert third._compile(0, waiting=False)[0] is None

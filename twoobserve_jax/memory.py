@@ -19,7 +19,8 @@ import jax
 import numpy as np
 
 from twoobserve_jax.config import ConfigError
-from twoobserve_jax.runner import BLOCK_STEPS, METRIC_NAMES, plan_chunks
+from twoobserve_jax.runner import (BLOCK_STEPS, MAX_BLOCKS_PER_CALL, METRIC_NAMES,
+                                   blocks_per_call, plan_chunks)
 
 # Metrics go to a memory map once they would take more than this share of available memory.
 HOST_SHARE = 0.5
@@ -81,15 +82,22 @@ def device_limit_bytes(device) -> int | None:
 def program_device_bytes(program) -> int:
     """One program's peak device bytes per device: its lane state, copied while a block runs,
     plus the largest bucket's output rows and random words (a one-device run: all its first
-    chunks', which are dispatched together and may pad the lanes up)."""
+    chunks', which are dispatched together and may pad the lanes up; its single lanes' calls
+    hold several blocks' rows)."""
     state = program.state_shape()
     lanes = program.sizes[0]
+    row_lanes = max(size * blocks_per_call(size) for size in program.sizes)
     if program.chunked:
         lanes = sum(plan_chunks(program.lanes_per_device, program.sizes))
+        # A single lane's call holds the rows of up to MAX_BLOCKS_PER_CALL blocks; a plan has
+        # at most half the next size's single lanes (all lanes, without a larger size).
+        singles = (program.lanes_per_device if len(program.sizes) == 1
+                   else min(program.lanes_per_device, program.sizes[-2] // 2))
+        row_lanes = lanes + singles * (MAX_BLOCKS_PER_CALL - 1)
     state_bytes = sum(np.prod(leaf.shape[1:], dtype=np.int64) * leaf.dtype.itemsize
                       for leaf in jax.tree.leaves(state)) * max(lanes, program.lanes_per_device)
     n_metrics = len(METRIC_NAMES) + program.tables.n_agents
-    rows = lanes * program.rows_per_block * n_metrics * 8
+    rows = row_lanes * program.rows_per_block * n_metrics * 8
     words = BLOCK_STEPS * lanes * program.learner.n_words * 4
     return int(STATE_COPIES * state_bytes + rows + WORD_COPIES * words)
 

@@ -56,16 +56,26 @@ MIN_BUCKET = 16
 TAIL_BUCKETS = (4, 1)
 # A one-device run steps its live lanes as chunks of these sizes (largest first), each size one
 # executable called once per chunk: a chunk's block depends on its size alone, never on the
-# run's lane count, so a run compiles at most three blocks (a halving run of 1000 lanes
-# compiled nine) and runs of other sizes or grids on the same map and learner reuse them
-# through the persistent cache. Per lane a 256-lane step costs what a 500-lane one does
-# (il 0.083 against 0.085 us, 2observe 0.33 against 0.33; pinned, float64); 16 lanes and
-# fewer run as one kernel (``writes``: il 0.10-0.13, 2observe 0.49 us a lane). Measured on the
-# 1000-lane sweep (2 workers, each run a new compile cache): (256, 64, 16, 4, 1) took il 14.9 s
-# and 2observe 20.6 s, (256, 16, 1) 13.5-14.5 and 15.3-16.7 s, (16, 1) 14.2 and 14.0 s: each
-# size's compile (il about 1 s, 2observe 2-3 s) costs more than the finer sizes save; 256
-# keeps the widest batches' lower cost per lane once compiled.
-CHUNK_SIZES = (256, 16, 1)
+# run's lane count, so a run compiles at most two blocks (a halving run of 1000 lanes compiled
+# nine) and runs of other sizes or grids on the same map and learner reuse them through the
+# persistent cache. Per lane a 256-lane step costs what a 500-lane one does (il 0.083 against
+# 0.085 us, 2observe 0.33 against 0.33; pinned, float64). A single lane runs as one kernel
+# (``writes``) and up to MAX_BLOCKS_PER_CALL blocks a call: il 0.14, 2observe 0.44-0.6 us a
+# step, about what a lane of a 16-lane chunk cost (0.10 and 0.5), and it idles no lanes. So
+# no size lies between: on the 1000-lane 2observe sweep (2 workers, a new compile cache each
+# run) (256, 1) took 26.7-29.8 CPU-seconds against 33.8-36.4 with a 16 between (its compile,
+# 2-3 s, cost more than it saved), il 35.5-44.5 against 37.8-43.6; a paper program's ten lanes
+# as single lanes ran il 1.6-1.7 s and 2observe 3.0-3.8 s against 2.5-2.6 and 5.4-5.5 s as a
+# ten-lane chunk (compile included). (256, 64, 16, 4, 1) and (16, 1) were slower still.
+CHUNK_SIZES = (256, 1)
+# A call of a compiled block costs about 0.1 ms on the host whatever its size: a one-lane
+# chunk's block (512 steps: il 0.07 ms, 2observe 0.22-0.3 ms) runs up to this many blocks in
+# one call, a chunk of c lanes up to MAX_BLOCKS_PER_CALL // c (``blocks_per_call``); one
+# lane's step cost il 0.39 -> 0.14 us, 2observe 0.78 -> 0.44 (pinned, float64).
+MAX_BLOCKS_PER_CALL = 16
+# The initial state runs once: LLVM's optimisations would cost more than they save (2observe's
+# compile 1.5 -> 0.9 s; the same bits, tests/test_runner.py).
+INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
 STEPS = 0  # LaneState.counters' columns: steps, collisions, wall bumps, coordinations, returns
 
@@ -118,11 +128,13 @@ def bucket_sizes(n_lanes: int, ratio: int = BUCKET_RATIO, smallest: int = MIN_BU
 
 def chunk_sizes(n_lanes: int) -> tuple[int, ...]:
     """The chunk sizes of a one-device run of ``n_lanes`` lanes, largest first: those of
-    ``CHUNK_SIZES`` up to ``n_lanes``; a run of at most ``MIN_BUCKET`` lanes has its own size
-    and single lanes (a paper program's ten lanes, then its last trapped one alone)."""
-    if n_lanes <= MIN_BUCKET:
-        return (n_lanes, 1) if n_lanes > 1 else (1,)
+    ``CHUNK_SIZES`` up to ``n_lanes`` (single lanes only, for a paper program's ten)."""
     return tuple(size for size in CHUNK_SIZES if size <= n_lanes)
+
+
+def blocks_per_call(size: int) -> int:
+    """How many blocks a chunk of ``size`` lanes may run in one call of its executable."""
+    return max(1, MAX_BLOCKS_PER_CALL // size)
 
 
 def plan_chunks(live: int, sizes: Sequence[int]) -> tuple[int, ...]:
@@ -164,6 +176,8 @@ class BlockOutput(NamedTuple):
     ended: [B] int32, how many episodes each lane ended (its rows 0..ended-1 are filled).
     live, episodes_done, longest: [D], lanes still running, episodes ended so far, and the
       longest current episode.
+    blocks: [D] int32, the blocks run (a chunk's call runs several, ``blocks_per_call``,
+      and stops early once none of its lanes is live).
     """
 
     rows: jnp.ndarray
@@ -173,6 +187,7 @@ class BlockOutput(NamedTuple):
     live: jnp.ndarray
     episodes_done: jnp.ndarray
     longest: jnp.ndarray
+    blocks: jnp.ndarray
 
 
 @dataclasses.dataclass
@@ -180,17 +195,19 @@ class Program:
     """One experiment's program and its inputs.
 
     ``init()`` gives the first lane state; ``block(bucket)`` the compiled block for bucket
-    ``sizes[bucket]`` ((state, block index, limits) -> (state, BlockOutput)), compiled on
-    first use, so a run compiles only the buckets it reaches. A ``chunked`` (one-device)
-    program's block takes a chunk of exactly that many lanes, and ``execute`` keeps the live
-    lanes in chunks of ``sizes`` (``plan_chunks``); a multi-device program's takes the whole
-    state and runs its first ``sizes[bucket]`` lanes per device, and ``compact(state, limits)``
-    moves each device's live lanes to the front. ``limits`` ([2] int64: episodes per lane, step cap
-    or 0) are inputs, not constants: programs that differ only in them compile to the same
-    executables, which the persistent compilation cache then shares. ``sizes`` are the buckets of one device's ``lanes_per_device`` lanes
-    (the last device's tail is padded with lanes that start finished). The episodes' metrics
-    leave the program block by block (``BlockOutput.rows``): device memory depends on the
-    lanes, not on the episodes."""
+    ``sizes[bucket]`` ((state, block index, limits, blocks) -> (state, BlockOutput)): blocks
+    ``block index``, ... of at most ``blocks`` (at most ``blocks_per_call(size)``), stopping
+    early once no lane is live; compiled on first use, so a run compiles only the buckets it
+    reaches. A ``chunked`` (one-device) program's block takes a chunk of exactly that many
+    lanes, and ``execute`` keeps the live lanes in chunks of ``sizes`` (``plan_chunks``); a
+    multi-device program's takes the whole state and runs its first ``sizes[bucket]`` lanes
+    per device, and ``compact(state, limits)`` moves each device's live lanes to the front.
+    ``limits`` ([2] int64: episodes per lane, step cap or 0) are inputs, not constants:
+    programs that differ only in them compile to the same executables, which the persistent
+    compilation cache then shares. ``sizes`` are the buckets of one device's
+    ``lanes_per_device`` lanes (the last device's tail is padded with lanes that start
+    finished). The episodes' metrics leave the program call by call (``BlockOutput.rows``):
+    device memory depends on the lanes, not on the episodes."""
 
     learner: Learner
     tables: environment.EnvTables
@@ -210,6 +227,7 @@ class Program:
     exchange: "BlockExchange | None" = None
     _compiled: dict = dataclasses.field(default_factory=dict)
     _pending: dict = dataclasses.field(default_factory=dict)
+    _lowered: dict = dataclasses.field(default_factory=dict)
     _state_shape: Any = None
     limits: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2, np.int64))
 
@@ -228,11 +246,15 @@ class Program:
                                                               leaf.dtype), self.state_shape())
 
     def lower(self, bucket: int):
-        """The block of bucket ``bucket``, lowered (not compiled): over the whole lane state,
-        or, for a chunked program, over a chunk of ``sizes[bucket]`` lanes."""
-        state = self.chunk_shape(self.sizes[bucket]) if self.chunked else self.state_shape()
-        return self.bucket_block(bucket).lower(state, jax.ShapeDtypeStruct((), jnp.int32),
-                                               jax.ShapeDtypeStruct((2,), jnp.int64))
+        """The block of bucket ``bucket``, lowered (not compiled), once: over the whole lane
+        state, or, for a chunked program, over a chunk of ``sizes[bucket]`` lanes. (A cache
+        hit needs the lowered program too: its key is the program's hash.)"""
+        if bucket not in self._lowered:
+            state = self.chunk_shape(self.sizes[bucket]) if self.chunked else self.state_shape()
+            scalar = jax.ShapeDtypeStruct((), jnp.int32)
+            self._lowered[bucket] = self.bucket_block(bucket).lower(
+                state, scalar, jax.ShapeDtypeStruct((2,), jnp.int64), scalar)
+        return self._lowered[bucket]
 
     def _compile(self, bucket: int, waiting: bool = True):
         """(compiled block, seconds). With an ``exchange`` (``BlockExchange``): this worker's
@@ -244,18 +266,18 @@ class Program:
             compiled = self._obtain(bucket, self.lower(bucket), waiting, after=bucket)
         return compiled, time.perf_counter() - start
 
-    def _obtain(self, what, lowered, waiting: bool, after: int):
-        """``lowered`` compiled, coordinated with the other workers by the exchange under the
-        name ``what`` (see ``_compile``); while waiting, blocks after bucket ``after`` are
-        compiled."""
+    def _obtain(self, what, lowered, waiting: bool, after: int, options=None):
+        """``lowered`` compiled (with XLA compiler ``options``), coordinated with the other
+        workers by the exchange under the name ``what`` (see ``_compile``); while waiting,
+        blocks after bucket ``after`` are compiled."""
         exchange = self.exchange
         if exchange is None or not exchange.active:
-            return lowered.compile()
+            return lowered.compile(options)
         while True:
             if exchange.compiled(what):
-                return lowered.compile()  # a cache hit
+                return lowered.compile(options)  # a cache hit
             if exchange.claim(what):
-                compiled = lowered.compile()
+                compiled = lowered.compile(options)
                 exchange.mark_compiled(what)
                 return compiled
             if not waiting:
@@ -282,12 +304,12 @@ class Program:
         block's: the shards of one run have equal sizes, and seeds and hyperparameters are
         arguments, so theirs is one executable; a worker that finds it claimed compiles the
         first blocks meanwhile."""
-        if self.exchange is None or not self.exchange.active \
-                or not isinstance(self.init, functools.partial):
+        if not isinstance(self.init, functools.partial):
             return self.init()
         jitted, args = self.init.func, self.init.args
         with jax.enable_x64(True):
-            return self._obtain("init", jitted.lower(*args), True, after=-1)(*args)
+            return self._obtain("init", jitted.lower(*args), True, after=-1,
+                                options=INIT_COMPILER_OPTIONS)(*args)
 
     def prefetch(self, bucket: int) -> None:
         """Start compiling bucket ``bucket``'s block in a background thread, unless it is
@@ -460,10 +482,10 @@ class LaneTransfers:
         lanes = _Chunks(program, state, Position(), False)
         useful = executed = 0
         while not lanes.done():
-            _, their_useful, their_executed = _step(lanes, block_index, sink, sink_rows,
-                                                    len(sink_rows))
+            _, their_useful, their_executed, blocks = _step(lanes, block_index, sink, sink_rows,
+                                                            len(sink_rows))
             useful, executed = useful + their_useful, executed + their_executed
-            block_index += 1
+            block_index += blocks
         final = jax.tree.leaves(lanes.lane_state())
         back = path.with_suffix(".back")
         temporary = path.with_suffix(".backtmp")
@@ -513,12 +535,14 @@ def check_x64() -> None:
 
 def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, seeds: np.ndarray,
                  episodes: int, max_steps: int | None = DEFAULT_MAX_STEPS,
-                 init_learner: Any = None, devices: Sequence[Any] | None = None) -> Program:
+                 init_learner: Any = None, devices: Sequence[Any] | None = None,
+                 chunks: Sequence[int] | None = None) -> Program:
     """Build the program for lanes with per-lane hyperparameters ``hp`` ([N] leaves) and seeds
     ``seeds`` ([N] ints). ``max_steps``: the per-episode step cap, None for unbounded episodes.
     ``init_learner``, if given, replaces the learner's initial state (a pytree with leading
     axis N). With several ``devices`` the lane axis is split over them (``shard_map``): each
-    device runs its own lanes and compaction. Call it, and ``execute``, inside
+    device runs its own lanes and compaction. ``chunks``: one device's chunk sizes, largest
+    first, ending in 1 (default ``chunk_sizes``). Call it, and ``execute``, inside
     ``jax.enable_x64(True)``."""
     check_x64()
     rows_per_block = episode_rows_per_block(tables, max_steps)
@@ -530,7 +554,10 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
     per_device = -(-n_lanes // n_devices)
     padded = per_device * n_devices
     chunked = n_devices == 1
-    sizes = chunk_sizes(per_device) if chunked else bucket_sizes(per_device)
+    if chunks is not None and (not chunked or tuple(chunks)[-1:] != (1,)):
+        raise ValueError(f"chunk sizes {chunks} must end in 1 and need one device")
+    sizes = (tuple(chunks) if chunks is not None else chunk_sizes(per_device)) if chunked \
+        else bucket_sizes(per_device)
     n_metrics = len(METRIC_NAMES) + n_agents
 
     def pad(x):
@@ -598,8 +625,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                        next_env, result, state.hp, live, ended)
         row = jnp.concatenate([counters[:, :4], truncated.astype(COUNTER_DTYPE)[:, None],
                                counters[:, 4:]], -1)
-        # Lanes whose episode goes on write the spare row past the block's rows.
-        slot = jnp.where(ended, state.episode - first, rows_per_block)
+        # Lanes whose episode goes on write the spare row past the call's rows.
+        slot = jnp.where(ended, state.episode - first, rows.shape[1] - 1)
         rows = writes.set_rows(rows, slot, row)
         keep = ~ended
         fresh = environment.reset(tables, ended.shape)
@@ -614,13 +641,9 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                extra=next_decision.extra)
         return (*pack(state), rows), None
 
-    def device_block(size, state, block_index, limits):
-        """One device's block over its first ``size`` lanes (``limits``: see ``Program``)."""
-        part = jax.tree.map(lambda x: x[:size], state)
-        first = part.episode
-        # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
-        rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
-                                (size, rows_per_block + 1, n_metrics))
+    def block_steps(part, rows, first, block_index, limits):
+        """Block ``block_index``'s BLOCK_STEPS steps of the lanes ``part``, the episodes they
+        end written into ``rows`` (a lane's episode e at row e - first)."""
         # Step t chooses step t + 1's actions from that step's words; the last step chooses the
         # next block's first from its words (block_words(key, b + 1, 1)[0]).
         next_words = jnp.concatenate(
@@ -629,14 +652,40 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
              rng.block_words(part.key, block_index + 1, 1, learner.n_words)], 0)
         step = functools.partial(lane_step, first, limits)
         (part, ints, extra, rows), _ = jax.lax.scan(step, (*pack(part), rows), next_words)
-        part = unpack(part, ints, extra)
+        return unpack(part, ints, extra), rows
+
+    def device_block(size, state, block_index, limits, blocks):
+        """One device's blocks ``block_index``, ... (at most ``blocks`` of them, at most
+        ``blocks_per_call(size)``; none after one that leaves no lane live) over its first
+        ``size`` lanes (``limits``: see ``Program``)."""
+        capacity = blocks_per_call(size)
+        part = jax.tree.map(lambda x: x[:size], state)
+        first = part.episode
+        # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
+        rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
+                                (size, capacity * rows_per_block + 1, n_metrics))
+        none = jnp.zeros_like(first[0])  # a device's own count (under shard_map)
+        if capacity == 1:
+            part, rows = block_steps(part, rows, first, block_index, limits)
+            ran = none + 1
+        else:
+            def more(carry):
+                ran, part, _ = carry
+                return (ran < blocks) & (part.episode < limits[0]).any()
+
+            def one_block(carry):
+                ran, part, rows = carry
+                return (ran + 1, *block_steps(part, rows, first, block_index + ran, limits))
+
+            ran, part, rows = jax.lax.while_loop(more, one_block, (none, part, rows))
         state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
                              state, part)
         running = state.episode < limits[0]
         longest = jnp.where(running, state.steps, 0).max()
-        return state, BlockOutput(rows=rows[:, :rows_per_block], lane=part.lane, first=first,
+        return state, BlockOutput(rows=rows[:, :-1], lane=part.lane, first=first,
                                   ended=part.episode - first, live=running.sum()[None],
-                                  episodes_done=state.episode.sum()[None], longest=longest[None])
+                                  episodes_done=state.episode.sum()[None], longest=longest[None],
+                                  blocks=ran[None])
 
     def live_first(state, limits):
         order = jnp.argsort(state.episode >= limits[0], stable=True)
@@ -656,7 +705,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         lane_sharding = jax.sharding.NamedSharding(mesh, lanes)
         per_bucket = lambda size: jax.shard_map(  # noqa: E731
             functools.partial(device_block, size), mesh=mesh,
-            in_specs=(lanes, jax.sharding.PartitionSpec(), jax.sharding.PartitionSpec()),
+            in_specs=(lanes, jax.sharding.PartitionSpec(), jax.sharding.PartitionSpec(),
+                      jax.sharding.PartitionSpec()),
             out_specs=(lanes, lanes))
         compact = jax.shard_map(live_first, mesh=mesh,
                                 in_specs=(lanes, jax.sharding.PartitionSpec()), out_specs=lanes)
@@ -741,11 +791,14 @@ def write_rows(sink: np.ndarray, lane_rows: np.ndarray, offsets: np.ndarray, out
 
 
 def _step(lanes, block_index: int, sink: np.ndarray, lane_rows: np.ndarray, n_lanes: int):
-    """Block ``block_index`` of ``lanes`` (``_Buckets`` or ``_Chunks``), its ended episodes
-    written into ``sink``: (outputs, useful steps, executed lane steps)."""
-    outs, lanes_run = lanes.run_block(block_index)
+    """The blocks from ``block_index`` on that ``lanes`` (``_Buckets`` or ``_Chunks``) run in
+    one call each of their executables, their ended episodes written into ``sink``: (outputs,
+    useful steps, executed lane steps, blocks advanced)."""
+    outs, blocks = lanes.run_block(block_index)
     useful = sum(write_rows(sink, lane_rows, offsets, out, n_lanes) for out, offsets in outs)
-    return outs, useful, lanes_run * BLOCK_STEPS
+    executed = sum(int((to_host(out.blocks) * (len(offsets) // len(out.blocks))).sum())
+                   for out, offsets in outs)
+    return outs, useful, executed * BLOCK_STEPS, blocks
 
 
 class _Buckets:
@@ -774,7 +827,8 @@ class _Buckets:
                 - padding * self.program.episodes)
 
     def run_block(self, block_index: int):
-        """One block of the live lanes: [(output, offsets)], lanes run per device."""
+        """Blocks of the live lanes from ``block_index`` on, in one call: ([(output, offsets)],
+        blocks advanced)."""
         program = self.program
         if self.live is not None:
             # One bucket for every device: the block lasts as long as its largest one anyway.
@@ -783,12 +837,14 @@ class _Buckets:
                 self.state = program.compact(self.state, program.limits)
                 self.bucket = wanted
         compiled = program.block(self.bucket)
-        # A NumPy scalar: making a JAX one costs a dispatch (0.2 ms) a block.
-        self.state, out = compiled(self.state, np.int32(block_index), program.limits)
         size = program.sizes[self.bucket]
+        blocks = blocks_per_call(size)
+        # NumPy scalars: making JAX ones costs a dispatch (0.2 ms) a block.
+        self.state, out = compiled(self.state, np.int32(block_index), program.limits,
+                                   np.int32(blocks))
         self.live = to_host(out.live)
         offsets = np.repeat(np.arange(program.n_devices) * program.lanes_per_device, size)
-        return [(out, offsets)], size * program.n_devices
+        return [(out, offsets)], blocks
 
     def lane_state(self):
         """The whole lane state as it stands (device arrays, in the order the lanes run)."""
@@ -857,13 +913,15 @@ class _Chunks:
         if plan != self.layout:
             self._deal(plan)
         outs = []
+        # Every chunk advances alike: as many blocks as the largest chunk runs in a call.
+        blocks = np.int32(blocks_per_call(max(self.layout)))
         for i, size in enumerate(self.layout):  # dispatched one after another, run async
             compiled = program.block(program.sizes.index(size))
             self.chunks[i], out = compiled(self.chunks[i], np.int32(block_index),
-                                           program.limits)
+                                           program.limits, blocks)
             outs.append((out, np.zeros(size, np.int64)))
         self.live = sum(int(to_host(out.live).sum()) for out, _ in outs)
-        return outs, sum(self.layout)
+        return outs, int(blocks)
 
     def hand_off(self, count: int):
         """Take ``count`` live lanes out of this run for another worker: (lane ids, their
@@ -947,10 +1005,10 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         return Position(block_index, executed, useful, lanes.bucket, elapsed)
 
     while not lanes.done():
-        outs, block_useful, block_executed = _step(lanes, block_index, sink, lane_rows,
-                                                   program.n_lanes)
+        outs, block_useful, block_executed, blocks = _step(lanes, block_index, sink, lane_rows,
+                                                           program.n_lanes)
         useful, executed = useful + block_useful, executed + block_executed
-        block_index += 1
+        block_index += blocks
         elapsed = position.elapsed + time.perf_counter() - running
         if progress is not None:
             progress(Progress(lanes.episodes_done(outs), total, executed, lanes.live_lanes(),
