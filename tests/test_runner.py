@@ -304,3 +304,27 @@ def test_one_kernel_blocks_give_the_thunk_runtimes_results_bit_for_bit(name, par
         # bit for bit, the sign of zero included
         assert np.asarray(one_kernel.final_state[field]).tobytes() == \
             np.asarray(value).tobytes(), field
+
+
+@pytest.mark.parametrize("params", [{}, {"gla_feedback": "return_baseline"},
+                                    {"gla_network": "4-1", "gla_optimizer": "adam"}])
+def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(params, monkeypatch):
+    from twoobserve_jax import runner
+
+    # A single lane's chunk skips the GLA and the coordination where they are not needed
+    # (twoobserve.only_where); a batch computes them and masks them. Here the lanes start
+    # in chunks of four, then finish alone; by default each runs alone throughout.
+    kwargs = dict(seeds=8, episodes=120, max_steps=3_000, params=params, save_tables=True)
+    alone = run_experiment("two_robot", "2observe", **kwargs)
+    monkeypatch.setattr(runner, "CHUNK_SIZES", (4, 1))
+    batched = run_experiment("two_robot", "2observe", **kwargs)
+    assert metrics_equal(alone.metrics, batched.metrics)
+    assert alone.metrics["coordinations"].sum() > 0
+    for field, value in batched.final_state.items():
+        for mine, theirs in zip(jax_leaves(alone.final_state[field]), jax_leaves(value)):
+            assert np.asarray(mine).tobytes() == np.asarray(theirs).tobytes(), field
+
+
+def jax_leaves(value):
+    import jax
+    return jax.tree.leaves(value)

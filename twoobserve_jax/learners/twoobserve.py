@@ -162,6 +162,21 @@ def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field,
     return actions
 
 
+def only_where(needed, compute, otherwise):
+    """``compute()``, whose value matters only in the lanes where ``needed`` [B]: for one lane
+    a branch that skips it when not needed and gives ``otherwise`` (a pytree like compute's
+    value, or a scalar to fill it with) instead; for a batch, computed everywhere. The caller
+    masks the value where not needed, so both give the same bits. (A trapped lane seldom has
+    both agents in sight: its steps skip the GLA and the coordination.)"""
+    if needed.shape[0] != 1:
+        return compute()
+    if not isinstance(otherwise, tuple) and jnp.ndim(otherwise) == 0:
+        fill = otherwise
+        otherwise = jax.tree.map(lambda leaf: jnp.full(leaf.shape, fill, leaf.dtype),
+                                 jax.eval_shape(compute))
+    return jax.lax.cond(needed[0], compute, lambda: otherwise)
+
+
 def consulted_at(tables, env_state) -> jnp.ndarray:
     """[B] bool: the GLAs are consulted in this state (both agents active and in sight)."""
     pos = env_state.pos
@@ -248,8 +263,8 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         preferred = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
         consulted = consulted_at(tables, env_state)
         x = per_agent(feature_map.fn, (None, 0, 0))(tables, pos, pos[:, ::-1])
-        record = per_agent(model.sample)(state.u, x, gla_fields(words)) * consulted[:, None,
-                                                                                    None]
+        record = only_where(consulted, lambda: per_agent(model.sample)(
+            state.u, x, gla_fields(words)) * consulted[:, None, None], 0)
         choice = record[..., 0] == 1
         clash = would_collide(tables, env_state, preferred)
         if danger == "possible":
@@ -258,9 +273,11 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
             in_danger = clash
         beta = jnp.where(choice == in_danger[:, None], 1.0, -1.0).astype(dtype)
         coordinated = choice[:, 0] | choice[:, 1]
-        resolved = coordinate(rows, tables, env_state, preferred, rng.high16(words[:, 0, 1]),
-                              rng.high16(words[:, 1, 1]), fallback)
-        actions = jnp.where((coordinated & clash)[:, None], resolved, preferred)
+        resolve = coordinated & clash
+        resolved = only_where(resolve, lambda: coordinate(
+            rows, tables, env_state, preferred, rng.high16(words[:, 0, 1]),
+            rng.high16(words[:, 1, 1]), fallback), preferred)
+        actions = jnp.where(resolve[:, None], resolved, preferred)
         step = GlaStep(consulted=consulted, record=record, beta=beta, x=x)
         return actions, Decision(coordinated=coordinated, extra=step)
 
@@ -293,11 +310,16 @@ def make_twoobserve(tables, danger: str = "possible", features="distance",
         q = dict(q=cached.q, rows=cached.rows, start_rows=cached.start_rows)
         step = decision.extra
         in_window = step.consulted & live
-        elig = per_agent_hp(lambda u, x, r, L: glanet.eligibility(model, u, x, r, L), 3)(
-            state.u, step.x, step.record, hp.L)
+        # Read only where a lane is in its window (the trace and gain are zeroed elsewhere).
+        elig = only_where(in_window, lambda: per_agent_hp(
+            lambda u, x, r, L: glanet.eligibility(model, u, x, r, L), 3)(
+                state.u, step.x, step.record, hp.L), 0)
         if not delayed:
-            direction = jax.tree.map(lambda e: agents(step.beta, e) * e, elig)
-            u, opt = learn(state, direction, in_window, hp)
+            def learned():
+                direction = jax.tree.map(lambda e: agents(step.beta, e) * e, elig)
+                return learn(state, direction, in_window, hp)
+
+            u, opt = only_where(in_window, learned, (state.u, state.opt))
             return TwoObserveState(**q, u=u, opt=opt)
         ended = result.done if ended is None else ended
         reward = result.reward.astype(dtype)
