@@ -867,6 +867,7 @@ class _Chunks:
         order = np.argsort(host.lane, kind="stable")
         self.host = jax.tree.map(lambda leaf: leaf[order], host)
         self.chunks: list = []  # device chunk states
+        self.last_outs: list = []  # each chunk's last output
         self.lane_ids: list[np.ndarray] = []  # each chunk's lane ids (-1: padding)
         self.layout: tuple[int, ...] = ()
         self.away = np.zeros(len(order), bool)  # lanes another worker runs (``hand_off``)
@@ -912,16 +913,22 @@ class _Chunks:
         plan = plan_chunks(self.live, program.sizes)
         if plan != self.layout:
             self._deal(plan)
-        outs = []
-        # Every chunk advances alike: as many blocks as the largest chunk runs in a call.
-        blocks = np.int32(blocks_per_call(max(self.layout)))
+        outs, self.last_outs = [], []
+        # Every chunk advances alike, as many blocks as the smallest chunk runs in a call: a
+        # larger one is called once a block. (One block a round, single lanes beside a wide
+        # chunk paid the host's cost of a call each block: on the 1000-lane sweeps that cost
+        # more than the wide chunk's re-deals coming 16 blocks apart instead of one.)
+        blocks = blocks_per_call(min(self.layout))
         for i, size in enumerate(self.layout):  # dispatched one after another, run async
             compiled = program.block(program.sizes.index(size))
-            self.chunks[i], out = compiled(self.chunks[i], np.int32(block_index),
-                                           program.limits, blocks)
-            outs.append((out, np.zeros(size, np.int64)))
-        self.live = sum(int(to_host(out.live).sum()) for out, _ in outs)
-        return outs, int(blocks)
+            per_call = min(blocks, blocks_per_call(size))
+            for first in range(0, blocks, per_call):
+                self.chunks[i], out = compiled(self.chunks[i], np.int32(block_index + first),
+                                               program.limits, np.int32(per_call))
+                outs.append((out, np.zeros(size, np.int64)))
+            self.last_outs.append(out)
+        self.live = sum(int(to_host(out.live).sum()) for out in self.last_outs)
+        return outs, blocks
 
     def hand_off(self, count: int):
         """Take ``count`` live lanes out of this run for another worker: (lane ids, their
@@ -942,11 +949,12 @@ class _Chunks:
         self.away[ids] = False
 
     def episodes_done(self, outs) -> int:
-        """The chunks' episodes done (their padding lanes' not counted) and the finished
-        lanes' on the host (lanes run elsewhere count as finished)."""
+        """The chunks' episodes done after their last calls (their padding lanes' not
+        counted) and the finished lanes' on the host (lanes run elsewhere count as
+        finished)."""
         in_chunks = sum(int((ids >= 0).sum()) for ids in self.lane_ids)
         padding = sum(self.layout) - in_chunks
-        return (sum(int(to_host(out.episodes_done).sum()) for out, _ in outs)
+        return (sum(int(to_host(out.episodes_done).sum()) for out in self.last_outs)
                 + (self.program.n_lanes - in_chunks - padding) * self.program.episodes)
 
     def lane_state(self):
