@@ -422,8 +422,8 @@ def _worker_run(kwargs: dict, shard: tuple[int, int], show_progress: bool,
 
 def _run_in_workers(count: int, kwargs: dict, show_progress: bool,
                     checkpoint: "Checkpointing | None" = None) -> ExperimentResult:
-    """The run split into ``count`` shards, each in a worker process pinned to a core, joined
-    into the result of one process."""
+    """The run split into ``count`` shards, shard 0 in this process and each other in a worker
+    process, each pinned to a core of its own, joined into the result of one process."""
     from twoobserve_jax.cores import PinnedPool
 
     start = time.perf_counter()
@@ -434,9 +434,10 @@ def _run_in_workers(count: int, kwargs: dict, show_progress: bool,
     flat = _temporary_memmap(shape, keep_file=True)
     exchange_dir = tempfile.mkdtemp(prefix="twoobserve-blocks-")
     try:
-        parts = PinnedPool(count).run(_worker_run, [
-            (kwargs, (i, count), show_progress, checkpoint and checkpoint.for_worker(i, count),
-             flat.filename, exchange_dir) for i in range(count)])
+        jobs = [(kwargs, (i, count), show_progress, checkpoint and checkpoint.for_worker(i, count),
+                 flat.filename, exchange_dir) for i in range(count)]
+        # Shard 0 runs here, on core 0: it starts while the workers start and import.
+        parts = PinnedPool(count - 1, first_core=1).run(_worker_run, jobs[1:], here=jobs[0])
     finally:
         import os
         os.unlink(flat.filename)  # the mapping lives on; the space goes with the arrays

@@ -32,6 +32,13 @@ def current() -> int | None:
         return None
 
 
+def _threads() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
 def pin(core: int | None = None) -> int | None:
     """Pin this process to ``core`` (an index into ``available()``, taken modulo its length)
     or, with None, to the core it runs on now. Returns the core, or None where pinning is not
@@ -41,18 +48,35 @@ def pin(core: int | None = None) -> int | None:
     if target is None or not hasattr(os, "sched_setaffinity"):
         return None
     # Every thread: sched_setaffinity acts on one thread, and XLA's pools may exist already.
-    try:
-        threads = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        threads = [0]
     pinned = False
-    for thread in threads:
+    for thread in _threads():
         try:
             os.sched_setaffinity(thread, {target})
             pinned = True
         except OSError:  # a thread that has ended
             pass
     return target if pinned else None
+
+
+class pinned_to:
+    """``with pinned_to(core):`` this process pinned to ``core`` (as ``pin``), and every thread
+    it has then given back the cores it had before."""
+
+    def __init__(self, core: int | None):
+        self.core = core
+
+    def __enter__(self):
+        self.before = available()
+        return pin(self.core)
+
+    def __exit__(self, *exc):
+        if hasattr(os, "sched_setaffinity"):
+            for thread in _threads():
+                try:
+                    os.sched_setaffinity(thread, set(self.before))
+                except OSError:  # a thread that has ended
+                    pass
+        return False
 
 
 def _pinned_worker(cache_dir, counter):
@@ -73,7 +97,7 @@ class PinnedPool:
     process's compilation cache. ``run(fn, jobs)`` returns ``[fn(*job) for job in jobs]`` in
     order; on an error or Ctrl-C the running workers are terminated, not awaited."""
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, first_core: int = 0):
         import concurrent.futures
         import multiprocessing
 
@@ -82,13 +106,20 @@ class PinnedPool:
         context = multiprocessing.get_context("spawn")
         self.pool = concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=context, initializer=_pinned_worker,
-            initargs=(jax.config.jax_compilation_cache_dir, context.Value("i", 0)))
+            initargs=(jax.config.jax_compilation_cache_dir, context.Value("i", first_core)))
 
-    def run(self, fn, jobs: list) -> list:
+    def run(self, fn, jobs: list, here: tuple | None = None) -> list:
+        """With ``here``, one more job runs in this process, pinned to core 0 meanwhile,
+        while the workers run theirs (so it starts without a worker's 1-1.5 s of start and
+        imports); its result comes first."""
         futures = [self.pool.submit(fn, *job) for job in jobs]
         processes = list((self.pool._processes or {}).values())
         try:
-            return [future.result() for future in futures]
+            mine = []
+            if here is not None:
+                with pinned_to(0):
+                    mine = [fn(*here)]
+            return mine + [future.result() for future in futures]
         finally:
             self.pool.shutdown(wait=False, cancel_futures=True)
             for process in processes:

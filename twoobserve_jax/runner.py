@@ -285,6 +285,17 @@ class Program:
             if not self._compile_unclaimed(after=after):
                 time.sleep(0.02)
 
+    def compile_if_unclaimed(self, bucket: int) -> None:
+        """With an active exchange, obtain bucket ``bucket``'s block now unless another worker
+        has claimed it and not compiled it yet (then ``block`` waits for it later)."""
+        if self.exchange is None or not self.exchange.active or bucket in self._compiled:
+            return
+        start = time.perf_counter()
+        compiled, _ = self._compile(bucket, waiting=False)
+        if compiled is not None:
+            self._compiled[bucket] = compiled
+        self.compile_seconds += time.perf_counter() - start
+
     def _compile_unclaimed(self, after: int) -> bool:
         """Compile the first block after bucket ``after`` that no worker has claimed and this
         one has not compiled or queued; False if there is none."""
@@ -985,6 +996,11 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         sink = np.zeros((program.n_lanes, program.episodes, n_metrics), np.int64)
     lane_rows = np.arange(program.n_lanes) if lane_rows is None else np.asarray(lane_rows)
     program.exchange = exchange
+    if checkpoint is None and program.chunked:
+        # The first chunk's block is the longest compile a run waits for: a worker that finds
+        # it unclaimed takes it first, and one that finds it claimed the initial state's.
+        program.compile_if_unclaimed(program.sizes.index(
+            plan_chunks(program.n_lanes, program.sizes)[0]))
     state = program.initial_state()
     position = Position()
     restored = checkpoint.restore(state) if checkpoint is not None else None
