@@ -171,8 +171,11 @@ def only_where(needed, compute, otherwise):
     if needed.shape[0] != 1:
         return compute()
     if not isinstance(otherwise, tuple) and jnp.ndim(otherwise) == 0:
-        fill = otherwise
-        otherwise = jax.tree.map(lambda leaf: jnp.full(leaf.shape, fill, leaf.dtype),
+        # Built from the lane's own flag, so that under shard_map it varies over devices as
+        # the computed value does.
+        fill = jnp.where(needed[0], otherwise, otherwise)
+        otherwise = jax.tree.map(lambda leaf: jnp.broadcast_to(fill.astype(leaf.dtype),
+                                                               leaf.shape),
                                  jax.eval_shape(compute))
     return jax.lax.cond(needed[0], compute, lambda: otherwise)
 
