@@ -211,7 +211,7 @@ def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(monkeypatch):
     monkeypatch.setattr(runner._Chunks, "_deal",
                         lambda self, layout: (deals.append(layout), deal(self, layout))[1])
     # A menu whose wide chunk 40 lanes fill (the default's is 256), padded as lanes finish;
-    # while a wide chunk runs the single lanes run one block a call, then several.
+    # beside a wide chunk (called once a block) the single lanes run 16 blocks a call.
     monkeypatch.setattr(runner, "CHUNK_SIZES", (16, 1))
     epsilons = [0.05, 0.4]
     kwargs = dict(episodes=60, max_steps=2_000, save_tables=True)
@@ -309,6 +309,8 @@ def test_one_kernel_blocks_give_the_thunk_runtimes_results_bit_for_bit(name, par
 @pytest.mark.parametrize("params", [{}, {"gla_feedback": "return_baseline"},
                                     {"gla_network": "4-1", "gla_optimizer": "adam"}])
 def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(params, monkeypatch):
+    import jax
+
     from twoobserve_jax import runner
 
     # A single lane's chunk skips the GLA and the coordination where they are not needed
@@ -321,10 +323,6 @@ def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(params, mo
     assert metrics_equal(alone.metrics, batched.metrics)
     assert alone.metrics["coordinations"].sum() > 0
     for field, value in batched.final_state.items():
-        for mine, theirs in zip(jax_leaves(alone.final_state[field]), jax_leaves(value)):
+        for mine, theirs in zip(jax.tree.leaves(alone.final_state[field]),
+                                jax.tree.leaves(value)):
             assert np.asarray(mine).tobytes() == np.asarray(theirs).tobytes(), field
-
-
-def jax_leaves(value):
-    import jax
-    return jax.tree.leaves(value)
