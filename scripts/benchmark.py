@@ -4,9 +4,9 @@
     python scripts/benchmark.py [--json OUT] [--parts grid,sweep] [--episodes N] ...
 
 1. kernels: per learner (TunnelToGoal), the kernels one step of a 16-lane chunk launches on the
-   thunk runtime (its scatters kept), and whether the 16- and 1-lane chunks' blocks compiled
-   into one kernel (as they run), read from the compiled program: deterministic, and at small
-   batches the step's cost.
+   thunk runtime (its scatters kept), and whether the 16- and 1-lane chunks' blocks and the
+   CPU's default serial chunk of 32 compiled into one kernel (as they run), read from the
+   compiled program: deterministic, and at small batches the step's cost.
 2. latency: one lane's step per learner, dtype float32 and float64: 1 seed x 3,000 episodes on
    TunnelToGoal, cap 10,000, (wall - compile) / useful steps, in a process pinned to one core,
    after an untimed one-episode run of the same learner (a process's first run imports).
@@ -19,7 +19,7 @@
 5. devices: a 200-lane il sweep on one device and split over two forced host devices.
 6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 16-lane step on
    the thunk runtime, whether a 16-lane block is one kernel, and the steady-state step time at
-   1, 16 and 256 lanes (a chunk of each size).
+   1, 16 and 256 lanes (a chunk of each size) and per lane in a serial chunk of 32.
 7. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
    time, from the JAX profiler's trace of one block.
 
@@ -92,7 +92,10 @@ def measure_kernels() -> dict:
             out[learner] = {"step_kernels_16": thunk_step_kernels(learner, tables),
                             **{f"one_kernel_{lanes}": block_in_one_kernel(
                                 default_program(learner, tables, lanes, 10, chunk=lanes))
-                                for lanes in (16, 1)}}
+                                for lanes in (16, 1)},
+                            # the CPU's default chunk: 32 lanes one after another
+                            "one_kernel_serial_32": block_in_one_kernel(
+                                default_program(learner, tables, 32, 10))}
     return out
 
 
@@ -192,10 +195,10 @@ def measure_devices(devices: int, episodes: int, max_steps: int) -> dict:
 
 
 def measure_maps(blocks: int = 8) -> dict:
-    """Per bundled map and learner: the lane state's bytes per lane, the kernels of a 64-lane
+    """Per bundled map and learner: the lane state's bytes per lane, the kernels of a 16-lane
     step (thunk runtime), whether a 16-lane block is one kernel, and the steady-state time of
-    one step at 1, 16 and 64 lanes (``blocks`` blocks after two of warm-up, unbounded
-    episodes, pinned), float64."""
+    one step at 1, 16 and 256 lanes and of one lane's step in a serial chunk of 32 (the CPU's
+    default; ``blocks`` calls after two of warm-up, unbounded episodes, pinned), float64."""
     import time
 
     import jax
@@ -203,7 +206,7 @@ def measure_maps(blocks: int = 8) -> dict:
 
     from twoobserve_jax import cores, env, memory
     from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-    from twoobserve_jax.runner import BLOCK_STEPS, block_in_one_kernel, blocks_per_call
+    from twoobserve_jax.runner import BLOCK_STEPS, block_in_one_kernel
 
     cores.pin()
     out = {}
@@ -212,12 +215,15 @@ def measure_maps(blocks: int = 8) -> dict:
             tables = env.build_tables(load_map(name))
             for learner in LEARNERS:
                 row = {}
-                for lanes in (1, 16, 256):
-                    program = default_program(learner, tables, lanes, 10**6, chunk=lanes)
+                for lanes in (1, 16, 256, "serial_32"):
+                    # "serial_32": the CPU's default chunk, 32 lanes one after another
+                    program = (default_program(learner, tables, 32, 10**6)
+                               if lanes == "serial_32" else
+                               default_program(learner, tables, lanes, 10**6, chunk=lanes))
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
                     block = program.block(0)
                     state = chunk_of(program.init(), program.sizes[0])
-                    per_call = blocks_per_call(program.sizes[0])  # as a run calls it
+                    per_call = program.blocks_per_call(program.sizes[0])  # as a run calls it
                     timings = []
                     for b in range(blocks + 2):
                         begin = time.perf_counter()
@@ -226,6 +232,8 @@ def measure_maps(blocks: int = 8) -> dict:
                         jax.block_until_ready(result.live)
                         timings.append(time.perf_counter() - begin)
                     row[f"us_per_step_{lanes}"] = 1e6 * min(timings[2:]) / BLOCK_STEPS / per_call
+                    if lanes == "serial_32":  # per lane: the chunk's lanes run in turn
+                        row["us_per_step_serial_32"] /= 32
                     if lanes == 16:
                         row["one_kernel_16"] = block_in_one_kernel(program)
                         row["state_bytes_per_lane"] = state_bytes // lanes
@@ -383,8 +391,9 @@ def print_report(report: dict) -> None:
             f"{k} {sum(v['step_kernels_16'].values())} ({v['step_kernels_16'].get('fusion', 0)} "
             f"fusions, {v['step_kernels_16'].get('copy', 0)} copies)"
             for k, v in report["kernels"].items()))
-        print("block in one kernel (16 lanes / 1 lane): " + ", ".join(
-            f"{k} {v['one_kernel_16']} / {v['one_kernel_1']}" for k, v in report["kernels"].items()))
+        print("block in one kernel (16 lanes / 1 lane / serial 32, the CPU's default): "
+              + ", ".join(f"{k} {v['one_kernel_16']} / {v['one_kernel_1']} / "
+                          f"{v.get('one_kernel_serial_32')}" for k, v in report["kernels"].items()))
     if "latency" in report:
         print("\none lane's step (1 seed x 3,000 episodes, tunnel_to_goal, cap 10,000, pinned):")
         for k, v in report["latency"].items():
@@ -406,15 +415,15 @@ def print_report(report: dict) -> None:
     if "maps" in report:
         print("\nper map and learner (float64, unbounded, pinned; state per lane, kernels of a "
               "16-lane step on the thunk runtime, 16-lane block in one kernel, steady-state us per "
-              "step at 1, 16 and 256 lanes):")
+              "step at 1, 16 and 256 lanes, and per lane's step in a serial chunk of 32):")
         print(f"  {'map':15} {'learner':9} {'state/lane':>11} {'kernels':>7} {'1 kernel':>8} "
-              f"{'1 lane':>7} {'16 lanes':>8} {'256 lanes':>9}")
+              f"{'1 lane':>7} {'16 lanes':>8} {'256 lanes':>9} {'serial 32':>9}")
         for key, row in report["maps"].items():
             name, learner = key.split()
             print(f"  {name:15} {learner:9} {row['state_bytes_per_lane'] / 1e3:9.1f}KB "
                   f"{row['kernels_16_thunk']:7d} {str(row['one_kernel_16']):>8} "
                   f"{row['us_per_step_1']:7.2f} {row['us_per_step_16']:8.2f} "
-                  f"{row['us_per_step_256']:9.2f}")
+                  f"{row['us_per_step_256']:9.2f} {row.get('us_per_step_serial_32', 0):9.3f}")
     if "devices" in report:
         one, two = report["devices"]
         print(f"\n200-lane il sweep: 1 device {one['useful_steps_per_second'] / 1e6:.2f}M "

@@ -182,43 +182,56 @@ def test_buckets_shrink_and_cover():
 def test_chunk_plans_cover_the_live_lanes_and_shrink():
     from twoobserve_jax.runner import chunk_sizes, plan_chunks
 
-    assert chunk_sizes(1000) == (256, 1)
-    assert chunk_sizes(256) == (256, 1) and chunk_sizes(40) == (1,)
-    assert chunk_sizes(10) == (1,) and chunk_sizes(1) == (1,)  # a paper program's
-    for n in (1000, 300, 40):
-        sizes, previous = chunk_sizes(n), n + 256
-        for live in range(n, -1, -1):
-            plan = plan_chunks(live, sizes)
-            assert sum(plan) >= live and set(plan) <= set(sizes)
-            assert list(plan) == sorted(plan, reverse=True)
-            if plan:  # no chunk is all padding
-                assert sum(plan) - plan[-1] < live
-            assert sum(plan) <= previous  # plans only shrink as lanes finish
-            previous = sum(plan)
-    assert plan_chunks(1, chunk_sizes(1000)) == (1,)  # a last trapped lane runs alone
-    assert plan_chunks(500, chunk_sizes(1000)) == (256, 256)
-    assert plan_chunks(300, chunk_sizes(1000)) == (256,) + (1,) * 44
-    assert plan_chunks(200, chunk_sizes(1000)) == (256,)  # over half a chunk: padded
-    assert plan_chunks(128, chunk_sizes(1000)) == (1,) * 128
-    assert plan_chunks(0, chunk_sizes(1000)) == ()
+    # The CPU: serial chunks only; their width at most the run's lanes (a paper program's ten).
+    assert chunk_sizes(1000) == (32,) and chunk_sizes(32) == (32,)
+    assert chunk_sizes(10) == (10,) and chunk_sizes(1) == (1,)
+    # Elsewhere: wide chunks, and single lanes for the last few.
+    assert chunk_sizes(1000, "gpu") == (256, 1) and chunk_sizes(256, "gpu") == (256, 1)
+    assert chunk_sizes(40, "gpu") == (1,) and chunk_sizes(10, "gpu") == (1,)
+    for platform in ("cpu", "gpu"):
+        for n in (1000, 300, 40):
+            sizes, previous = chunk_sizes(n, platform), n + 256
+            for live in range(n, -1, -1):
+                plan = plan_chunks(live, sizes)
+                assert sum(plan) >= live and set(plan) <= set(sizes)
+                assert list(plan) == sorted(plan, reverse=True)
+                if plan:  # no chunk is all padding
+                    assert sum(plan) - plan[-1] < live
+                assert sum(plan) <= previous  # plans only shrink as lanes finish
+                previous = sum(plan)
+    assert plan_chunks(500, chunk_sizes(1000)) == (32,) * 16  # the last one padded
+    assert plan_chunks(1, chunk_sizes(1000)) == (32,)  # a finished lane costs nothing there
+    gpu = chunk_sizes(1000, "gpu")
+    assert plan_chunks(1, gpu) == (1,)  # a last trapped lane runs alone
+    assert plan_chunks(500, gpu) == (256, 256)
+    assert plan_chunks(300, gpu) == (256,) + (1,) * 44
+    assert plan_chunks(200, gpu) == (256,)  # over half a chunk: padded
+    assert plan_chunks(128, gpu) == (1,) * 128
+    assert plan_chunks(0, gpu) == ()
 
 
-def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(monkeypatch):
+# Menus whose wide chunk 40 lanes fill (a GPU's is 256), padded as lanes finish, beside
+# serial chunks of one lane and of four (which run 16 blocks a call beside a wide chunk
+# called once a block); and the CPU's serial chunks only (40 lanes in two of 32).
+@pytest.mark.parametrize("menu,first", [((16, 1), (16, 16) + (1,) * 8),
+                                        ((16, 4), (16, 16, 4, 4)), (None, (32, 32))])
+def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(menu, first, monkeypatch):
     from twoobserve_jax import runner
 
     deals = []
     deal = runner._Chunks._deal
     monkeypatch.setattr(runner._Chunks, "_deal",
                         lambda self, layout: (deals.append(layout), deal(self, layout))[1])
-    # A menu whose wide chunk 40 lanes fill (the default's is 256), padded as lanes finish;
-    # beside a wide chunk (called once a block) the single lanes run 16 blocks a call.
-    monkeypatch.setattr(runner, "CHUNK_SIZES", (16, 1))
+    if menu is not None:
+        monkeypatch.setattr(runner, "CHUNK_SIZES", {"cpu": menu})
     epsilons = [0.05, 0.4]
     kwargs = dict(episodes=60, max_steps=2_000, save_tables=True)
     many = run_experiment("tunnel_to_goal", "il", seeds=20, grid={"epsilon": epsilons},
                           **kwargs)
-    # 40 lanes in chunks of 16 and single lanes, dealt anew as they finish
-    assert deals[0] == (16, 16) + (1,) * 8 and len(deals) >= 3 and 16 not in deals[-1], deals
+    # dealt anew as they finish
+    assert deals[0] == first and len(deals) >= 2, deals
+    if menu is not None:
+        assert len(deals) >= 3 and 16 not in deals[-1], deals
     for point, seed in [(0, 0), (0, 13), (1, 19)]:
         alone = run_experiment("tunnel_to_goal", "il", seeds=[seed],
                                params={"epsilon": epsilons[point]}, **kwargs)
@@ -287,6 +300,10 @@ def test_small_buckets_run_their_block_as_one_kernel(name):
         for bucket in (1, 2):  # 16 lanes, one block a call; one lane, several
             assert block_in_one_kernel(program, bucket), program.sizes[bucket]
             assert step_kernels(program, bucket) == {}
+        # the CPU's default: serial chunks of 32 lanes, one after another in one kernel
+        program = small_program(name, "tunnel_to_goal", 300)
+        assert program.sizes == (32,) and block_in_one_kernel(program, 0)
+        assert step_kernels(program, 0) == {}
 
 
 @pytest.mark.parametrize("name,params", [("il", {}), ("js", {}), ("mmdp", {}),
@@ -315,10 +332,11 @@ def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(params, mo
 
     # A single lane's chunk skips the GLA and the coordination where they are not needed
     # (twoobserve.only_where); a batch computes them and masks them. Here the lanes start
-    # in chunks of four, then finish alone; by default each runs alone throughout.
+    # in chunks of four, then finish alone; by default each runs alone throughout (a
+    # serial chunk's lanes run one after another).
     kwargs = dict(seeds=8, episodes=120, max_steps=3_000, params=params, save_tables=True)
     alone = run_experiment("two_robot", "2observe", **kwargs)
-    monkeypatch.setattr(runner, "CHUNK_SIZES", (4, 1))
+    monkeypatch.setattr(runner, "CHUNK_SIZES", {"cpu": (4, 1)})
     batched = run_experiment("two_robot", "2observe", **kwargs)
     assert metrics_equal(alone.metrics, batched.metrics)
     assert alone.metrics["coordinations"].sum() > 0

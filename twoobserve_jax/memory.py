@@ -82,18 +82,22 @@ def device_limit_bytes(device) -> int | None:
 def program_device_bytes(program) -> int:
     """One program's peak device bytes per device: its lane state, copied while a block runs,
     plus the largest bucket's output rows and random words (a one-device run: all its first
-    chunks', which are dispatched together and may pad the lanes up; its single lanes' calls
+    chunks', which are dispatched together and may pad the lanes up; its serial chunks' calls
     hold several blocks' rows)."""
     state = program.state_shape()
     lanes = program.sizes[0]
     row_lanes = max(size * blocks_per_call(size) for size in program.sizes)
     if program.chunked:
-        lanes = sum(plan_chunks(program.lanes_per_device, program.sizes))
-        # A single lane's call holds the rows of up to MAX_BLOCKS_PER_CALL blocks; a plan has
-        # at most half the next size's single lanes (all lanes, without a larger size).
-        singles = (program.lanes_per_device if len(program.sizes) == 1
-                   else min(program.lanes_per_device, program.sizes[-2] // 2))
-        row_lanes = lanes + singles * (MAX_BLOCKS_PER_CALL - 1)
+        plan = plan_chunks(program.lanes_per_device, program.sizes)
+        lanes = sum(plan)
+        # A serial chunk's call holds each of its lanes' rows of up to MAX_BLOCKS_PER_CALL
+        # blocks; besides the first plan's chunks, a later plan has at most half the next
+        # size's lanes in serial chunks.
+        row_lanes = sum(program.blocks_per_call(size) * size for size in plan)
+        if len(program.sizes) > 1:
+            serial = program.sizes[-1]
+            most = min(program.lanes_per_device, program.sizes[-2] // 2)
+            row_lanes += -(-most // serial) * serial * MAX_BLOCKS_PER_CALL
     state_bytes = sum(np.prod(leaf.shape[1:], dtype=np.int64) * leaf.dtype.itemsize
                       for leaf in jax.tree.leaves(state)) * max(lanes, program.lanes_per_device)
     n_metrics = len(METRIC_NAMES) + program.tables.n_agents

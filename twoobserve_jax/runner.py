@@ -9,8 +9,9 @@ arithmetically). Between blocks the Python driver copies the ended episodes'
 rows into the host's metrics array (memory or a memory map: the device holds
 no [lanes, E] buffer) and reports progress. Work follows the live lanes: on one
 device they run as chunks of a few fixed sizes (``CHUNK_SIZES``; one compiled
-block per size, called once per chunk), dealt anew into fewer or smaller chunks
-as lanes finish (``plan_chunks``); over several devices, when each device's live
+block per size, called once per chunk; the last size a serial chunk, whose lanes
+run one after another, on the CPU the only one), dealt anew into fewer or smaller
+chunks as lanes finish (``plan_chunks``); over several devices, when each device's live
 lanes fit a smaller bucket they move to the front and that bucket's block runs.
 Each size's block compiles on first use.
 
@@ -54,20 +55,21 @@ BUCKET_RATIO = 2
 # (4.5 us a step).
 MIN_BUCKET = 16
 TAIL_BUCKETS = (4, 1)
-# A one-device run steps its live lanes as chunks of these sizes (largest first), each size one
-# executable called once per chunk: a chunk's block depends on its size alone, never on the
-# run's lane count, so a run compiles at most two blocks (a halving run of 1000 lanes compiled
-# nine) and runs of other sizes or grids on the same map and learner reuse them through the
-# persistent cache. Per lane a 256-lane step costs what a 500-lane one does (il 0.083 against
-# 0.085 us, 2observe 0.33 against 0.33; pinned, float64). A single lane runs as one kernel
-# (``writes``) and up to MAX_BLOCKS_PER_CALL blocks a call: il 0.14, 2observe 0.44-0.6 us a
-# step, about what a lane of a 16-lane chunk cost (0.10 and 0.5), and it idles no lanes. So
-# no size lies between: on the 1000-lane 2observe sweep (2 workers, a new compile cache each
-# run) (256, 1) took 26.7-29.8 CPU-seconds against 33.8-36.4 with a 16 between (its compile,
-# 2-3 s, cost more than it saved), il 35.5-44.5 against 37.8-43.6; a paper program's ten lanes
-# as single lanes ran il 1.6-1.7 s and 2observe 3.0-3.8 s against 2.5-2.6 and 5.4-5.5 s as a
-# ten-lane chunk (compile included). (256, 64, 16, 4, 1) and (16, 1) were slower still.
-CHUNK_SIZES = (256, 1)
+# A one-device run steps its live lanes as chunks of these sizes (largest first; by the
+# device's platform), each size one executable called once per chunk: a chunk's block depends
+# on its size alone, never on the run's lane count, and runs of other sizes or grids on the
+# same map and learner reuse it through the persistent cache. The last size is a serial
+# chunk's: its lanes run one after another in one call, each as a one-lane block (one kernel,
+# ``writes``; up to MAX_BLOCKS_PER_CALL blocks, none once the lane has finished), so a
+# finished or padding lane costs nothing and the chunk never waits for its slowest lane. On
+# XLA:CPU a lane's step costs about as much alone as in a wide batch (pinned, float64: il 0.094
+# against 0.085 us a lane in a 256-lane chunk; 2observe 0.19-0.22 against 0.33, its single lane
+# skipping the GLA's work where it is idle, ``twoobserve.only_where``), so the CPU runs serial
+# chunks only. The 1000-lane sweep (2 workers, a new compile cache each run) against (256, 1):
+# il 9.6-10.2 s against 12.9-13.8, 2observe 5.8-6.5 s against 8.6-9.5. Serial widths 16 and 32
+# ran alike, 8 and 128 slower (more calls; longer idle tails). Elsewhere (a GPU) a lane alone
+# wastes the device: wide chunks, and single lanes for the last few.
+CHUNK_SIZES = {"cpu": (32,), "default": (256, 1)}
 # A call of a compiled block costs about 0.1 ms on the host whatever its size: a one-lane
 # chunk's block (512 steps: il 0.07 ms, 2observe 0.22-0.3 ms) runs up to this many blocks in
 # one call, a chunk of c lanes up to MAX_BLOCKS_PER_CALL // c (``blocks_per_call``); one
@@ -126,10 +128,13 @@ def bucket_sizes(n_lanes: int, ratio: int = BUCKET_RATIO, smallest: int = MIN_BU
     return tuple(sizes)
 
 
-def chunk_sizes(n_lanes: int) -> tuple[int, ...]:
-    """The chunk sizes of a one-device run of ``n_lanes`` lanes, largest first: those of
-    ``CHUNK_SIZES`` up to ``n_lanes`` (single lanes only, for a paper program's ten)."""
-    return tuple(size for size in CHUNK_SIZES if size <= n_lanes)
+def chunk_sizes(n_lanes: int, platform: str = "cpu") -> tuple[int, ...]:
+    """The chunk sizes of a one-device run of ``n_lanes`` lanes, largest first, the last a
+    serial chunk's: those of ``CHUNK_SIZES[platform]`` (or ``["default"]``) up to
+    ``n_lanes``, and a serial chunk of at most ``n_lanes``."""
+    menu = CHUNK_SIZES[platform if platform in CHUNK_SIZES else "default"]
+    wide = tuple(size for size in menu[:-1] if size <= n_lanes)
+    return wide + (min(menu[-1], max(n_lanes, 1)),)
 
 
 def blocks_per_call(size: int) -> int:
@@ -177,7 +182,7 @@ class BlockOutput(NamedTuple):
     live, episodes_done, longest: [D], lanes still running, episodes ended so far, and the
       longest current episode.
     blocks: [D] int32, the blocks run (a chunk's call runs several, ``blocks_per_call``,
-      and stops early once none of its lanes is live).
+      and stops early once none of its lanes is live); a serial chunk's [B], per lane.
     """
 
     rows: jnp.ndarray
@@ -199,7 +204,9 @@ class Program:
     ``block index``, ... of at most ``blocks`` (at most ``blocks_per_call(size)``), stopping
     early once no lane is live; compiled on first use, so a run compiles only the buckets it
     reaches. A ``chunked`` (one-device) program's block takes a chunk of exactly that many
-    lanes, and ``execute`` keeps the live lanes in chunks of ``sizes`` (``plan_chunks``); a
+    lanes, and ``execute`` keeps the live lanes in chunks of ``sizes`` (``plan_chunks``), the
+    last a serial chunk (its lanes one after another, each up to MAX_BLOCKS_PER_CALL blocks
+    a call, ``Program.blocks_per_call``); a
     multi-device program's takes the whole state and runs its first ``sizes[bucket]`` lanes
     per device, and ``compact(state, limits)`` moves each device's live lanes to the front.
     ``limits`` ([2] int64: episodes per lane, step cap or 0) are inputs, not constants:
@@ -239,6 +246,13 @@ class Program:
             self._state_shape = jax.eval_shape(self.init)
             self.compile_seconds += time.perf_counter() - begin
         return self._state_shape
+
+    def blocks_per_call(self, size: int) -> int:
+        """How many blocks a call of size ``size``'s executable may run: a serial chunk's
+        (a chunked program's last size) MAX_BLOCKS_PER_CALL, others ``blocks_per_call``."""
+        if self.chunked and size == self.sizes[-1]:
+            return MAX_BLOCKS_PER_CALL
+        return blocks_per_call(size)
 
     def chunk_shape(self, lanes: int):
         """The shapes of a chunk of ``lanes`` lanes of the lane state."""
@@ -553,7 +567,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
     ``init_learner``, if given, replaces the learner's initial state (a pytree with leading
     axis N). With several ``devices`` the lane axis is split over them (``shard_map``): each
     device runs its own lanes and compaction. ``chunks``: one device's chunk sizes, largest
-    first, ending in 1 (default ``chunk_sizes``). Call it, and ``execute``, inside
+    first, the last a serial chunk's (default ``chunk_sizes``). Call it, and ``execute``, inside
     ``jax.enable_x64(True)``."""
     check_x64()
     rows_per_block = episode_rows_per_block(tables, max_steps)
@@ -565,9 +579,12 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
     per_device = -(-n_lanes // n_devices)
     padded = per_device * n_devices
     chunked = n_devices == 1
-    if chunks is not None and (not chunked or tuple(chunks)[-1:] != (1,)):
-        raise ValueError(f"chunk sizes {chunks} must end in 1 and need one device")
-    sizes = (tuple(chunks) if chunks is not None else chunk_sizes(per_device)) if chunked \
+    if chunks is not None and (not chunked or not chunks or min(chunks) < 1
+                               or list(chunks) != sorted(set(chunks), reverse=True)):
+        raise ValueError(f"chunk sizes {chunks} must be distinct positive sizes, largest "
+                         f"first, on one device")
+    sizes = (tuple(chunks) if chunks is not None
+             else chunk_sizes(per_device, devices[0].platform)) if chunked \
         else bucket_sizes(per_device)
     n_metrics = len(METRIC_NAMES) + n_agents
 
@@ -665,38 +682,76 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         (part, ints, extra, rows), _ = jax.lax.scan(step, (*pack(part), rows), next_words)
         return unpack(part, ints, extra), rows
 
+    def chunk_blocks(part, block_index, limits, blocks, capacity):
+        """Blocks ``block_index``, ... of the lanes ``part`` (at most ``blocks``, at most
+        ``capacity``; none after one that leaves no lane live): (part, rows [B, capacity *
+        rows_per_block + 1, M], blocks run, episodes at the start)."""
+        first = part.episode
+        # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
+        rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
+                                (first.shape[0], capacity * rows_per_block + 1, n_metrics))
+        none = jnp.zeros_like(first[0])  # a device's own count (under shard_map)
+        if capacity == 1:
+            part, rows = block_steps(part, rows, first, block_index, limits)
+            return part, rows, none + 1, first
+
+        def more(carry):
+            ran, part, _ = carry
+            return (ran < blocks) & (part.episode < limits[0]).any()
+
+        def one_block(carry):
+            ran, part, rows = carry
+            return (ran + 1, *block_steps(part, rows, first, block_index + ran, limits))
+
+        ran, part, rows = jax.lax.while_loop(more, one_block, (none, part, rows))
+        return part, rows, ran, first
+
+    def block_output(state, rows, lane, first, ended, limits, blocks):
+        running = state.episode < limits[0]
+        longest = jnp.where(running, state.steps, 0).max()
+        return BlockOutput(rows=rows[:, :-1], lane=lane, first=first, ended=ended,
+                           live=running.sum()[None], episodes_done=state.episode.sum()[None],
+                           longest=longest[None], blocks=blocks)
+
     def device_block(size, state, block_index, limits, blocks):
         """One device's blocks ``block_index``, ... (at most ``blocks`` of them, at most
         ``blocks_per_call(size)``; none after one that leaves no lane live) over its first
         ``size`` lanes (``limits``: see ``Program``)."""
-        capacity = blocks_per_call(size)
         part = jax.tree.map(lambda x: x[:size], state)
-        first = part.episode
-        # Built from a lane array, so that under shard_map it varies over devices as the lanes do.
-        rows = jnp.broadcast_to(jnp.zeros_like(first, COUNTER_DTYPE)[:, None, None],
-                                (size, capacity * rows_per_block + 1, n_metrics))
-        none = jnp.zeros_like(first[0])  # a device's own count (under shard_map)
-        if capacity == 1:
-            part, rows = block_steps(part, rows, first, block_index, limits)
-            ran = none + 1
-        else:
-            def more(carry):
-                ran, part, _ = carry
-                return (ran < blocks) & (part.episode < limits[0]).any()
-
-            def one_block(carry):
-                ran, part, rows = carry
-                return (ran + 1, *block_steps(part, rows, first, block_index + ran, limits))
-
-            ran, part, rows = jax.lax.while_loop(more, one_block, (none, part, rows))
+        part, rows, ran, first = chunk_blocks(part, block_index, limits, blocks,
+                                              blocks_per_call(size))
         state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
                              state, part)
-        running = state.episode < limits[0]
-        longest = jnp.where(running, state.steps, 0).max()
-        return state, BlockOutput(rows=rows[:, :-1], lane=part.lane, first=first,
-                                  ended=part.episode - first, live=running.sum()[None],
-                                  episodes_done=state.episode.sum()[None], longest=longest[None],
-                                  blocks=ran[None])
+        return state, block_output(state, rows, part.lane, first, part.episode - first, limits,
+                                   ran[None])
+
+    def serial_block(size, state, block_index, limits, blocks):
+        """A serial chunk's blocks: its ``size`` lanes one after another, each a one-lane
+        chunk's blocks ``block_index``, ... (at most ``blocks``, at most MAX_BLOCKS_PER_CALL,
+        none after its last live one); ``BlockOutput.blocks`` [size] per lane."""
+        capacity = MAX_BLOCKS_PER_CALL
+        first = state.episode
+        rows = jnp.zeros((size, capacity * rows_per_block + 1, n_metrics), COUNTER_DTYPE)
+        ran = jnp.zeros((size,), jnp.int32)
+
+        def run_lane(i, carry):
+            state, rows, ran = carry
+            lane = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i, 1), state)
+            lane, lane_rows, lane_ran, _ = chunk_blocks(lane, block_index, limits, blocks,
+                                                        capacity)
+            state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, i, 0),
+                                 state, lane)
+            return (state, jax.lax.dynamic_update_slice_in_dim(rows, lane_rows, i, 0),
+                    jax.lax.dynamic_update_slice_in_dim(ran, lane_ran[None], i, 0))
+
+        def one_lane(i, carry):
+            # A finished lane is not copied out and back (a trapped lane's chunk is mostly those).
+            return jax.lax.cond(carry[0].episode[i] < limits[0], run_lane, lambda i, c: c, i,
+                                carry)
+
+        state, rows, ran = jax.lax.fori_loop(0, size, one_lane, (state, rows, ran))
+        return state, block_output(state, rows, state.lane, first, state.episode - first,
+                                   limits, ran)
 
     def live_first(state, limits):
         order = jnp.argsort(state.episode >= limits[0], stable=True)
@@ -704,7 +759,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
 
     lane_sharding = None
     if n_devices == 1:
-        per_bucket = lambda size: functools.partial(device_block, size)  # noqa: E731
+        per_bucket = lambda size: functools.partial(  # noqa: E731
+            serial_block if size == sizes[-1] else device_block, size)
         compact = live_first
         # Seeds and hyperparameters are arguments, not constants: runs of equal lane counts
         # share the executable (a run's workers, the persistent cache).
@@ -929,10 +985,10 @@ class _Chunks:
         # larger one is called once a block. (One block a round, single lanes beside a wide
         # chunk paid the host's cost of a call each block: on the 1000-lane sweeps that cost
         # more than the wide chunk's re-deals coming 16 blocks apart instead of one.)
-        blocks = blocks_per_call(min(self.layout))
+        blocks = program.blocks_per_call(min(self.layout))
         for i, size in enumerate(self.layout):  # dispatched one after another, run async
             compiled = program.block(program.sizes.index(size))
-            per_call = min(blocks, blocks_per_call(size))
+            per_call = min(blocks, program.blocks_per_call(size))
             for first in range(0, blocks, per_call):
                 self.chunks[i], out = compiled(self.chunks[i], np.int32(block_index + first),
                                                program.limits, np.int32(per_call))
