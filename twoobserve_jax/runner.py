@@ -72,8 +72,9 @@ TAIL_BUCKETS = (4, 1)
 CHUNK_SIZES = {"cpu": (32,), "default": (256, 1)}
 # A call of a compiled block costs about 0.1 ms on the host whatever its size: a one-lane
 # chunk's block (512 steps: il 0.07 ms, 2observe 0.22-0.3 ms) runs up to this many blocks in
-# one call, a chunk of c lanes up to MAX_BLOCKS_PER_CALL // c (``blocks_per_call``); one
-# lane's step cost il 0.39 -> 0.14 us, 2observe 0.78 -> 0.44 (pinned, float64).
+# one call, and so does each lane of a serial chunk (``Program.blocks_per_call``); a wide chunk
+# of c lanes up to MAX_BLOCKS_PER_CALL // c (``blocks_per_call``). One lane's step cost il
+# 0.39 -> 0.14 us, 2observe 0.78 -> 0.44 (pinned, float64).
 MAX_BLOCKS_PER_CALL = 16
 # The initial state runs once: LLVM's optimisations would cost more than they save (2observe's
 # compile 1.5 -> 0.9 s; the same bits, tests/test_runner.py).
