@@ -344,3 +344,21 @@ def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(params, mo
         for mine, theirs in zip(jax.tree.leaves(alone.final_state[field]),
                                 jax.tree.leaves(value)):
             assert np.asarray(mine).tobytes() == np.asarray(theirs).tobytes(), field
+
+
+def test_a_serial_chunks_blocks_a_call_leave_its_results_alone(monkeypatch):
+    from twoobserve_jax import runner
+
+    # A lane of large tables runs more blocks a call (here forced on a small map: 128).
+    kwargs = dict(seeds=5, episodes=80, max_steps=3_000, save_tables=True)
+    default = run_experiment("tunnel_to_goal", "mmdp", **kwargs)
+    monkeypatch.setattr(runner, "SERIAL_BYTES_PER_BLOCK", 1)
+    assert runner.serial_blocks_per_call(1000) == runner.SERIAL_MAX_BLOCKS == 128
+    longer = run_experiment("tunnel_to_goal", "mmdp", **kwargs)
+    # rounds of 128 blocks; each lane still stops at the block that ends its last episode
+    assert longer.programs[0].blocks % 128 == 0
+    assert longer.programs[0].blocks > default.programs[0].blocks
+    assert longer.programs[0].executed_lane_steps == default.programs[0].executed_lane_steps
+    assert metrics_equal(default.metrics, longer.metrics)
+    for field, value in default.final_state.items():
+        assert np.asarray(longer.final_state[field]).tobytes() == np.asarray(value).tobytes()

@@ -19,8 +19,7 @@ import jax
 import numpy as np
 
 from twoobserve_jax.config import ConfigError
-from twoobserve_jax.runner import (BLOCK_STEPS, MAX_BLOCKS_PER_CALL, METRIC_NAMES,
-                                   blocks_per_call, plan_chunks)
+from twoobserve_jax.runner import BLOCK_STEPS, METRIC_NAMES, blocks_per_call, plan_chunks
 
 # Metrics go to a memory map once they would take more than this share of available memory.
 HOST_SHARE = 0.5
@@ -90,14 +89,14 @@ def program_device_bytes(program) -> int:
     if program.chunked:
         plan = plan_chunks(program.lanes_per_device, program.sizes)
         lanes = sum(plan)
-        # A serial chunk's call holds each of its lanes' rows of up to MAX_BLOCKS_PER_CALL
-        # blocks; besides the first plan's chunks, a later plan has at most half the next
-        # size's lanes in serial chunks.
+        # A serial chunk's call holds each of its lanes' rows of all its blocks of the call;
+        # besides the first plan's chunks, a later plan has at most half the next size's
+        # lanes in serial chunks.
         row_lanes = sum(program.blocks_per_call(size) * size for size in plan)
         if len(program.sizes) > 1:
             serial = program.sizes[-1]
             most = min(program.lanes_per_device, program.sizes[-2] // 2)
-            row_lanes += -(-most // serial) * serial * MAX_BLOCKS_PER_CALL
+            row_lanes += -(-most // serial) * serial * program.blocks_per_call(serial)
     state_bytes = sum(np.prod(leaf.shape[1:], dtype=np.int64) * leaf.dtype.itemsize
                       for leaf in jax.tree.leaves(state)) * max(lanes, program.lanes_per_device)
     n_metrics = len(METRIC_NAMES) + program.tables.n_agents

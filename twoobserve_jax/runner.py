@@ -60,7 +60,7 @@ TAIL_BUCKETS = (4, 1)
 # on its size alone, never on the run's lane count, and runs of other sizes or grids on the
 # same map and learner reuse it through the persistent cache. The last size is a serial
 # chunk's: its lanes run one after another in one call, each as a one-lane block (one kernel,
-# ``writes``; up to MAX_BLOCKS_PER_CALL blocks, none once the lane has finished), so a
+# ``writes``; up to MAX_BLOCKS_PER_CALL blocks or more, none once the lane has finished), so a
 # finished or padding lane costs nothing and the chunk never waits for its slowest lane. On
 # XLA:CPU a lane's step costs about as much alone as in a wide batch (pinned, float64: il 0.094
 # against 0.085 us a lane in a 256-lane chunk; 2observe 0.19-0.22 against 0.33, its single lane
@@ -76,6 +76,12 @@ CHUNK_SIZES = {"cpu": (32,), "default": (256, 1)}
 # of c lanes up to MAX_BLOCKS_PER_CALL // c (``blocks_per_call``). One lane's step cost il
 # 0.39 -> 0.14 us, 2observe 0.78 -> 0.44 (pinned, float64).
 MAX_BLOCKS_PER_CALL = 16
+# A serial chunk copies each live lane's state out and back once a call: a lane of large
+# tables runs more blocks a call, one more doubling per SERIAL_BYTES_PER_BLOCK of its learned
+# values per MAX_BLOCKS_PER_CALL blocks, up to SERIAL_MAX_BLOCKS (``serial_blocks_per_call``).
+# mmdp on cmu (2.3 MB a lane, 128 blocks): 0.20 -> 0.14 us a step (pinned, float64).
+SERIAL_BYTES_PER_BLOCK = 16 * 1024
+SERIAL_MAX_BLOCKS = 128
 # The initial state runs once: LLVM's optimisations would cost more than they save (2observe's
 # compile 1.5 -> 0.9 s; the same bits, tests/test_runner.py).
 INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
@@ -143,6 +149,16 @@ def blocks_per_call(size: int) -> int:
     return max(1, MAX_BLOCKS_PER_CALL // size)
 
 
+def serial_blocks_per_call(lane_bytes: int) -> int:
+    """How many blocks each lane of a serial chunk runs in a call, for a lane whose learned
+    values take ``lane_bytes``: MAX_BLOCKS_PER_CALL, doubled while its copies would cost more
+    than about SERIAL_BYTES_PER_BLOCK a block, at most SERIAL_MAX_BLOCKS."""
+    blocks = MAX_BLOCKS_PER_CALL
+    while blocks < SERIAL_MAX_BLOCKS and lane_bytes > blocks * SERIAL_BYTES_PER_BLOCK:
+        blocks *= 2
+    return blocks
+
+
 def plan_chunks(live: int, sizes: Sequence[int]) -> tuple[int, ...]:
     """The chunks (their sizes, largest first) that ``live`` lanes run in: as many of the
     largest size as they fill, then the rest in smaller ones, except that a rest over half a
@@ -206,8 +222,8 @@ class Program:
     early once no lane is live; compiled on first use, so a run compiles only the buckets it
     reaches. A ``chunked`` (one-device) program's block takes a chunk of exactly that many
     lanes, and ``execute`` keeps the live lanes in chunks of ``sizes`` (``plan_chunks``), the
-    last a serial chunk (its lanes one after another, each up to MAX_BLOCKS_PER_CALL blocks
-    a call, ``Program.blocks_per_call``); a
+    last a serial chunk (its lanes one after another, each up to ``serial_blocks`` blocks a
+    call, ``Program.blocks_per_call``); a
     multi-device program's takes the whole state and runs its first ``sizes[bucket]`` lanes
     per device, and ``compact(state, limits)`` moves each device's live lanes to the front.
     ``limits`` ([2] int64: episodes per lane, step cap or 0) are inputs, not constants:
@@ -230,6 +246,7 @@ class Program:
     n_devices: int = 1
     lanes_per_device: int = 0
     chunked: bool = False
+    serial_blocks: int = MAX_BLOCKS_PER_CALL  # a serial chunk's lane's blocks a call
     compile_seconds: float = 0.0
     background_compile_seconds: float = 0.0
     exchange: "BlockExchange | None" = None
@@ -250,9 +267,9 @@ class Program:
 
     def blocks_per_call(self, size: int) -> int:
         """How many blocks a call of size ``size``'s executable may run: a serial chunk's
-        (a chunked program's last size) MAX_BLOCKS_PER_CALL, others ``blocks_per_call``."""
+        (a chunked program's last size) ``serial_blocks``, others ``blocks_per_call``."""
         if self.chunked and size == self.sizes[-1]:
-            return MAX_BLOCKS_PER_CALL
+            return self.serial_blocks
         return blocks_per_call(size)
 
     def chunk_shape(self, lanes: int):
@@ -588,6 +605,8 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
              else chunk_sizes(per_device, devices[0].platform)) if chunked \
         else bucket_sizes(per_device)
     n_metrics = len(METRIC_NAMES) + n_agents
+    serial_blocks = serial_blocks_per_call(
+        learner.n_values * jnp.dtype(jax.tree.leaves(hp)[0].dtype).itemsize)
 
     def pad(x):
         x = jnp.asarray(x)
@@ -728,9 +747,9 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
 
     def serial_block(size, state, block_index, limits, blocks):
         """A serial chunk's blocks: its ``size`` lanes one after another, each a one-lane
-        chunk's blocks ``block_index``, ... (at most ``blocks``, at most MAX_BLOCKS_PER_CALL,
+        chunk's blocks ``block_index``, ... (at most ``blocks``, at most ``serial_blocks``,
         none after its last live one); ``BlockOutput.blocks`` [size] per lane."""
-        capacity = MAX_BLOCKS_PER_CALL
+        capacity = serial_blocks
         first = state.episode
         rows = jnp.zeros((size, capacity * rows_per_block + 1, n_metrics), COUNTER_DTYPE)
         ran = jnp.zeros((size,), jnp.int32)
@@ -788,6 +807,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                    bucket_block=lambda bucket: jax.jit(per_bucket(sizes[bucket]),
                                                        donate_argnums=0),
                    n_devices=n_devices, lanes_per_device=per_device, chunked=chunked,
+                   serial_blocks=serial_blocks,
                    limits=np.asarray([episodes, max_steps or 0], np.int64))
 
 
