@@ -79,7 +79,7 @@ MAX_BLOCKS_PER_CALL = 16
 # A serial chunk copies each live lane's state out and back once a call: a lane of large
 # tables runs more blocks a call, one more doubling per SERIAL_BYTES_PER_BLOCK of its learned
 # values per MAX_BLOCKS_PER_CALL blocks, up to SERIAL_MAX_BLOCKS (``serial_blocks_per_call``).
-# mmdp on cmu (2.3 MB a lane, 128 blocks): 0.20 -> 0.14 us a step (pinned, float64).
+# mmdp on cmu (2.3 MB a lane, 128 blocks): 0.20 -> 0.15 us a step (pinned, float64).
 SERIAL_BYTES_PER_BLOCK = 16 * 1024
 SERIAL_MAX_BLOCKS = 128
 # The initial state runs once: LLVM's optimisations would cost more than they save (2observe's
@@ -726,12 +726,14 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         ran, part, rows = jax.lax.while_loop(more, one_block, (none, part, rows))
         return part, rows, ran, first
 
-    def block_output(state, rows, lane, first, ended, limits, blocks):
+    def block_output(state, part, rows, first, limits, blocks):
+        """The BlockOutput of the lanes ``part`` of ``state`` (the whole device's lanes)."""
         running = state.episode < limits[0]
         longest = jnp.where(running, state.steps, 0).max()
-        return BlockOutput(rows=rows[:, :-1], lane=lane, first=first, ended=ended,
-                           live=running.sum()[None], episodes_done=state.episode.sum()[None],
-                           longest=longest[None], blocks=blocks)
+        return BlockOutput(rows=rows[:, :-1], lane=part.lane, first=first,
+                           ended=part.episode - first, live=running.sum()[None],
+                           episodes_done=state.episode.sum()[None], longest=longest[None],
+                           blocks=blocks)
 
     def device_block(size, state, block_index, limits, blocks):
         """One device's blocks ``block_index``, ... (at most ``blocks`` of them, at most
@@ -742,23 +744,21 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                               blocks_per_call(size))
         state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, 0, 0),
                              state, part)
-        return state, block_output(state, rows, part.lane, first, part.episode - first, limits,
-                                   ran[None])
+        return state, block_output(state, part, rows, first, limits, ran[None])
 
     def serial_block(size, state, block_index, limits, blocks):
         """A serial chunk's blocks: its ``size`` lanes one after another, each a one-lane
         chunk's blocks ``block_index``, ... (at most ``blocks``, at most ``serial_blocks``,
         none after its last live one); ``BlockOutput.blocks`` [size] per lane."""
-        capacity = serial_blocks
         first = state.episode
-        rows = jnp.zeros((size, capacity * rows_per_block + 1, n_metrics), COUNTER_DTYPE)
+        rows = jnp.zeros((size, serial_blocks * rows_per_block + 1, n_metrics), COUNTER_DTYPE)
         ran = jnp.zeros((size,), jnp.int32)
 
         def run_lane(i, carry):
             state, rows, ran = carry
             lane = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i, 1), state)
             lane, lane_rows, lane_ran, _ = chunk_blocks(lane, block_index, limits, blocks,
-                                                        capacity)
+                                                        serial_blocks)
             state = jax.tree.map(lambda full, p: jax.lax.dynamic_update_slice_in_dim(full, p, i, 0),
                                  state, lane)
             return (state, jax.lax.dynamic_update_slice_in_dim(rows, lane_rows, i, 0),
@@ -770,8 +770,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
                                 carry)
 
         state, rows, ran = jax.lax.fori_loop(0, size, one_lane, (state, rows, ran))
-        return state, block_output(state, rows, state.lane, first, state.episode - first,
-                                   limits, ran)
+        return state, block_output(state, state, rows, first, limits, ran)
 
     def live_first(state, limits):
         order = jnp.argsort(state.episode >= limits[0], stable=True)
@@ -896,6 +895,7 @@ class _Buckets:
     def __init__(self, program: Program, state, position: Position, restored: bool):
         self.program, self.state, self.bucket = program, state, position.bucket
         self.live = None  # lanes still running per device, known after a block
+        self.last_out = None  # the last call's output
         if restored:
             self.live = (to_host(state.episode).reshape(program.n_devices, -1)
                          < program.episodes).sum(1)
@@ -909,9 +909,10 @@ class _Buckets:
     def live_lanes(self) -> int:
         return int(self.live.sum())
 
-    def episodes_done(self, outs) -> int:
+    def episodes_done(self) -> int:
+        """Episodes done after the last call (padding lanes' not counted)."""
         padding = self.program.n_devices * self.program.lanes_per_device - self.program.n_lanes
-        return (sum(int(to_host(out.episodes_done).sum()) for out, _ in outs)
+        return (int(to_host(self.last_out.episodes_done).sum())
                 - padding * self.program.episodes)
 
     def run_block(self, block_index: int):
@@ -930,7 +931,7 @@ class _Buckets:
         # NumPy scalars: making JAX ones costs a dispatch (0.2 ms) a block.
         self.state, out = compiled(self.state, np.int32(block_index), program.limits,
                                    np.int32(blocks))
-        self.live = to_host(out.live)
+        self.live, self.last_out = to_host(out.live), out
         offsets = np.repeat(np.arange(program.n_devices) * program.lanes_per_device, size)
         return [(out, offsets)], blocks
 
@@ -1036,7 +1037,7 @@ class _Chunks:
             whole[ids] = part
         self.away[ids] = False
 
-    def episodes_done(self, outs) -> int:
+    def episodes_done(self) -> int:
         """The chunks' episodes done after their last calls (their padding lanes' not
         counted) and the finished lanes' on the host (lanes run elsewhere count as
         finished)."""
@@ -1112,7 +1113,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         block_index += blocks
         elapsed = position.elapsed + time.perf_counter() - running
         if progress is not None:
-            progress(Progress(lanes.episodes_done(outs), total, executed, lanes.live_lanes(),
+            progress(Progress(lanes.episodes_done(), total, executed, lanes.live_lanes(),
                               elapsed, max(int(to_host(out.longest).max()) for out, _ in outs),
                               block_index * BLOCK_STEPS))
         if checkpoint is not None and checkpoint.due():
