@@ -16,7 +16,7 @@
    lane's steps, utilisation.
 4. sweep: a 1000-lane sweep on tunnel_to_goal (10 alphas x 10 epsilons x 10 seeds) for il and
    2observe: useful steps per second, utilisation, peak memory.
-5. devices: a 200-lane il sweep on one device and split over two forced host devices.
+5. listing: `twoobserve maps` in a fresh process (it must stay under 2 s: no JAX, no compile).
 6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 16-lane step on
    the thunk runtime, whether a 16-lane block is one kernel, and the steady-state step time at
    1, 16 and 256 lanes (a chunk of each size) and per lane in a serial chunk of 32.
@@ -44,14 +44,14 @@ LEARNERS = ("il", "js", "mmdp", "2observe")
 
 
 def default_program(learner: str, tables, lanes: int, episodes: int, chunk: int | None = None):
-    """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on SPEC's default
+    """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on the rules' default
     hyperparameters, its first chunk size ``chunk`` (default: the runner's). Call inside
     ``jax.enable_x64(True)``."""
     import jax.numpy as jnp
     import numpy as np
 
     from twoobserve_jax.learners import HParams, make_learner
-    from twoobserve_jax.runner import make_program
+    from twoobserve_jax.engine import make_program
 
     hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
     chunks = None if chunk is None else tuple(sorted({chunk, 1}, reverse=True))
@@ -63,11 +63,11 @@ def thunk_step_kernels(learner: str, tables, lanes: int = 16) -> dict:
     """The kernels a step of a ``lanes``-lane chunk launches with its scatters kept (the thunk
     runtime; a chunk of at most 16 lanes otherwise runs as one kernel)."""
     from twoobserve_jax import writes
-    from twoobserve_jax.runner import step_kernels
+    from twoobserve_jax.engine.kernels import step_kernels
 
     kept, writes.SEQUENTIAL_MAX_LANES = writes.SEQUENTIAL_MAX_LANES, 0
     try:
-        return step_kernels(default_program(learner, tables, lanes, 10, chunk=lanes))
+        return step_kernels(default_program(learner, tables, lanes, 10, chunk=lanes), lanes)
     finally:
         writes.SEQUENTIAL_MAX_LANES = kept
 
@@ -83,7 +83,7 @@ def measure_kernels() -> dict:
 
     from twoobserve_jax import env
     from twoobserve_jax.gridmap import load_map
-    from twoobserve_jax.runner import block_in_one_kernel
+    from twoobserve_jax.engine.kernels import block_in_one_kernel
 
     out = {}
     with jax.enable_x64(True):
@@ -91,16 +91,16 @@ def measure_kernels() -> dict:
         for learner in LEARNERS:
             out[learner] = {"step_kernels_16": thunk_step_kernels(learner, tables),
                             **{f"one_kernel_{lanes}": block_in_one_kernel(
-                                default_program(learner, tables, lanes, 10, chunk=lanes))
+                                default_program(learner, tables, lanes, 10, chunk=lanes), lanes)
                                 for lanes in (16, 1)},
                             # the CPU's default chunk: 32 lanes one after another
                             "one_kernel_serial_32": block_in_one_kernel(
-                                default_program(learner, tables, 32, 10))}
+                                default_program(learner, tables, 32, 10), 32)}
     return out
 
 
 def measure_latency() -> dict:
-    from twoobserve_jax import cores
+    from twoobserve_jax.processes import cores
     from twoobserve_jax.api import run_experiment
     from twoobserve_jax.cache import enable_compilation_cache
 
@@ -177,21 +177,16 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
                                (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024}
 
 
-def measure_devices(devices: int, episodes: int, max_steps: int) -> dict:
-    """The same 200-lane il sweep on one device or split over ``devices`` (forced host devices
-    share the machine's cores)."""
-    from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.cache import enable_compilation_cache
-
-    enable_compilation_cache()
-    result = run_experiment("tunnel_to_goal", "il", seeds=20, episodes=episodes,
-                            grid={"alpha": [0.02, 0.05, 0.1, 0.2, 0.4],
-                                  "epsilon": [0.05, 0.1]}, max_steps=max_steps,
-                            devices=devices)
-    run_seconds = result.wall_seconds - result.compile_seconds
-    return {"devices": devices, "lanes": 200, "run_seconds": run_seconds,
-            "compile_seconds": result.compile_seconds, "useful_steps": result.useful_steps,
-            "useful_steps_per_second": result.useful_steps / max(run_seconds, 1e-9)}
+def measure_listing(repeats: int = 3) -> dict:
+    """`twoobserve maps` as a new user runs it: a fresh process each time, the best of
+    ``repeats`` wall times (it imports no JAX and compiles nothing)."""
+    times = []
+    for _ in range(repeats):
+        begin = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "twoobserve_jax", "maps"], check=True,
+                       capture_output=True)
+        times.append(time.perf_counter() - begin)
+    return {"maps_seconds": min(times), "all_seconds": times}
 
 
 def measure_maps(blocks: int = 8) -> dict:
@@ -204,9 +199,11 @@ def measure_maps(blocks: int = 8) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from twoobserve_jax import cores, env, memory
+    from twoobserve_jax import env, memory
+    from twoobserve_jax.processes import cores
     from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-    from twoobserve_jax.runner import BLOCK_STEPS, block_in_one_kernel
+    from twoobserve_jax.engine import BLOCK_STEPS
+    from twoobserve_jax.engine.kernels import block_in_one_kernel
 
     cores.pin()
     out = {}
@@ -221,7 +218,7 @@ def measure_maps(blocks: int = 8) -> dict:
                                if lanes == "serial_32" else
                                default_program(learner, tables, lanes, 10**6, chunk=lanes))
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
-                    block = program.block(0)
+                    block = program.block(program.sizes[0])
                     state = chunk_of(program.init(), program.sizes[0])
                     per_call = program.blocks_per_call(program.sizes[0])  # as a run calls it
                     timings = []
@@ -235,7 +232,7 @@ def measure_maps(blocks: int = 8) -> dict:
                     if lanes == "serial_32":  # per lane: the chunk's lanes run in turn
                         row["us_per_step_serial_32"] /= 32
                     if lanes == 16:
-                        row["one_kernel_16"] = block_in_one_kernel(program)
+                        row["one_kernel_16"] = block_in_one_kernel(program, 16)
                         row["state_bytes_per_lane"] = state_bytes // lanes
                     if lanes == 16:
                         row["kernels_16_thunk"] = sum(thunk_step_kernels(learner, tables).values())
@@ -256,9 +253,10 @@ def measure_profile(lanes: int = 256, top: int = 8) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from twoobserve_jax import cores, env
+    from twoobserve_jax import env
+    from twoobserve_jax.processes import cores
     from twoobserve_jax.gridmap import load_map
-    from twoobserve_jax.runner import BLOCK_STEPS
+    from twoobserve_jax.engine import BLOCK_STEPS
 
     cores.pin()
     out = {}
@@ -266,7 +264,7 @@ def measure_profile(lanes: int = 256, top: int = 8) -> dict:
         tables = env.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
             program = default_program(learner, tables, lanes, 10**6, chunk=lanes)
-            block = program.block(0)
+            block = program.block(program.sizes[0])
             state = chunk_of(program.init(), program.sizes[0])
             text = block.as_text()
             origin = dict(re.findall(r"%([\w.\-]+) = \S+ fusion\(.*?op_name=\"([^\"]+)\"", text))
@@ -306,7 +304,7 @@ def in_subprocess(args: list[str], env: dict) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", help="also write the figures to this JSON file")
-    parser.add_argument("--parts", default="kernels,latency,grid,sweep,devices,maps")
+    parser.add_argument("--parts", default="kernels,latency,grid,sweep,maps,listing")
     parser.add_argument("--seeds", type=int, default=10, help="paper grid seeds")
     parser.add_argument("--episodes", type=int, default=10_000, help="paper grid episodes")
     parser.add_argument("--sweep-episodes", type=int, default=300)
@@ -328,10 +326,6 @@ def main() -> int:
         return 0
     if args._part == "maps":
         print(json.dumps(measure_maps()))
-        return 0
-    if args._part == "devices":
-        print(json.dumps(measure_devices(int(args._learner), args.sweep_episodes,
-                                         args.sweep_max_steps)))
         return 0
     if args._part == "profile":
         print(json.dumps(measure_profile()))
@@ -363,15 +357,13 @@ def main() -> int:
         if "sweep" in parts:
             report["sweep"] = [in_subprocess(["--_part", "sweep", "--_learner", learner, *common],
                                              env) for learner in ("il", "2observe")]
+        if "listing" in parts:
+            report["listing"] = measure_listing()
         if "maps" in parts:
             report["maps"] = in_subprocess(["--_part", "maps", *common], env)
         if "profile" in parts:
             traced = {**env, "XLA_FLAGS": "--xla_cpu_enable_xprof_traceme=true"}
             report["profile"] = in_subprocess(["--_part", "profile", *common], traced)
-        if "devices" in parts:
-            forced = {**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-            report["devices"] = [in_subprocess(["--_part", "devices", "--_learner", str(d),
-                                                *common], forced) for d in (1, 2)]
     print_report(report)
     if args.json:
         with open(args.json, "w") as handle:
@@ -380,6 +372,9 @@ def main() -> int:
 
 
 def print_report(report: dict) -> None:
+    if "listing" in report:
+        print(f"twoobserve maps: {report['listing']['maps_seconds']:.2f} s (best of "
+              f"{len(report['listing']['all_seconds'])} fresh processes)")
     m = report["machine"]
     print(f"machine: {m['platform']}, {m['cpus']} CPUs, backend {m['backend']}, jax {m['jax']}")
     for learner, row in report.get("profile", {}).items():
@@ -424,11 +419,6 @@ def print_report(report: dict) -> None:
                   f"{row['kernels_16_thunk']:7d} {str(row['one_kernel_16']):>8} "
                   f"{row['us_per_step_1']:7.2f} {row['us_per_step_16']:8.2f} "
                   f"{row['us_per_step_256']:9.2f} {row.get('us_per_step_serial_32', 0):9.3f}")
-    if "devices" in report:
-        one, two = report["devices"]
-        print(f"\n200-lane il sweep: 1 device {one['useful_steps_per_second'] / 1e6:.2f}M "
-              f"useful steps/s, 2 devices {two['useful_steps_per_second'] / 1e6:.2f}M: ratio "
-              f"{two['useful_steps_per_second'] / one['useful_steps_per_second']:.2f}")
     for row in report.get("sweep", []):
         print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes, "
               f"{row.get('workers', 1)} workers: "
@@ -436,7 +426,7 @@ def print_report(report: dict) -> None:
               f"({row.get('useful_steps_per_second_with_compile', 0) / 1e6:.2f}M with it), "
               f"utilisation "
               f"{row['utilisation']:.2f}, compile {row['compile_seconds']:.1f}s (first "
-              f"bucket {row.get('first_compile_seconds', 0):.1f}s), wall "
+              f"chunk {row.get('first_compile_seconds', 0):.1f}s), wall "
               f"{row['wall_seconds']:.1f}s, peak RSS {row['peak_rss_mb']:.0f} MB")
 
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The GLA layer's variants on the three maps: SPEC's immediate danger feedback against the
+"""The GLA layer's variants on the three maps: the paper's immediate danger feedback against the
 paper's suggested delayed feedback (``gla_feedback=return``, with or without a baseline), and,
 as extensions, a network of GLA units and an Adam learning rule.
 
@@ -20,18 +20,19 @@ import time
 from pathlib import Path
 
 from twoobserve_jax import glanet
-from twoobserve_jax.analysis import summarise
+from twoobserve_jax.analysis import settle_text, summarise, window_text
 from twoobserve_jax.api import run_experiment
 from twoobserve_jax.cache import enable_compilation_cache
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.gridmap import PAPER_MAPS, load_map
-from twoobserve_jax.paper import protocol
+from twoobserve_jax.paper import QUICK
+from twoobserve_jax.protocol import protocol
 from twoobserve_jax.plots import comparison_figure
 from twoobserve_jax.results import replace_files, versions
 
 # name: (2observe options, what it is)
 VARIANTS = {
-    "danger": ({}, "SPEC: immediate +-1 danger feedback, eq. (5)"),
+    "danger": ({}, "the rules: immediate +-1 danger feedback, eq. (5)"),
     "return": ({"gla_feedback": "return"},
                "delayed: the agent's discounted return while in sight, scaled into [-1, 1]"),
     "baseline": ({"gla_feedback": "return_baseline"},
@@ -65,7 +66,7 @@ def main() -> int:
                      f"use {', '.join(VARIANTS)}")
     enable_compilation_cache()
     # The paper protocol's window and tail, so that the danger rows equal summary.md's 2observe.
-    proto = protocol(False, args.seeds, args.episodes, args.max_steps)
+    proto = protocol(QUICK, False, args.seeds, args.episodes, args.max_steps)
     args.window, tail = proto["window"], proto["tail"]
     start = time.perf_counter()
     panels, rows = {}, []
@@ -95,7 +96,7 @@ def main() -> int:
     def write(tmp: Path) -> None:
         comparison_figure(panels, {v: STYLES[v] for v in chosen}, args.window,
                           f"2observe's GLA variants (IQM over {args.seeds} seeds, 95% "
-                          f"bootstrap band, moving average over {args.window} episodes)",
+                          f"bootstrap band, {window_text(args.window)})",
                           [tmp / "gla_variants.png"], optima=optima, log_episodes=True)
         (tmp / "gla_variants.json").write_text(json.dumps(record, indent=2))
         (tmp / "gla_variants.md").write_text(table(rows, chosen, optima, args, tail))
@@ -138,7 +139,7 @@ def table(rows, chosen, optima, args, tail) -> str:
             f"{row['steps']:.2f} [{row['steps_min']:.2f}-{row['steps_max']:.2f}] | "
             f"{row['collisions']:.4f} [{row['collisions_min']:.3f}-{row['collisions_max']:.3f}] | "
             f"{row['coordinations']:.2f} [{row['coordinations_min']:.2f}-"
-            f"{row['coordinations_max']:.2f}] | {row['settle_episode']} |")
+            f"{row['coordinations_max']:.2f}] | {settle_text(row['settle_episode'])} |")
     lines += ["",
               "What the final GLAs learned: P(coordinate | Manhattan distance d), mean over seeds "
               "and agents.", "",

@@ -71,7 +71,7 @@ def markdown(record: dict) -> str:
     s = record["settings"]
     lines = ["# il's traps on the 2-robot game: step cap and arithmetic", "",
              f"`{record['command']}`: {s['learner']} on {s['map']}, {s['seeds']} seeds x "
-             f"{s['episodes']:,} episodes each, SPEC's hyperparameters; last-{TAIL} means over "
+             f"{s['episodes']:,} episodes each, the rules' hyperparameters; last-{TAIL} means over "
              f"each seed's last {min(TAIL, s['episodes'])} episodes. A seed is *trapped for "
              f"good* when it is capped in at least {TRAPPED_SHARE:.0%} of its episodes. "
              f"{record['wall_seconds']:.0f} s in all with {s['workers']} worker processes.", "",
@@ -121,10 +121,10 @@ def main() -> int:
     configs = [(cap, dtype) for cap in caps for dtype in dtypes]
     start = time.perf_counter()
     from twoobserve_jax.cache import enable_compilation_cache
-    from twoobserve_jax.cores import PinnedPool
+    from twoobserve_jax.processes.pool import WorkerPool
 
     enable_compilation_cache()
-    rows = PinnedPool(max(1, args.workers)).run(run_config, [
+    rows = WorkerPool(max(1, args.workers)).run(run_config, [
         (args.map, args.learner, args.seeds, args.episodes, cap, dtype) for cap, dtype in configs])
     record = {"command": "python scripts/traps.py " + " ".join(sys.argv[1:]),
               "settings": {**vars(args), "caps": caps, "dtypes": dtypes},

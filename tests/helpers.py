@@ -39,10 +39,10 @@ def td(q, r, q_next_max, terminal):
 
 
 def small_program(name, map_name, lanes, episodes=10, chunks=None):
-    """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on SPEC's defaults, in chunks
+    """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on the rules' defaults, in chunks
     of ``chunks`` (default: the runner's). Call it inside ``jax.enable_x64(True)``."""
     from twoobserve_jax.learners import make_learner
-    from twoobserve_jax.runner import make_program
+    from twoobserve_jax.engine import make_program
 
     tables = build_tables(load_map(map_name))
     learner = make_learner(name, tables, dtype="float64")

@@ -1,4 +1,4 @@
-"""The environment: the jitted batched step against a plain-Python restatement of SPEC,
+"""The environment: the jitted batched step against a plain-Python restatement of the rules,
 breadth-first optima, and line of sight."""
 
 import itertools
@@ -16,7 +16,7 @@ OFFSETS = [(-1, 0), (0, 1), (1, 0), (0, -1)]
 
 
 def reference_move(grid, cell, action):
-    """SPEC's single-agent move, straight from the wall and blocked arrays."""
+    """The rules' single-agent move, straight from the wall and blocked arrays."""
     r, c = cell
     dr, dc = OFFSETS[action]
     nr, nc = r + dr, c + dc
@@ -28,7 +28,7 @@ def reference_move(grid, cell, action):
 
 
 def reference_step(grid, pos, active, actions):
-    """SPEC's joint step for n agents, pairwise, in plain Python on (row, column) cells."""
+    """The rules' joint step for n agents, pairwise, in plain Python on (row, column) cells."""
     n = len(pos)
     goals = set(grid.goals)
     prop, bumps = [], []
@@ -95,7 +95,7 @@ def test_step_matches_reference_exhaustively(name):
 
 @pytest.mark.parametrize("name, optimum, shortest", [
     ("tunnel_to_goal", 11, [10, 10]), ("two_robot", 10, [10, 10]), ("isr", 6, [4, 4]),
-    # SPEC's table of the sparse-interaction benchmark maps
+    # The rules' table of the sparse-interaction benchmark maps
     ("mit", 18, [18, 18]), ("pentagon", 7, [4, 4]), ("cit", 13, [10, 10]),
     ("suny", 10, [10, 10]), ("cmu", 33, [31, 31])])
 def test_breadth_first_optima(name, optimum, shortest):

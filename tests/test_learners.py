@@ -189,7 +189,7 @@ def test_coordinated_step_never_collides(name):
     swapped = ~kept
     if name != "isr":
         assert kept.all()
-    # SPEC's literal fallback collides exactly where the keeper walks into a dead end.
+    # The rules' literal fallback collides exactly where the keeper walks into a dead end.
     literal = np.asarray(jax.jit(coordinate, static_argnums=6)(
         q_rows, tables, state, jnp.asarray(preferred), jnp.asarray(keeper), ties, "keep"))
     collides = np.asarray(would_collide(tables, state, jnp.asarray(literal)))

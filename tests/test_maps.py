@@ -23,7 +23,7 @@ def test_bundled_maps(name, free, starts, goals):
 @pytest.mark.parametrize("name, free", [("mit", 49), ("pentagon", 52), ("cit", 70),
                                         ("suny", 74), ("cmu", 133)])
 def test_sparse_interaction_maps(name, free):
-    """SPEC's free cells; each agent's goal is the other's start."""
+    """The rules' free cells; each agent's goal is the other's start."""
     grid = load_map(name)
     assert grid.n_free == free and grid.n_agents == 2
     assert list(grid.goals) == list(grid.starts)[::-1]
@@ -121,7 +121,7 @@ def test_shared_goal_and_render_roundtrip():
     assert (again.wall_east == grid.wall_east).all() and (again.wall_south == grid.wall_south).all()
 
 
-# SPEC's two map tables: free cells, each agent's shortest path, the joint optimum.
+# The rules' two map tables: free cells, each agent's shortest path, the joint optimum.
 SPEC_MAPS = {"tunnel_to_goal": (25, 10, 11), "two_robot": (36, 10, 10), "isr": (43, 4, 6),
              "mit": (49, 18, 18), "pentagon": (52, 4, 7), "cit": (70, 10, 13),
              "suny": (74, 10, 10), "cmu": (133, 31, 33)}
@@ -132,7 +132,7 @@ def test_maps_command_lists_every_map_with_specs_figures(capsys):
 
     from twoobserve_jax.cli import main
 
-    assert main(["maps", "--json"]) == 0
+    assert main(["maps", "--format", "json"]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
     assert set(rows) == set(SPEC_MAPS) == set(BUNDLED_MAPS)
     for name, (free, shortest, joint) in SPEC_MAPS.items():

@@ -43,7 +43,7 @@ def test_summary_numbers_are_sane(quick):
             assert np.isfinite(r[name]) and r[f"{name}_min"] <= r[name] <= r[f"{name}_max"]
         assert r["steps"] >= optima[r["map"]]  # no learner beats the optimum
         assert r["steps"] <= proto["max_steps"] and r["collisions"] >= 0
-        assert 0 <= r["truncated_fraction"] <= 1 and 0 <= r["settle_episode"] <= proto["episodes"]
+        assert 0 <= r["truncated_fraction"] <= 1 and (r["settle_episode"] is None or 0 <= r["settle_episode"] <= proto["episodes"])
         assert r["useful_steps"] > 0 and 0 < r["utilisation"] <= 1
         if not r["learner"].startswith("2observe"):
             assert r["coordinations"] == 0
@@ -62,10 +62,17 @@ def test_refuses_existing_files_without_force(quick, capsys):
 
 def test_band_and_settle_helpers():
     x = np.array([[1.0, 2.0, 3.0, 4.0]])
-    assert np.allclose(moving_average(x, 2), [[1.0, 1.5, 2.5, 3.5]])
+    assert np.allclose(moving_average(x, 2), [[1.0, 2.0, 2.5, 3.5]])
+    # One very long first episode leaves the average at once, not in a cliff at the window.
+    long_first = np.array([1e6] + [10.0] * 999)
+    curve = moving_average(long_first, 100)
+    assert curve[0] == 1e6 and np.allclose(curve[1:], 10.0)
     per_seed = np.array([[1.0, 2.0], [3.0, 4.0]])
     mean, low, high = aggregate(per_seed, "mean")
     assert np.allclose(mean, [2.0, 3.0]) and (low <= mean).all() and (high >= mean).all()
     assert np.allclose(low, [1.0, 2.0]) and np.allclose(high, [3.0, 4.0])
     steps = np.concatenate([np.full(50, 100.0), np.full(50, 10.0)])[None]
     assert settle_episode(steps, window=1, tail=10) == 50
+    never = np.concatenate([np.full(99, 10.0), [100.0]])[None]
+    assert settle_episode(never, window=1, tail=1) == 99 and \
+        settle_episode(never, window=1, tail=50) is None

@@ -15,7 +15,7 @@ from twoobserve_jax.env import build_tables
 from twoobserve_jax.learners import make_learner
 from twoobserve_jax.progress import ETA_TRUSTED_EPISODE, eta_text
 from twoobserve_jax.results import load_result
-from twoobserve_jax.runner import Progress
+from twoobserve_jax.host import Progress
 
 S = 2  # action South
 TRAP = -1e-30  # a doorway value that float arithmetic never brings back to an exact tie with 0

@@ -62,7 +62,7 @@ def test_one_outlier_seed_moves_the_iqm_less_than_the_mean():
 def test_report_rows_equal_the_statistic_by_hand(sweep, capsys):
     metrics, config = load_result(sweep)
     chex.assert_shape(metrics["steps"], (len(ALPHAS) * len(EPSILONS), 4, 40))
-    rows = report.sweep_table(sweep, window=10)
+    rows = report.sweep_table(sweep, tail=10)
     assert len(rows) == 6
     assert [(r["alpha"], r["epsilon"]) for r in rows] == [(a, e) for a in ALPHAS for e in EPSILONS]
     for g, row in enumerate(rows):
@@ -73,19 +73,19 @@ def test_report_rows_equal_the_statistic_by_hand(sweep, capsys):
         assert row["useful_steps"] == int(metrics["steps"][g].sum())
         assert row["truncated_fraction"] == pytest.approx(metrics["truncated"][g].mean())
         assert row["runs"] == 4
-    mean_rows = report.sweep_table(sweep, window=10, statistic="mean")
+    mean_rows = report.sweep_table(sweep, tail=10, statistic="mean")
     assert mean_rows[2]["steps"] == pytest.approx(metrics["steps"][2, :, -10:].mean())
     # The CLI prints the same table, and sorts.
-    assert main(["report", str(sweep), "--window", "10", "--sort", "steps"]) == 0
+    assert main(["report", str(sweep), "--tail", "10", "--sort", "steps"]) == 0
     out = capsys.readouterr().out
     assert out.count("\n| 0.") == 6 and "interquartile mean" in out
-    ordered = report.sweep_table(sweep, window=10, sort="steps")
+    ordered = report.sweep_table(sweep, tail=10, sort="steps")
     assert [r["steps"] for r in ordered] == sorted(r["steps"] for r in rows)
 
 
 def test_report_by_pools_the_other_axes(sweep, tmp_path):
     metrics, _ = load_result(sweep)
-    rows = report.sweep_table(sweep, window=10, by="alpha", statistic="mean")
+    rows = report.sweep_table(sweep, tail=10, by="alpha", statistic="mean")
     assert [r["alpha"] for r in rows] == list(ALPHAS) and set(rows[0]) >= {"alpha", "steps"}
     assert "epsilon" not in rows[0]
     for i, row in enumerate(rows):
@@ -94,7 +94,7 @@ def test_report_by_pools_the_other_axes(sweep, tmp_path):
         assert row["steps"] == pytest.approx(pooled.mean())
         assert row["runs"] == 12
         assert row["useful_steps"] == int(metrics["steps"][points].sum())
-    iqm_rows = report.sweep_table(sweep, window=10, by="epsilon")
+    iqm_rows = report.sweep_table(sweep, tail=10, by="epsilon")
     pooled = metrics["steps"][[0, 3]][:, :, -10:].astype(float).mean(-1).ravel()
     assert iqm_rows[0]["steps"] == pytest.approx(analysis.iqm(pooled))
     csv_path, json_path = tmp_path / "t.csv", tmp_path / "t.json"
@@ -136,5 +136,5 @@ def test_merged_shards_keep_their_tables(tmp_path, sweep):
     with np.load(sweep / "tables.npz") as whole, \
             np.load(tmp_path / "merged" / "tables.npz") as merged:
         chex.assert_trees_all_equal(dict(whole), dict(merged))
-    assert report.sweep_table(tmp_path / "merged", window=10) == report.sweep_table(sweep,
-                                                                                    window=10)
+    assert report.sweep_table(tmp_path / "merged", tail=10) == report.sweep_table(sweep,
+                                                                                    tail=10)

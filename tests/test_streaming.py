@@ -1,6 +1,7 @@
 """Metrics stream out of the program block by block; memory is estimated before compiling;
 a killed run resumes from its checkpoint bit for bit."""
 
+import json
 import os
 import signal
 import subprocess
@@ -12,10 +13,10 @@ import pytest
 
 from twoobserve_jax import memory
 from twoobserve_jax.api import Checkpointing, run_experiment
-from twoobserve_jax.checkpoint import CheckpointError
+from twoobserve_jax.checkpoint import CheckpointError, RunCheckpoint
 from twoobserve_jax.cli import main
 from twoobserve_jax.results import load_result
-from twoobserve_jax.runner import BLOCK_STEPS, episode_rows_per_block
+from twoobserve_jax.engine import BLOCK_STEPS, episode_rows_per_block
 from twoobserve_jax.env import build_tables
 from twoobserve_jax.gridmap import load_map
 
@@ -115,12 +116,42 @@ def test_killed_run_resumes_bit_identical(tmp_path, workers):
     assert not checkpoint.exists()  # removed once the result is saved
 
 
-def test_resume_refuses_a_missing_or_foreign_checkpoint(tmp_path):
+def test_resume_refuses_a_missing_foreign_or_old_checkpoint(tmp_path):
     assert main(["run", *RUN, "--resume", str(tmp_path / "nothing"), "--out",
                  str(tmp_path / "o")]) == 2
     shape = (1, 5, 7)
-    Checkpointing(tmp_path / "ck", 1.0).open({"learner": "il"}, shape)
+    RunCheckpoint(Checkpointing(tmp_path / "ck", 1.0), {"learner": "il"}, shape).close()
     with pytest.raises(CheckpointError, match="learner"):
-        Checkpointing(tmp_path / "ck", 1.0, resume=True).open({"learner": "js"}, shape)
+        RunCheckpoint(Checkpointing(tmp_path / "ck", 1.0, resume=True), {"learner": "js"}, shape)
     with pytest.raises(CheckpointError, match="already holds"):
-        Checkpointing(tmp_path / "ck", 1.0).open({"learner": "il"}, shape)
+        RunCheckpoint(Checkpointing(tmp_path / "ck", 1.0), {"learner": "il"}, shape)
+    # a checkpoint of the format before this one (no "format" key) is refused by name
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "identity.json").write_text(json.dumps({"learner": "il"}))
+    with pytest.raises(CheckpointError, match="format 1"):
+        RunCheckpoint(Checkpointing(old, 1.0, resume=True), {"learner": "il"}, shape)
+
+
+def test_a_checkpoint_in_use_is_refused(tmp_path, capsys):
+    held = RunCheckpoint(Checkpointing(tmp_path / "ck", 1.0), {"learner": "il"}, (1, 5, 7))
+    try:
+        with pytest.raises(CheckpointError, match="in use"):
+            RunCheckpoint(Checkpointing(tmp_path / "ck", 1.0, resume=True), {"learner": "il"},
+                          (1, 5, 7))
+    finally:
+        held.close()
+    # the command line: a run that holds its checkpoint, and a second run on it (exit 2)
+    out, checkpoint = tmp_path / "run", tmp_path / "run.checkpoint"
+    proc = _cli("run", *RUN, "--workers", "1", "--checkpoint-every", "0.2", "--out", str(out))
+    try:
+        deadline = time.time() + 120
+        while not list(checkpoint.rglob("program_0.npz")) and time.time() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None, "the first run ended before the second one started"
+        assert main(["run", *RUN, "--workers", "1", "--resume", str(checkpoint),
+                     "--out", str(out)]) == 2
+        assert "in use by a running run" in capsys.readouterr().err
+    finally:
+        proc.kill()
+        proc.wait()

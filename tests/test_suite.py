@@ -42,7 +42,8 @@ def test_numbers_are_finite_and_in_range(quick):
             assert r[f"{name}_iqm_low"] <= r[f"{name}_iqm"] <= r[f"{name}_iqm_high"]
         assert r["joint_optimum"] <= r["steps_iqm"] <= cap
         assert r["longest_episode"] <= cap and r["useful_steps"] > 0
-        assert 0 <= r["settle_episode"] <= summary["protocol"]["episodes"]
+        assert r["settle_episode"] is None or \
+            0 <= r["settle_episode"] <= summary["protocol"]["episodes"]
         assert r["wall_seconds"] > 0
         if not r["learner"].startswith("2observe"):
             assert r["coordinations"] == 0  # only 2observe coordinates

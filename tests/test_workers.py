@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from twoobserve_jax.api import resolve_workers, run_experiment
+from twoobserve_jax.api import prepare, resolve_workers, run_experiment
 from twoobserve_jax.cli import main
 from twoobserve_jax.features import FeatureMap
 from twoobserve_jax.results import load_result
@@ -32,12 +32,15 @@ def test_workers_that_each_hold_whole_grid_points_merge_to_arrays():
 
 
 def test_worker_count_rules():
-    assert resolve_workers(1, 1000) == 1
-    assert resolve_workers(4, 3) == 3  # at most one per lane
-    assert resolve_workers(2, 100, shard=(0, 2)) == 1
-    assert resolve_workers("auto", 10) == 1  # too few lanes to pay for a process
+    def experiment(seeds, **params):
+        return prepare("isr", "2observe", seeds=seeds, episodes=5, params=params)
+
+    assert resolve_workers(1, experiment(1000)) == 1
+    assert resolve_workers(4, experiment(3)) == 3  # at most one per lane
+    assert resolve_workers(2, experiment(100), shard=(0, 2)) == 1
+    assert resolve_workers("auto", experiment(10)) == 1  # too few lanes to pay for a process
     near = FeatureMap("near", lambda t, a, b: None, 2)
-    assert resolve_workers(2, 100, params={"features": near}) == 1  # cannot be pickled
+    assert resolve_workers(2, experiment(100, features=near)) == 1  # cannot be pickled
 
 
 def test_cli_workers(tmp_path, capsys):
@@ -81,7 +84,7 @@ def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persiste
     import jax.monitoring
 
     from helpers import small_program
-    from twoobserve_jax.runner import BlockExchange
+    from twoobserve_jax.processes.claims import CompileClaims
 
     hits = []
     jax.monitoring.register_event_listener(
@@ -89,29 +92,30 @@ def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persiste
     with jax.enable_x64(True):
         first, second = (small_program("il", "tunnel_to_goal", 20, chunks=(16, 1))
                          for _ in range(2))
-        first.exchange = second.exchange = BlockExchange(tmp_path, "program0")
-        assert first.exchange.active
+        first.claims = second.claims = CompileClaims(tmp_path, "program0")
+        assert first.claims.active
         state = first.initial_state()  # claimed and compiled: the cache holds it
-        first.block(0)
-        assert first.exchange.compiled("init") and first.exchange.compiled(0)
+        first.block(16)
+        assert first.claims.compiled("init") and first.claims.compiled("chunk16")
         assert not hits
         second_state = second.initial_state()
-        second.block(0)
+        second.block(16)
         assert len(hits) == 2  # neither compiled again
         for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(second_state)):
             assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
-        # a worker that finds a block claimed but not compiled yet compiles a later one
+        # a worker that finds a block claimed but not compiled yet compiles another one
         third = small_program("il", "tunnel_to_goal", 20, chunks=(16, 1))
-        third.exchange = BlockExchange(tmp_path, "program1")
-        assert third.exchange.claim(0)
-        assert third._compile(0, waiting=False)[0] is None
-        assert third._compile_unclaimed(after=0) and 1 in third._compiled
+        third.claims = CompileClaims(tmp_path, "program1")
+        assert third.claims.claim("chunk16")
+        third.compile_if_unclaimed(16)
+        assert 16 not in third._compiled
+        assert third._compile_unclaimed() and 1 in third._compiled
 
 
 def test_lanes_handed_to_an_idle_worker_give_the_one_process_result():
     # Worker 0 gets lanes 0 and 2 (greedy, quickly done), worker 1 lanes 1 and 3 (random
     # walkers at the cap): worker 0 runs out first and takes one of worker 1's.
-    kwargs = dict(seeds=1, episodes=300, grid={"epsilon": [0.05, 1.0, 0.05, 1.0]},
+    kwargs = dict(seeds=1, episodes=300, grid={"epsilon": [0.05, 1.0, 0.04, 0.999]},
                   max_steps=3_000, save_tables=True)
     one = run_experiment("tunnel_to_goal", "il", **kwargs)
     two = run_experiment("tunnel_to_goal", "il", workers=2, **kwargs)

@@ -2,7 +2,7 @@
 
 __version__ = "0.1.0"
 
-# Before anything creates JAX's CPU client: small buckets' blocks compile into one kernel.
+# Before anything creates JAX's CPU client: small chunks' blocks compile into one kernel.
 from twoobserve_jax import backend as _backend  # noqa: E402,F401
 
 from twoobserve_jax.gridmap import BUNDLED_MAPS, GridMap, MapError, load_map, parse_map  # noqa: E402

@@ -32,21 +32,29 @@ STATISTIC_TEXT = {
     "minmax": "mean over seeds (band: min-max over seeds)"}
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average over the last axis; the first window-1 points average what
-    there is so far."""
+    """Trailing moving average over the last axis whose window grows with the episode:
+    point t averages the last min(window, t // 2 + 1) episodes. A plain trailing window keeps
+    the first, very long episodes in every point until episode ``window`` and then drops
+    them all at once, a cliff that reads as a learning event; this window lets each go by
+    episode 2t + 1 at the latest, so early points are less smoothed instead."""
     x = np.asarray(x, np.float64)
-    csum = np.cumsum(x, axis=-1)
-    out = np.empty_like(csum)
-    out[..., :window] = csum[..., :window] / np.arange(1, min(window, x.shape[-1]) + 1)
-    out[..., window:] = (csum[..., window:] - csum[..., :-window]) / window
-    return out
+    csum = np.concatenate([np.zeros((*x.shape[:-1], 1)), np.cumsum(x, axis=-1)], -1)
+    t = np.arange(x.shape[-1])
+    width = np.minimum(window, t // 2 + 1)
+    return (csum[..., t + 1] - csum[..., t + 1 - width]) / width
+
+
+def window_text(window: int) -> str:
+    """How an axis label names ``moving_average``'s window."""
+    return f"moving average over min({window}, t/2 + 1) episodes"
 
 
 def settle_episode(steps: np.ndarray, window: int, tail: int, tolerance: float = 0.1,
-                   statistic: str = "mean") -> int:
+                   statistic: str = "mean") -> int | None:
     """The first episode from which the moving average of steps, aggregated over seeds by
     ``statistic`` (the seed mean, or 'iqm' / 'median' of the seeds' moving averages), stays
-    within ``tolerance`` of its final value (the mean of the last ``tail`` episodes)."""
+    within ``tolerance`` of its final value (the mean of the last ``tail`` episodes); None
+    if the last episode is still outside (it never settled)."""
     steps = np.asarray(steps, np.float64)
     if statistic in ("mean", "minmax"):
         curve = moving_average(steps.mean(0), window)
@@ -57,7 +65,12 @@ def settle_episode(steps: np.ndarray, window: int, tail: int, tolerance: float =
     if not outside.any():
         return 0
     last_outside = int(np.nonzero(outside)[0][-1])
-    return last_outside + 1 if last_outside + 1 < len(curve) else len(curve)
+    return last_outside + 1 if last_outside + 1 < len(curve) else None
+
+
+def settle_text(episode: int | None) -> str:
+    """A settle episode for a table: the episode, or 'no' for a run that never settled."""
+    return "no" if episode is None else f"{episode:,}"
 
 
 def summarise(metrics: dict[str, np.ndarray], tail: int, window: int) -> dict:

@@ -1,21 +1,19 @@
 """The XLA:CPU setting the engine relies on, applied when the package is imported.
 
 On XLA:CPU a block's scan is a loop of kernels (thunks), each costing about 0.1 us to launch
-whatever the batch: a one-lane step of 19 (il) to 58 (2observe) kernels took 1-3 us. XLA:CPU
-can instead compile a whole while loop into one function (its "small call"), if the loop holds
-no scatter, sort or custom call and accesses fewer bytes than
+whatever the batch. XLA:CPU can instead compile a whole while loop into one function (its
+"small call") if the loop holds no scatter, sort or custom call and accesses fewer bytes than
 ``xla_cpu_small_while_loop_byte_threshold``, whose default is far below any block's. This
-module raises that threshold; :mod:`twoobserve_jax.writes` makes a small bucket's block
-scatter-free, so its whole scan runs as one kernel (a one-lane il step 1.0 -> 0.27 us,
-2observe 2.8 -> 0.6 us), while a big bucket's keeps its scatters and the thunk runtime, which
-is faster there. The arithmetic is the same: metrics and tables are bit-identical either way
-(tests/test_runner.py).
+module raises that threshold; :mod:`twoobserve_jax.writes` makes a small chunk's block
+scatter-free, so its whole scan runs as one kernel, while a wide chunk keeps its scatters and
+the thunk runtime, which is faster there. The arithmetic is the same: metrics and tables are
+bit-identical either way (tests/test_engine.py). Measurements: docs/speed.md.
 
 The option is read when JAX creates its CPU client, so it must be in ``XLA_FLAGS`` before
 then: importing ``twoobserve_jax`` before running any JAX computation is enough (the CLI, the
 scripts and the worker processes do). An ``XLA_FLAGS`` that already sets
 ``xla_backend_extra_options`` is left as it is, and so is everything when
-``TWOOBSERVE_KEEP_XLA_FLAGS`` is set; results do not change, only the small buckets' speed.
+``TWOOBSERVE_KEEP_XLA_FLAGS`` is set; results do not change, only the small chunks' speed.
 """
 
 from __future__ import annotations

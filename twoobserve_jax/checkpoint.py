@@ -1,22 +1,25 @@
-"""Checkpoints of a run, so that a killed run can go on where it stopped, bit for bit.
+"""Going on after a crash: a run's checkpoint directory, so that a killed run resumes bit for bit.
 
 A checkpoint directory holds
-  identity.json   what the run is (map, learner, seeds, episodes, grid points, ...): a resume
-                  with other arguments is refused;
-  metrics.npy     the run's metrics [G * S, E, M] int64 as a memory map: each block's ended
-                  episodes go straight into it, so host memory stays small;
+  identity.json   the format version and what the run is (map, learner, seeds, episodes,
+                  grid points, workers, ...): a resume with other arguments is refused;
+  lock            held (``flock``) by the run using the directory: a second run is refused;
+  metrics.npy     the run's metrics [G * S, E, M] int64 as a memory map, shared by its
+                  workers: each call's ended episodes go straight into it;
   program_<i>.npz the lane state of program i and where it stands (block index, counters),
-                  written to a temporary name and renamed.
+                  written to a temporary name and renamed; a run with N > 1 workers keeps
+                  worker w's in ``shard_<w>_of_<N>/``.
 
-The state is saved after a block; the rows of every earlier block are already in
-metrics.npy (flushed first). Rows written after the last save are written again, with the same
-values, when the run resumes: block b's random words depend on the lane keys and b alone.
-Plain NumPy files rather than orbax-checkpoint: the state is one process's small pytree, and
-atomic renames are all the safety it needs (a multi-process run is refused).
+A program's state is saved after a call, once the rows before it are flushed. Rows written
+after the last save are written again, with the same values, when the run resumes: block b's
+random words depend on the lane keys and b alone. A finished program saves its final state,
+so a resume skips its work. Plain NumPy files and atomic renames: the state is a process's
+small pytree.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -28,91 +31,143 @@ import jax
 import numpy as np
 
 from twoobserve_jax.config import ConfigError
-from twoobserve_jax.runner import Position
+from twoobserve_jax.host import Position
+
+FORMAT = 2
+DEFAULT_EVERY_SECONDS = 60.0
 
 
 class CheckpointError(ConfigError):
     pass
 
 
+@dataclasses.dataclass(frozen=True)
+class Checkpointing:
+    """Where and how often a run saves its checkpoint; ``resume``: go on from the one there."""
+
+    directory: Any
+    every_seconds: float = DEFAULT_EVERY_SECONDS
+    resume: bool = False
+
+
+def read_identity(directory) -> dict:
+    """A checkpoint's identity, refused with a clear error if it is missing or of another
+    format."""
+    path = Path(directory) / "identity.json"
+    if not path.exists():
+        raise CheckpointError(f"--resume {directory}: it holds no checkpoint (no identity.json)")
+    identity = json.loads(path.read_text())
+    found = identity.get("format", 1)
+    if found != FORMAT:
+        raise CheckpointError(f"--resume {directory}: a checkpoint of format {found}, written "
+                              f"by another version of twoobserve-jax; this version resumes "
+                              f"format {FORMAT} only: start the run again without --resume")
+    return identity
+
+
 class RunCheckpoint:
-    """The checkpoint directory of one run. ``resume=False`` starts a new one (the directory
-    must not hold a checkpoint); ``resume=True`` opens one whose identity equals ``identity``."""
+    """The checkpoint directory of one run, locked while this object lives. ``resume=False``
+    starts a new one (the directory must not hold a checkpoint); ``resume=True`` opens one
+    whose identity equals ``identity``."""
 
-    def __init__(self, directory: str | os.PathLike, identity: dict, shape: tuple[int, ...],
-                 every_seconds: float, resume: bool):
-        if jax.process_count() > 1:
-            raise CheckpointError("checkpoints are for single-process runs (this is one "
-                                  f"process of {jax.process_count()})")
-        if not every_seconds > 0:
-            raise CheckpointError(f"checkpoint interval must be > 0 seconds, got {every_seconds}")
-        self.directory = Path(directory)
-        self.every_seconds = float(every_seconds)
-        identity = json.loads(json.dumps(identity))  # as it reads back from the file
-        if resume:
-            saved = self._read_identity()
-            for key in sorted(set(saved) | set(identity)):
-                if saved.get(key) != identity.get(key):
-                    raise CheckpointError(
-                        f"cannot resume {self.directory}: this run's {key} differs from the "
-                        f"checkpoint's ({_short(identity.get(key))} against "
-                        f"{_short(saved.get(key))}); resume with the original arguments")
-            self.metrics = np.load(self.directory / "metrics.npy", mmap_mode="r+")
-            if self.metrics.shape != tuple(shape):
-                raise CheckpointError(f"{self.directory}/metrics.npy has shape "
-                                      f"{self.metrics.shape}; this run needs {tuple(shape)}")
-        else:
-            if (self.directory / "identity.json").exists():
-                raise CheckpointError(f"{self.directory} already holds a checkpoint: resume it "
-                                      f"(--resume {self.directory}) or remove it")
-            self.directory.mkdir(parents=True, exist_ok=True)
-            self.metrics = np.lib.format.open_memmap(self.directory / "metrics.npy", mode="w+",
-                                                     dtype=np.int64, shape=tuple(shape))
-            _write_atomically(self.directory / "identity.json",
-                              lambda f: f.write(json.dumps(identity, indent=1).encode()))
+    def __init__(self, checkpointing: Checkpointing, identity: dict, shape: tuple[int, ...]):
+        if not checkpointing.every_seconds > 0:
+            raise CheckpointError(f"--checkpoint-every {checkpointing.every_seconds}: the "
+                                  f"interval must be > 0 seconds")
+        self.checkpointing = checkpointing
+        self.directory = Path(checkpointing.directory)
+        identity = json.loads(json.dumps({"format": FORMAT, **identity}))  # as read back
+        if checkpointing.resume:
+            saved = read_identity(self.directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._lock = _lock(self.directory)
+        try:
+            if checkpointing.resume:
+                _same(self.directory, saved, identity)
+                self.metrics = np.load(self.directory / "metrics.npy", mmap_mode="r+")
+                if self.metrics.shape != tuple(shape):
+                    raise CheckpointError(f"{self.directory}/metrics.npy has shape "
+                                          f"{self.metrics.shape}; this run needs {tuple(shape)}")
+            else:
+                if (self.directory / "identity.json").exists():
+                    raise CheckpointError(f"{self.directory} already holds a checkpoint: resume "
+                                          f"it (--resume {self.directory}) or remove it")
+                self.metrics = np.lib.format.open_memmap(self.directory / "metrics.npy",
+                                                         mode="w+", dtype=np.int64,
+                                                         shape=tuple(shape))
+                _write_atomically(self.directory / "identity.json",
+                                  lambda f: f.write(json.dumps(identity, indent=1).encode()))
+        except BaseException:
+            self.close()
+            raise
 
-    def _read_identity(self) -> dict:
-        path = self.directory / "identity.json"
-        if not path.exists():
-            raise CheckpointError(f"{self.directory} holds no checkpoint (no identity.json)")
-        return json.loads(path.read_text())
+    @property
+    def metrics_path(self) -> Path:
+        return self.directory / "metrics.npy"
 
-    def program(self, index: int) -> "ProgramCheckpoint":
-        return ProgramCheckpoint(self, self.directory / f"program_{index}.npz")
+    def shard(self, worker: int, workers: int) -> "ShardCheckpoint":
+        """Worker ``worker`` of ``workers``'s part (picklable, for a worker process)."""
+        return ShardCheckpoint(str(self.directory), self.checkpointing.every_seconds, worker,
+                               workers)
+
+    def close(self) -> None:
+        """Release the lock (the files stay for a resume)."""
+        if self._lock is not None:
+            os.close(self._lock)
+            self._lock = None
 
     def remove(self) -> None:
         """Delete the checkpoint (the run's result is saved)."""
-        del self.metrics
+        self.metrics = None
+        self.close()
         shutil.rmtree(self.directory, ignore_errors=True)
 
 
-class ProgramCheckpoint:
-    """One program's saved state: what ``runner.execute`` takes as ``checkpoint``."""
+@dataclasses.dataclass
+class ShardCheckpoint:
+    """One worker's program states in a run's checkpoint directory."""
 
-    def __init__(self, run: RunCheckpoint, path: Path):
-        self.run, self.path = run, path
+    directory: str
+    every_seconds: float
+    worker: int = 0
+    workers: int = 1
+    metrics: Any = None  # the sink whose rows a save flushes first
+
+    def program(self, index: int) -> "ProgramCheckpoint":
+        folder = Path(self.directory)
+        if self.workers > 1:
+            folder = folder / f"shard_{self.worker}_of_{self.workers}"
+            folder.mkdir(exist_ok=True)
+        return ProgramCheckpoint(self, folder / f"program_{index}.npz")
+
+
+class ProgramCheckpoint:
+    """One program's saved state: what ``host.execute`` takes as ``checkpoint``."""
+
+    def __init__(self, shard: ShardCheckpoint, path: Path):
+        self.shard, self.path = shard, path
         self.last = time.monotonic()
 
     def due(self) -> bool:
-        return time.monotonic() - self.last >= self.run.every_seconds
+        return time.monotonic() - self.last >= self.shard.every_seconds
 
     def save(self, state, position: Position) -> None:
-        self.run.metrics.flush()  # the rows before the state that says they were written
+        if self.shard.metrics is not None:
+            self.shard.metrics.flush()  # the rows before the state that says they were written
         leaves = {f"leaf_{i}": np.asarray(jax.device_get(leaf))
                   for i, leaf in enumerate(jax.tree.leaves(state))}
 
         def write(handle):
-            np.savez(handle, counters=np.asarray(position[:4], np.int64),
+            np.savez(handle, counters=np.asarray(position[:3], np.int64),
                      elapsed=np.float64(position.elapsed), **leaves)
         _write_atomically(self.path, write)
         self.last = time.monotonic()
 
     def restore(self, like) -> tuple[Any, Position] | None:
-        """The saved (state, Position), with the saved leaves placed as ``like``'s are, or None
-        if this program has no checkpoint yet."""
+        """The saved (state, Position), shaped as ``like``, or None if this program has no
+        checkpoint yet."""
         if not self.path.exists():
             return None
-        treedef = jax.tree.structure(like)
         current = jax.tree.leaves(like)
         with np.load(self.path) as data:
             leaves = [data[f"leaf_{i}"] for i in range(len(current))]
@@ -122,10 +177,34 @@ class ProgramCheckpoint:
                 raise CheckpointError(f"{self.path} holds a state of another shape: "
                                       f"{saved.shape} {saved.dtype} against {now.shape} "
                                       f"{now.dtype}")
-        state = jax.tree.unflatten(treedef, [jax.device_put(saved, now.sharding)
-                                             for saved, now in zip(leaves, current)])
-        position = Position(*(int(v) for v in counters), elapsed)
-        return state, position
+        state = jax.tree.unflatten(jax.tree.structure(like), leaves)
+        return state, Position(*(int(v) for v in counters), elapsed)
+
+
+def _lock(directory: Path) -> int:
+    """Hold ``directory/lock`` exclusively (released when the process ends, however it ends)."""
+    import fcntl
+
+    fd = os.open(directory / "lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 32).decode(errors="replace").strip() or "another process"
+        os.close(fd)
+        raise CheckpointError(f"checkpoint {directory} is in use by a running run (pid "
+                              f"{holder}); wait for it to end or stop it") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, str(os.getpid()).encode())
+    return fd
+
+
+def _same(directory: Path, saved: dict, identity: dict) -> None:
+    for key in sorted(set(saved) | set(identity)):
+        if saved.get(key) != identity.get(key):
+            raise CheckpointError(
+                f"cannot resume {directory}: this run's {key} differs from the checkpoint's "
+                f"({_short(identity.get(key))} against {_short(saved.get(key))}); resume with "
+                f"the original arguments")
 
 
 def _write_atomically(path: Path, write) -> None:

@@ -1,89 +1,117 @@
-"""Experiment configuration: resolving and validating hyperparameters and grids.
+"""Experiment configuration: resolving and validating hyperparameters, grids and counts.
 
-Everything here runs before anything compiles, so bad input fails fast with
-a :class:`ConfigError` (a ``ValueError``) that names what was wrong.
+Everything here runs before anything compiles, so bad input fails fast with a
+:class:`ConfigError` (a ``ValueError``) that names the flag or parameter, the value given and
+what is allowed.
 
-A grid is the Cartesian product of the values given per name, in row-major
-order of the names as given (the last name varies fastest). Array
-hyperparameters (``HPARAM_SPECS``) become per-lane leaves of one program;
-static options (a learner's ``STATIC_OPTIONS``) select the program.
+A grid is the Cartesian product of the values given per name, in row-major order of the names
+as given (the last name varies fastest). Array hyperparameters (``HPARAM_SPECS``, those a
+learner reads: ``HYPERPARAMETERS``) become per-lane leaves of one program; static options (a
+learner's ``STATIC_OPTIONS``, which hold their defaults) select the program.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from typing import Any, Mapping, Sequence
 
-from twoobserve_jax.learners import HPARAM_SPECS, LEARNERS, STATIC_OPTIONS
+from twoobserve_jax.learners import (HPARAM_SPECS, HYPERPARAMETERS, LEARNERS, STATIC_OPTIONS,
+                                     static_defaults)
 
-DEFAULT_STATIC = {"danger": "possible", "features": "distance", "fallback": "swap",
-                  "gla_network": "single", "gla_optimizer": "eq5", "gla_feedback": "danger"}
+from twoobserve_jax.options import DEFAULT_DTYPE, DTYPES, ConfigError, describe  # noqa: F401
 
-
-# The arithmetic of Q tables, GLA parameters and hyperparameters. float64 is the default: SPEC's
-# arithmetic is real arithmetic, and XLA:CPU flushes float32 subnormals to zero, which can make
-# il's traps much longer (results/traps.md).
-DTYPES = ("float64", "float32")
-DEFAULT_DTYPE = "float64"
-
-
-class ConfigError(ValueError):
-    """Bad experiment input, found before any compute starts."""
+SEED_LIMIT = 2 ** 32
 
 
 def check_learner(learner: str) -> None:
     if learner not in LEARNERS:
-        raise ConfigError(f"unknown learner {learner!r}: use one of {', '.join(LEARNERS)}")
+        raise ConfigError(f"--learner {learner!r}: use one of {', '.join(LEARNERS)}")
 
 
 def known_names(learner: str) -> list[str]:
-    return [*HPARAM_SPECS, *STATIC_OPTIONS[learner]]
+    """The parameters learner ``learner`` takes: its hyperparameters, then its static options."""
+    return [*HYPERPARAMETERS[learner], *STATIC_OPTIONS[learner]]
+
+
+def describe_allowed(learner: str, name: str) -> str:
+    """What parameter ``name`` of ``learner`` allows, in words."""
+    if name in HPARAM_SPECS:
+        return HPARAM_SPECS[name][3]
+    allowed, _ = STATIC_OPTIONS[learner][name]
+    if callable(allowed):
+        return (allowed.__doc__ or "").strip().splitlines()[0].rstrip(".")
+    return "one of " + ", ".join(allowed)
 
 
 def coerce(learner: str, name: str, value: Any) -> Any:
-    """A hyperparameter value converted and range-checked (strings from the CLI accepted)."""
-    if name in HPARAM_SPECS:
+    """A parameter value converted and range-checked (strings from the CLI accepted)."""
+    if name in HYPERPARAMETERS[learner]:
         _, description, check, rule = HPARAM_SPECS[name]
         try:
             number = float(value)
         except (TypeError, ValueError):
-            raise ConfigError(f"{name}={value!r}: {description} must be a number") from None
-        if not check(number):
-            raise ConfigError(f"{name}={value!r} is out of range: {description} must be {rule}")
+            raise ConfigError(f"{name}={value}: {description} must be a number, {rule}") \
+                from None
+        if not math.isfinite(number) or not check(number):
+            raise ConfigError(f"{name}={value} is out of range: {description} must be {rule}")
         return number
     if name in STATIC_OPTIONS[learner]:
-        allowed = STATIC_OPTIONS[learner][name]
+        allowed, _ = STATIC_OPTIONS[learner][name]
         if callable(allowed):
             try:
                 return allowed(value)
             except ValueError as err:
-                raise ConfigError(str(err)) from None
+                raise ConfigError(f"{name}={value}: {err}") from None
         if isinstance(value, str) and value not in allowed:
-            raise ConfigError(f"{name}={value!r}: use one of {', '.join(allowed)}")
+            raise ConfigError(f"{name}={value}: use one of {', '.join(allowed)}")
         return value
-    others = [n for lr, opts in STATIC_OPTIONS.items() if lr != learner for n in opts]
-    hint = " (an option of another learner)" if name in others else ""
-    raise ConfigError(f"unknown hyperparameter {name!r} for learner {learner!r}{hint}: "
-                      f"known are {', '.join(known_names(learner))}")
+    others = sorted({lr for lr in LEARNERS if lr != learner
+                     and name in (*HYPERPARAMETERS[lr], *STATIC_OPTIONS[lr])})
+    hint = f" (a parameter of {', '.join(others)})" if others else ""
+    raise ConfigError(f"{name}: learner {learner} has no parameter {name!r}{hint}; its "
+                      f"parameters are {', '.join(known_names(learner))} "
+                      f"(`twoobserve params {learner}`)")
+
+
+def _grid_values(name: str, values) -> list:
+    values = [values] if isinstance(values, str) else list(values)
+    if not values:
+        raise ConfigError(f"--grid {name}: the grid is empty")
+    return values
+
+
+def count_points(learner: str, fixed: Mapping[str, Any] | None,
+                 grid: Mapping[str, Sequence[Any]] | None) -> int:
+    """How many grid points ``grid`` makes (nothing is built)."""
+    check_learner(learner)
+    count = 1
+    for name, values in (grid or {}).items():
+        count *= len(_grid_values(name, values))
+    return count
 
 
 def resolve_points(learner: str, fixed: Mapping[str, Any] | None = None,
                    grid: Mapping[str, Sequence[Any]] | None = None) -> list[dict[str, Any]]:
-    """Every grid point's full hyperparameters (defaults, then ``fixed``, then the grid's values),
+    """Every grid point's full parameters (defaults, then ``fixed``, then the grid's values),
     in row-major order of ``grid``'s keys."""
     check_learner(learner)
     fixed, grid = dict(fixed or {}), dict(grid or {})
-    base = {name: spec[0] for name, spec in HPARAM_SPECS.items()}
-    base.update({k: v for k, v in DEFAULT_STATIC.items() if k in STATIC_OPTIONS[learner]})
+    base = {name: HPARAM_SPECS[name][0] for name in HYPERPARAMETERS[learner]}
+    base.update(static_defaults(learner))
     for name, value in fixed.items():
         base[name] = coerce(learner, name, value)
     for name, values in grid.items():
         if name in fixed:
-            raise ConfigError(f"{name} is given both as a fixed value and as a grid")
-        values = list(values) if not isinstance(values, str) else [values]
-        if not values:
-            raise ConfigError(f"the grid over {name} is empty")
-        grid[name] = [coerce(learner, name, v) for v in values]
+            raise ConfigError(f"{name} is given both by --set and by --grid")
+        grid[name] = [coerce(learner, name, v) for v in _grid_values(name, values)]
+        seen = set()
+        for value in grid[name]:
+            key = describe(value)
+            if key in seen:
+                raise ConfigError(f"--grid {name}: the value {key} is given twice; each grid "
+                                  f"value must be distinct")
+            seen.add(key)
     names = list(grid)
     points = [{**base, **dict(zip(names, combo))} for combo in itertools.product(*grid.values())]
     for point in points:
@@ -101,7 +129,7 @@ def static_key(learner: str, point: Mapping[str, Any]) -> tuple:
 
 def check_dtype(dtype) -> None:
     if str(dtype) not in DTYPES:
-        raise ConfigError(f"dtype={dtype!r}: use one of {', '.join(DTYPES)}")
+        raise ConfigError(f"--dtype {dtype}: use one of {', '.join(DTYPES)}")
 
 
 def check_episodes_end(points: Sequence[Mapping[str, Any]], max_steps: int | None) -> None:
@@ -109,33 +137,32 @@ def check_episodes_end(points: Sequence[Mapping[str, Any]], max_steps: int | Non
     (epsilon = 0) can cycle forever, so that is refused."""
     if max_steps is not None:
         return
-    greedy = sorted({p["epsilon"] for p in points if p["epsilon"] <= 0.0})
-    if greedy:
+    if any(p.get("epsilon", 1.0) <= 0.0 for p in points):
         raise ConfigError("epsilon=0 with unbounded episodes (no --max-steps) can loop forever: "
                           "a greedy policy may never reach the goal; set a step cap "
                           "(--max-steps N / max_steps=N) or epsilon > 0")
 
 
 def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> None:
+    """The counts, cheaply: a ``range`` of seeds is checked by its ends."""
     if len(seeds) < 1:
-        raise ConfigError("seeds must be >= 1")
-    if any(int(s) < 0 or int(s) >= 2**32 for s in seeds):
-        raise ConfigError("seeds must be integers in [0, 2**32)")
-    if len(set(int(s) for s in seeds)) != len(seeds):
-        raise ConfigError("seeds must be distinct")
+        raise ConfigError(f"--seeds {len(seeds)}: the number of seeds must be >= 1")
+    if isinstance(seeds, range) and (seeds.start < 0 or seeds[-1] >= SEED_LIMIT):
+        raise ConfigError(f"--first-seed {seeds.start} --seeds {len(seeds)}: seeds "
+                          f"{seeds.start}..{seeds[-1]} must lie in [0, 2**32)")
     if int(episodes) < 1:
-        raise ConfigError(f"episodes must be >= 1, got {episodes}")
+        raise ConfigError(f"--episodes {episodes}: must be >= 1")
     if max_steps is not None and int(max_steps) < 1:
-        raise ConfigError(f"max_steps must be >= 1 (or absent: unbounded episodes), got "
-                          f"{max_steps}")
+        raise ConfigError(f"--max-steps {max_steps}: must be >= 1 (or absent: unbounded "
+                          f"episodes)")
 
 
-def describe(value):
-    """An option as JSON: numbers and strings as they are, an object (a user's FeatureMap) by
-    its name, an optax transformation by its update function, else its repr."""
-    if isinstance(value, (int, float, str, bool)) or value is None:
-        return value
-    if callable(getattr(value, "init", None)) and callable(getattr(value, "update", None)):
-        from twoobserve_jax.gla import describe_optimizer
-        return describe_optimizer(value)
-    return getattr(value, "name", None) or repr(value)
+def check_seeds(seeds: Sequence[int]) -> None:
+    """Seeds given one by one: integers in [0, 2**32), distinct."""
+    if isinstance(seeds, range):
+        return
+    bad = [s for s in seeds if not 0 <= int(s) < SEED_LIMIT]
+    if bad:
+        raise ConfigError(f"seeds: {bad[0]} is not an integer in [0, 2**32)")
+    if len(set(int(s) for s in seeds)) != len(seeds):
+        raise ConfigError("seeds: each seed must be given once")

@@ -7,7 +7,7 @@ jits, vmaps and runs unchanged on CPU or GPU.
 
 Shapes: F free cells, n agents, ``...`` any leading batch (lane) shape.
 Positions are cell numbers (row-major over free cells, as the map numbers
-them). The dynamics are SPEC.md's, with the collision rule applied to every
+them). The dynamics are docs/rules.md's, with the collision rule applied to every
 pair of active agents:
 
 - a move into a blocked cell, across a wall or off the grid is a wall bump
@@ -29,9 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from twoobserve_jax.dynamics import (N_ACTIONS, Motion, goal_flags_collide,  # noqa: F401
+                                     joint_optimum, motion, pair_collides)
 from twoobserve_jax.gridmap import ACTION_OFFSETS, GridMap
 
-N_ACTIONS = 4
 REWARD_GOAL = 20
 REWARD_COLLISION = -10
 REWARD_WALL = -1
@@ -62,7 +63,7 @@ class EnvTables(NamedTuple):
     next_cell: [F, 4] int32, the cell a move leads to (own cell after a bump).
     bump: [F, 4] bool, the move is a wall bump.
     distance: [F, F] int32, Manhattan distance between cells.
-    sight: [F, F] bool, line of sight (SPEC: Bresenham, symmetric).
+    sight: [F, F] bool, line of sight (the rules: Bresenham, symmetric).
     collision_possible: [F, F] bool, some joint action of two active agents
       on these cells collides this step.
     is_goal: [F] bool, the cell is some agent's goal.
@@ -133,21 +134,6 @@ def proposed_moves(tables: EnvTables, state: EnvState, actions: jnp.ndarray):
     return prop, move.bump & state.active, move.goal_next, move.goal_own
 
 
-def pair_collides(is_goal, pos_i, pos_j, prop_i, prop_j, active_i, active_j):
-    """[...] bool: agents i and j, both active, collide (SPEC's rule on proposed cells):
-    the same proposed cell that is no goal, or a swap of two cells neither of which is a goal."""
-    return goal_flags_collide(pos_i, pos_j, prop_i, prop_j, is_goal[prop_i], is_goal[pos_i],
-                              is_goal[pos_j], active_i, active_j)
-
-
-def goal_flags_collide(pos_i, pos_j, prop_i, prop_j, goal_prop_i, goal_pos_i, goal_pos_j,
-                       active_i, active_j):
-    """``pair_collides`` with the goal flags of i's proposed cell and of both own cells given."""
-    same_cell = (prop_i == prop_j) & ~goal_prop_i
-    swap = (prop_i == pos_j) & (prop_j == pos_i) & ~goal_pos_i & ~goal_pos_j
-    return active_i & active_j & (same_cell | swap)
-
-
 def collision_pairs(pos, prop, goal_prop, goal_pos, active) -> dict[tuple[int, int], jnp.ndarray]:
     """{(i, j): [...] bool} for every pair i < j of agents ([..., n] inputs; goal_prop and
     goal_pos: whether each agent's proposed and own cell is a goal).
@@ -198,7 +184,7 @@ def would_collide(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> j
 
 
 def line_of_sight(grid: GridMap, a: tuple[int, int], b: tuple[int, int]) -> bool:
-    """SPEC's line of sight between two free cells.
+    """The rules' line of sight between two free cells.
 
     A Bresenham line, drawn from the cell with the lower number to the
     higher so the relation is symmetric, that passes no blocked cell and
@@ -253,24 +239,14 @@ def _path_blocked(grid: GridMap, a, mid, b) -> bool:
 def build_tables(grid: GridMap) -> EnvTables:
     """The static tables of one map, as NumPy arrays (a pytree that jit takes as it is)."""
     cells = grid.free_cells
-    index = {cell: i for i, cell in enumerate(cells)}
     n_cells = len(cells)
     if n_cells > MOVE_CELL_MASK:
         raise ValueError(f"{grid.name}: {n_cells} free cells; at most {MOVE_CELL_MASK} fit the "
                          f"move table's cell field")
-    next_cell = np.zeros((n_cells, N_ACTIONS), np.int32)
-    bump = np.zeros((n_cells, N_ACTIONS), bool)
-    for i, cell in enumerate(cells):
-        for action in range(N_ACTIONS):
-            nxt, bumped = grid.move(cell, action)
-            next_cell[i, action], bump[i, action] = index[nxt], bumped
+    next_cell, bump, is_goal, start, goal = motion(grid)
     coords = np.array(cells, np.int32)
     distance = np.abs(coords[:, None, :] - coords[None, :, :]).sum(-1).astype(np.int32)
     sight = np.array([[line_of_sight(grid, a, b) for b in cells] for a in cells], bool)
-    is_goal = np.zeros(n_cells, bool)
-    goal = np.array([index[g] for g in grid.goals], np.int32)
-    is_goal[goal] = True
-    start = np.array([index[s] for s in grid.starts], np.int32)
 
     # Two active agents on (c1, c2): does any of the 16 joint actions collide?
     c1, c2, a1, a2 = np.meshgrid(np.arange(n_cells), np.arange(n_cells), np.arange(4), np.arange(4),
@@ -308,40 +284,3 @@ def fewest_steps(tables: EnvTables) -> int:
             return -1
         longest = max(longest, distance[int(goal)])
     return longest
-
-
-def joint_optimum(tables: EnvTables, max_depth: int = 10_000) -> int:
-    """Fewest joint steps until every agent is at its goal (-1 if never).
-
-    A breadth-first search over joint states, layer by layer, that expands each
-    layer with the jitted ``step`` over all 4**n joint actions (padded to a power
-    of two so that few shapes compile)."""
-    n, n_cells = tables.n_agents, tables.n_cells
-    joint = np.stack(np.meshgrid(*[np.arange(N_ACTIONS)] * n, indexing="ij"), -1).reshape(-1, n)
-    jt = EnvTables(*map(jnp.asarray, tables))
-    jitted = jax.jit(step)
-    weights = n_cells ** np.arange(n, dtype=np.int64)
-
-    def encode(pos, active):
-        return (pos.astype(np.int64) @ weights) * 2**n + active.astype(np.int64) @ (2 ** np.arange(n))
-
-    pos = np.asarray(tables.start, np.int32)[None]
-    active = np.ones((1, n), bool)
-    seen = encode(pos, active)
-    for depth in range(1, max_depth + 1):
-        m = pos.shape[0] * len(joint)
-        size = 1 << max(m - 1, 1).bit_length()
-        pad = lambda x: np.concatenate([x, np.repeat(x[:1], size - m, 0)])  # noqa: E731
-        state = EnvState(pos=jnp.asarray(pad(np.repeat(pos, len(joint), 0))),
-                         active=jnp.asarray(pad(np.repeat(active, len(joint), 0))))
-        nxt, result = jitted(jt, state, jnp.asarray(pad(np.tile(joint, (pos.shape[0], 1))), jnp.int32))
-        if bool(np.asarray(result.done)[:m].any()):
-            return depth
-        new_pos, new_active = np.asarray(nxt.pos)[:m], np.asarray(nxt.active)[:m]
-        codes, first = np.unique(encode(new_pos, new_active), return_index=True)
-        fresh = ~np.isin(codes, seen)
-        if not fresh.any():
-            return -1
-        seen = np.concatenate([seen, codes[fresh]])
-        pos, active = new_pos[first[fresh]], new_active[first[fresh]]
-    return -1

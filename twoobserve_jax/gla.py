@@ -6,7 +6,7 @@ Usable on its own: parameters u are [r, D], one row per action, features x [D].
     u <- u + lam * beta * d ln g(x, a, h(u)) / du + lam * K * (h(u) - u)     (eq. 5)
 
 h clips each parameter to [-L, L]. Eq. (6) prints 0 for |u| <= L; it is read as
-the identity (the standard GLA rule, SPEC), so the K term acts only outside
+the identity (the standard GLA rule, docs/rules.md), so the K term acts only outside
 the bounds. The gradient is taken with ``jax.grad`` of ``log_prob``.
 """
 
@@ -152,9 +152,13 @@ def make_optimizer(spec, lam, K, L):
 
 
 def check_optimizer(spec):
-    """``spec`` itself if :func:`make_optimizer` accepts it, else its ValueError."""
     make_optimizer(spec, 0.01, 1.0, 5.0)
     return spec
+
+
+check_optimizer.__doc__ = (f"one of {', '.join(OPTIMIZERS)}, or an optax transformation (API)."
+                           f"\n\n``spec`` itself if :func:`make_optimizer` accepts it, else "
+                           f"its ValueError.")
 
 
 def describe_optimizer(spec) -> str:

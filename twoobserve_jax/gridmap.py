@@ -1,6 +1,6 @@
 """Box-art gridworld maps: parsing and validation.
 
-The format (SPEC.md, "Maps")::
+The format (docs/rules.md, "Maps")::
 
     +---+---+        '+' corners on even rows, every 4th column
     | 1   G |        '---' on an even row: a wall on that edge; '   ': open

@@ -19,13 +19,12 @@ import jax
 import numpy as np
 
 from twoobserve_jax.config import ConfigError
-from twoobserve_jax.runner import BLOCK_STEPS, METRIC_NAMES, blocks_per_call, plan_chunks
+from twoobserve_jax.engine import BLOCK_STEPS, plan_chunks
 
 # Metrics go to a memory map once they would take more than this share of available memory.
 HOST_SHARE = 0.5
-# A block's working set besides its state: the sliced bucket (a one-device run: the host's copy
-# of every lane beside the device's chunks) is a copy, and drawing the random words holds about
-# twice their size.
+# A call's working set besides its state: the host's copy of every lane beside the device's
+# chunks, and drawing the random words holds about twice their size.
 STATE_COPIES = 2
 WORD_COPIES = 2
 
@@ -79,37 +78,33 @@ def device_limit_bytes(device) -> int | None:
 
 
 def program_device_bytes(program) -> int:
-    """One program's peak device bytes per device: its lane state, copied while a block runs,
-    plus the largest bucket's output rows and random words (a one-device run: all its first
-    chunks', which are dispatched together and may pad the lanes up; its serial chunks' calls
-    hold several blocks' rows)."""
+    """One program's peak device bytes: its lane state, copied while a call runs, plus the
+    output rows and random words of its first chunks' calls (dispatched together; they may
+    pad the lanes up; a serial chunk's call holds several blocks' rows per lane)."""
     state = program.state_shape()
-    lanes = program.sizes[0]
-    row_lanes = max(size * blocks_per_call(size) for size in program.sizes)
-    if program.chunked:
-        plan = plan_chunks(program.lanes_per_device, program.sizes)
-        lanes = sum(plan)
-        # A serial chunk's call holds each of its lanes' rows of all its blocks of the call;
-        # besides the first plan's chunks, a later plan has at most half the next size's
+    plan = plan_chunks(program.n_lanes, program.sizes)
+    lanes = sum(plan)
+    row_lanes = sum(program.blocks_per_call(size) * size for size in plan)
+    if len(program.sizes) > 1:
+        # Besides the first plan's chunks, a later plan has at most half the next size's
         # lanes in serial chunks.
-        row_lanes = sum(program.blocks_per_call(size) * size for size in plan)
-        if len(program.sizes) > 1:
-            serial = program.sizes[-1]
-            most = min(program.lanes_per_device, program.sizes[-2] // 2)
-            row_lanes += -(-most // serial) * serial * program.blocks_per_call(serial)
+        serial = program.sizes[-1]
+        most = min(program.n_lanes, program.sizes[-2] // 2)
+        row_lanes += -(-most // serial) * serial * program.blocks_per_call(serial)
     state_bytes = sum(np.prod(leaf.shape[1:], dtype=np.int64) * leaf.dtype.itemsize
-                      for leaf in jax.tree.leaves(state)) * max(lanes, program.lanes_per_device)
-    n_metrics = len(METRIC_NAMES) + program.tables.n_agents
-    rows = row_lanes * program.rows_per_block * n_metrics * 8
+                      for leaf in jax.tree.leaves(state)) * max(lanes, program.n_lanes)
+    rows = row_lanes * program.rows_per_block * program.n_metrics * 8
     words = BLOCK_STEPS * lanes * program.learner.n_words * 4
     return int(STATE_COPIES * state_bytes + rows + WORD_COPIES * words)
 
 
 def estimate(programs: Sequence, metrics_shape: tuple[int, ...], save_tables: bool,
-             streamed: bool | None = None, host_available: int | None = None) -> MemoryEstimate:
+             streamed: bool | None = None, host_available: int | None = None,
+             sink_given: bool = False) -> MemoryEstimate:
     """The run's needs: programs run one after another (device: the largest); the metrics
     array is ``metrics_shape`` int64; ``save_tables`` keeps every lane's final state on the
-    host. ``streamed`` None: decide by ``HOST_SHARE`` of the memory available."""
+    host. ``streamed`` None: decide by ``HOST_SHARE`` of the memory available;
+    ``sink_given``: the metrics file exists already (a checkpoint's, a split run's)."""
     device = max((program_device_bytes(p) for p in programs), default=0)
     tables = 0
     if save_tables:
@@ -120,7 +115,8 @@ def estimate(programs: Sequence, metrics_shape: tuple[int, ...], save_tables: bo
         streamed = metrics > HOST_SHARE * host_available
     host = tables + (0 if streamed else metrics)
     return MemoryEstimate(device_bytes=device, host_bytes=host,
-                          disk_bytes=metrics if streamed else 0, metrics_bytes=metrics,
+                          disk_bytes=metrics if streamed and not sink_given else 0,
+                          metrics_bytes=metrics,
                           streamed=streamed)
 
 
@@ -155,7 +151,7 @@ def _existing(path) -> str:
 
 
 def check_metrics(metrics_bytes: int, host_available: int | None = None,
-                  disk_free: int | None = None) -> None:
+                  disk_free: int | None = None, what: str = "") -> None:
     """The cheap first check, before any program or worker exists: the metrics array alone must
     fit in memory or, memory-mapped, on the temporary directory's disk."""
     host_available = available_host_bytes() if host_available is None else host_available
@@ -165,8 +161,19 @@ def check_metrics(metrics_bytes: int, host_available: int | None = None,
     free = shutil.disk_usage(path).free if disk_free is None else disk_free
     if metrics_bytes > free:
         raise InsufficientMemory(
-            f"this run's metrics need an estimated {human(metrics_bytes)}: more than "
+            f"this run's metrics{what} need an estimated {human(metrics_bytes)}: more than "
             f"{HOST_SHARE:.0%} of the {human(host_available)} of memory available, and more "
             f"than the {human(free)} free on {path} for a memory map. Run fewer lanes or "
             f"episodes, or split it with --shard")
 
+
+
+def temporary_memmap(shape) -> np.ndarray:
+    """A zeroed int64 memory map in the temporary directory, its file already unlinked (the
+    mapping lives on; the disk space is freed with the arrays)."""
+    handle, path = tempfile.mkstemp(prefix="twoobserve-metrics-", suffix=".npy")
+    os.close(handle)
+    try:
+        return np.lib.format.open_memmap(path, mode="w+", dtype=np.int64, shape=shape)
+    finally:
+        os.unlink(path)

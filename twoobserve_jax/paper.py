@@ -1,6 +1,6 @@
 """`twoobserve paper`: the paper's protocol end to end, and the files a reader looks at.
 
-Runs SPEC's protocol (3 maps x 4 learners x 10 seeds x 10,000 episodes, alpha 0.05,
+Runs the paper's protocol (3 maps x 4 learners x 10 seeds x 10,000 episodes, alpha 0.05,
 epsilon 0.1, gamma 0.9, GLA lam 0.01, K 1, L 5, unbounded episodes as in the paper, float64)
 plus a 2observe ablation (features=onehot, danger=imminent), then writes into the output
 directory:
@@ -16,8 +16,8 @@ smoke test, not the paper's protocol: the cap keeps trapped lanes short).
 
 The programs are independent, so they run in ``workers`` processes at once (default: one
 per core), the slowest kinds first; each program's results are the same as when run alone.
-Each finished program is kept in ``OUT/.programs/`` until the files are written, so the same
-command run again after a crash runs only what is missing.
+Each program keeps a record in ``OUT/.programs/`` until the files are written, so the same
+command run again after a crash goes on where it stopped (``protocol.py``).
 """
 
 from __future__ import annotations
@@ -33,60 +33,22 @@ import jax.numpy as jnp
 import numpy as np
 
 from twoobserve_jax import gla
-from twoobserve_jax.analysis import summarise
-from twoobserve_jax.config import DEFAULT_DTYPE, check_dtype
-from twoobserve_jax.api import run_experiment
+from twoobserve_jax.analysis import settle_text, summarise, window_text
+from twoobserve_jax.config import DEFAULT_DTYPE
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.features import make_feature_map
 from twoobserve_jax.gridmap import PAPER_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS, sizes
 from twoobserve_jax.plots import figure3, gla_distance
-from twoobserve_jax.progress import ProgressPrinter
-from twoobserve_jax.results import OutputExistsError, replace_files, versions
+from twoobserve_jax.protocol import (check_outputs, jsonable, protocol, remove_records,
+                                     resolve_workers, run_programs)
+from twoobserve_jax.results import replace_files, versions
 
 OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
                 "gla_distance.png", "paper.json")
 ABLATIONS = {"2observe (features=onehot)": {"features": "onehot"},
              "2observe (danger=imminent)": {"danger": "imminent"}}
-FULL = {"seeds": 10, "episodes": 10_000, "max_steps": None, "window": 100, "tail": 500}
 QUICK = {"seeds": 3, "episodes": 1_000, "max_steps": 5_000, "window": 20, "tail": 200}
-
-
-def protocol(quick: bool, seeds: int | None = None, episodes: int | None = None,
-             max_steps: int | None = None, dtype: str = DEFAULT_DTYPE,
-             quick_defaults: dict = QUICK) -> dict:
-    """FULL or ``quick_defaults``, with the given overrides (tail and window shrink with a
-    short run)."""
-    chosen = dict(quick_defaults if quick else FULL, dtype=dtype)
-    if max_steps is not None:
-        chosen["max_steps"] = max_steps
-    if seeds is not None:
-        chosen["seeds"] = seeds
-    if episodes is not None:
-        chosen["episodes"] = episodes
-        chosen["tail"] = min(chosen["tail"], max(1, episodes // 5))
-        chosen["window"] = min(chosen["window"], max(1, episodes // 10))
-    return chosen
-
-
-def check_outputs(out, names, force: bool) -> Path:
-    """``out`` as a Path; refuse it if it already holds any of ``names`` and not ``force``."""
-    out = Path(out)
-    existing = [name for name in names if (out / name).exists()]
-    if existing and not force:
-        raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
-    return out
-
-
-def checked_protocol(quick: bool, seeds, episodes, max_steps, dtype,
-                     quick_defaults: dict = QUICK) -> dict:
-    """``protocol(...)`` after checking the dtype, and its counts checked, before any compile."""
-    from twoobserve_jax.config import check_counts
-
-    check_dtype(dtype)
-    proto = protocol(quick, seeds, episodes, max_steps, dtype, quick_defaults)
-    check_counts(list(range(proto["seeds"])), proto["episodes"], proto["max_steps"])
-    return proto
 
 
 def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
@@ -98,16 +60,13 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     ``workers`` processes (default: one per core) run the programs, each pinned to a core;
     with one worker the programs run in this process, pinned to its core only if ``pin``."""
     out = check_outputs(out, OUTPUT_FILES, force)
-    proto = checked_protocol(quick, seeds, episodes, max_steps, dtype)
+    proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype)
     start = time.perf_counter()
     configs = [(label, learner, params) for label, learner, params in PROGRAMS]
     jobs = [(map_name, label, learner, params, proto["max_steps"]) for map_name in maps
             for label, learner, params in configs]
-    # Finished programs are kept until the files are written (the same command run again
-    # after a crash goes on from them); `twoobserve suite` keeps its programs the same way,
-    # and the two share the programs they have in common.
-    store = out / ".programs"
-    outcomes = run_programs(jobs, proto, quiet, workers, pin, store=store)
+    store = out / ".programs"  # the programs' records: a rerun after a crash goes on from them
+    outcomes = run_programs(jobs, proto, quiet, workers, pin, store)
     curves, rows, runs, gla_panels, optima = {}, [], [], {}, {}
     for map_name in maps:
         tables = build_tables(load_map(map_name))
@@ -145,8 +104,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
                "compile_seconds": sum(r["compile_seconds"] for r in runs),
                "state_space": {m: sizes(m) for m in maps}, "versions": versions()}
     _write_all(out, curves, summary, gla_panels, proto)
-    import shutil
-    shutil.rmtree(store, ignore_errors=True)
+    remove_records(store)
     if not quiet:
         print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
     return summary
@@ -155,68 +113,6 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
 # (label, learner, params) of every program per map; the ablation after the four learners.
 PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
     (label, "2observe", params) for label, params in ABLATIONS.items()]
-# Which programs tend to run longest (trapped lanes): started first so that the workers
-# finish together.
-SLOW_FIRST = ("il", "2observe (danger=imminent)")
-
-
-def resolve_workers(workers: int | None) -> int:
-    from twoobserve_jax import cores
-    return max(1, int(workers if workers is not None else cores.count()))
-
-
-def run_program(job, proto, quiet, lines=False, store=None):
-    """One program of the protocol, as plain arrays (what a worker process sends back).
-    ``lines``: progress as whole lines (workers share the terminal). ``store``: a directory
-    that keeps each finished program's outcome, so that the same command run again (after a
-    crash, or with a cap changed for another map) takes it from there instead of running it."""
-    if store is not None:
-        import hashlib
-        import pickle
-
-        key = hashlib.sha256(json.dumps([job, proto], sort_keys=True, default=str).encode())
-        path = Path(store) / f"{job[0]}-{job[2]}-{key.hexdigest()[:16]}.pkl"
-        if path.exists():
-            with open(path, "rb") as handle:
-                return {**pickle.load(handle), "reused": True}
-        outcome = run_program(job, proto, quiet, lines)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as handle:
-            pickle.dump(outcome, handle)
-        os.replace(tmp, path)
-        return outcome
-    map_name, label, learner, params, *cap = job  # a fifth item: this job's own step cap
-    printer = None if quiet else ProgressPrinter(f"{map_name} {label}",
-                                                 tty=False if lines else None)
-    result = run_experiment(map_name, learner, seeds=proto["seeds"], episodes=proto["episodes"],
-                            params=params, max_steps=cap[0] if cap else proto["max_steps"],
-                            dtype=proto["dtype"],
-                            save_tables=learner == "2observe", progress=printer)
-    return {"metrics": {k: v[0] for k, v in result.metrics.items()},
-            "u": result.final_state["u"][0] if learner == "2observe" else None,
-            "wall_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
-            "useful_steps": result.useful_steps,
-            "executed_lane_steps": result.executed_lane_steps,
-            "utilisation": result.utilisation}
-
-
-def run_programs(jobs, proto, quiet, workers, pin=False, store=None) -> dict:
-    """{(map, label): run_program(...)} for every job, ``workers`` at a time, each worker
-    pinned to a core of its own (``store``: see run_program)."""
-    from twoobserve_jax import cores
-
-    workers = min(resolve_workers(workers), len(jobs))
-    if workers == 1:
-        if pin:
-            cores.pin()
-        return {(j[0], j[1]): run_program(j, proto, quiet, store=store) for j in jobs}
-    ordered = sorted(jobs, key=lambda j: j[1] not in SLOW_FIRST)
-    results = cores.PinnedPool(workers).run(run_program, [(j, proto, quiet, True, store)
-                                                          for j in ordered])
-    return {(j[0], j[1]): r for j, r in zip(ordered, results)}
-
-
 def coordination_by_distance(u: np.ndarray, tables, features: str) -> np.ndarray:
     """[S, n, D] p(coordinate) at each Manhattan distance 1..D_max for parameters u
     [S, n, 2, dim] (the agents' own cells do not matter for these feature maps)."""
@@ -237,7 +133,7 @@ def coordination_by_distance(u: np.ndarray, tables, features: str) -> np.ndarray
 
 def danger_by_distance(tables) -> dict:
     """Per distance 1..D_max: the fraction of in-sight cell pairs from which some joint action
-    collides (SPEC's `possible` danger)."""
+    collides (the rules' `possible` danger)."""
     distance, sight = np.asarray(tables.distance), np.asarray(tables.sight)
     possible = np.asarray(tables.collision_possible)
     d = np.arange(1, distance.max() + 1)
@@ -257,8 +153,8 @@ def _summary_markdown(summary: dict) -> str:
              f"per seed, the mean over the last {proto['tail']} episodes; over seeds, the "
              f"interquartile mean (IQM) with its 95% stratified bootstrap interval in brackets "
              f"(2,000 resamples, fixed seed), then the mean and the min-max. 'settles' is the "
-             f"episode from which the IQM of the seeds' {proto['window']}-episode moving "
-             f"averages of steps stays within 10% of its final value. Made by "
+             f"episode from which the IQM of the seeds' steps ({window_text(proto['window'])}) "
+             f"stays within 10% of its final value ('no': never). Made by "
              f"`{summary['command']}` "
              + (f"(which took {summary['reused_programs']} of its {len(summary['rows'])} "
                 f"programs from finished runs kept in OUT/.programs: the wall time below is "
@@ -278,7 +174,7 @@ def _summary_markdown(summary: dict) -> str:
                     f"{r[name + '_iqm_high']:.2f}]; {r[name]:.2f} ({r[name + '_min']:.2f}-"
                     f"{r[name + '_max']:.2f})")
         lines.append(f"| {r['map']} | {r['learner']} | {cell('steps')} | {cell('collisions')} | "
-                     f"{cell('coordinations')} | {r['settle_episode']} | "
+                     f"{cell('coordinations')} | {settle_text(r['settle_episode'])} | "
                      f"{100 * r['truncated_fraction']:.2f}% | {r['useful_steps']:,} | "
                      f"{r.get('longest_episode', 0):,} | {r['wall_seconds']:.1f} |")
     lines += ["", "Joint optima (breadth-first search): " + ", ".join(
@@ -324,14 +220,7 @@ def _write_all(out: Path, curves, summary, gla_panels, proto) -> None:
         (tmp / "summary.md").write_text(_summary_markdown(summary))
         (tmp / "summary.csv").write_text(_summary_csv(summary))
         (tmp / "state_space.md").write_text(_state_space_markdown(summary))
-        (tmp / "paper.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
+        (tmp / "paper.json").write_text(json.dumps(summary, indent=2, default=jsonable))
 
     replace_files(out, OUTPUT_FILES, write)
 
-
-def _jsonable(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(type(value))

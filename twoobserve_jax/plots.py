@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from twoobserve_jax.analysis import (DEFAULT_STATISTIC, STATISTIC_TEXT,  # noqa: E402
-                                     curve_aggregate, moving_average)
+                                     curve_aggregate, moving_average, window_text)
 
 LEARNER_STYLE = {"il": ("tab:blue", "il (independent)"), "js": ("tab:orange", "js (joint state)"),
                  "mmdp": ("tab:green", "mmdp (joint action)"), "2observe": ("tab:red", "2observe")}
@@ -48,24 +48,34 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
     for col, name in enumerate(maps):
         for row, (metric, label) in enumerate(ROWS):
             ax = axes[row, col]
+            silent, top = [], 0.0
             for run, per_metric in panels[name].items():
                 color, legend, *dashes = styles.get(run, ("black", run))
+                if metric != "steps" and not np.any(per_metric[metric]):
+                    silent.append(legend.split(" (")[0])  # all zero: named, not drawn over
+                    continue
                 smoothed = moving_average(per_metric[metric], window)
                 mean, low, high = curve_aggregate(smoothed, statistic)
                 episode = np.arange(1, smoothed.shape[-1] + 1)
                 thin = _thin(episode, log_episodes)
                 ax.plot(episode[thin], mean[thin], color=color, lw=1.4, label=legend,
                         ls=dashes[0] if dashes else "-")
+                top = max(top, float(np.nanmax(mean)))
                 # Steps are >= 1; on the log axis a band reaching below that says nothing.
                 floor = 1.0 if metric == "steps" else 0.0
                 ax.fill_between(episode[thin], np.maximum(low[thin], floor), high[thin],
                                 color=color, alpha=0.18, lw=0)
+            if silent:
+                ax.text(0.98, 0.95, f"{', '.join(silent)}: 0 in every episode", fontsize=7,
+                        ha="right", va="top", transform=ax.transAxes, color="0.3")
             if metric == "steps":
                 ax.set_yscale("log")
                 if optima is not None:
                     ax.axhline(optima[name], color="black", ls="--", lw=1,
                                label=f"joint optimum ({optima[name]})")
                 ax.set_title(name)
+            elif top > 0:  # the lines decide the range; a wide band is cut at the top
+                ax.set_ylim(0, 1.15 * top)
             if log_episodes:
                 ax.set_xscale("log")
             ax.set_ylabel(label)
@@ -84,8 +94,8 @@ def figure3(curves: dict, optima: dict, window: int, seeds: int, episodes: int,
             paths: list[Path], statistic: str = DEFAULT_STATISTIC) -> None:
     """Figure 3: curves[map][learner][metric] = [S, E], one line per learner."""
     comparison_figure(curves, LEARNER_STYLE, window,
-                      f"Figure 3 reproduced: {seeds} seeds, moving average over {window} "
-                      f"episodes; {STATISTIC_TEXT[statistic]}", paths, optima=optima,
+                      f"Figure 3 reproduced: {seeds} seeds, {window_text(window)}; "
+                      f"{STATISTIC_TEXT[statistic]}", paths, optima=optima,
                       statistic=statistic)
 
 
@@ -115,10 +125,11 @@ def gla_distance(panels: dict, paths: list[Path]) -> None:
         ax.grid(alpha=0.3)
         if col == 0:
             ax.set_ylabel("p(coordinate)")
-            ax.legend(fontsize=7, loc="upper right")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=min(len(labels), 5))
     fig.suptitle("What 2observe learned to observe: p(coordinate | distance) after training",
                  fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.tight_layout(rect=(0, 0.08, 1, 0.94))
     for path in paths:
         fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -133,8 +144,7 @@ def transfer_figure(panels: dict, window: int, source: str, paths: list[Path]) -
               "transfer": ("tab:red", f"GLA from {source}")}
     comparison_figure(panels, styles, window,
                       f"Transfer: 2observe started from GLA parameters learned on {source}\n"
-                      f"({STATISTIC_TEXT[DEFAULT_STATISTIC]}; moving average over {window} "
-                      f"episodes)",
+                      f"({STATISTIC_TEXT[DEFAULT_STATISTIC]}; {window_text(window)})",
                       paths, height=8.5)
 
 

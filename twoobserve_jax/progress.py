@@ -9,6 +9,7 @@ extrapolating.
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 
@@ -38,20 +39,21 @@ def progress_line(label: str, number: int, count: int, static: dict, progress,
     sequential = progress.sequential_steps - (since.sequential_steps if since else 0)
     executed = progress.executed_lane_steps - (since.executed_lane_steps if since else 0)
     options = " ".join(f"{k}={v}" for k, v in static.items())
+    # The most important first: a terminal line is cut at the terminal's width.
     return (f"{label} [{number + 1}/{count}{' ' + options if options else ''}] "
             f"episodes {progress.episodes_done:,}/{progress.episodes_total:,} "
-            f"({100 * fraction:.0f}%)  live lanes {progress.live_lanes}  "
+            f"({100 * fraction:.0f}%)  {eta_text(progress)}  live lanes {progress.live_lanes}  "
             f"longest current episode {progress.longest_episode:,} steps  "
             f"{sequential / elapsed / 1e6:.2f}M steps/s per lane "
-            f"({executed / elapsed / 1e6:.1f}M lane-steps/s)  "
-            f"{eta_text(progress)}")
+            f"({executed / elapsed / 1e6:.1f}M lane-steps/s)")
 
 
 class ProgressPrinter:
-    """Call with (program index, program count, static options, runner.Progress).
+    """Call with (program index, program count, static options, host.Progress).
 
-    On a terminal the line is redrawn in place; otherwise (a log file, or ``tty=False`` when
-    several worker processes share the terminal) a line is written every 30 s."""
+    On a terminal the line is redrawn in place, cut to the terminal's width (the full line is
+    written when the program ends); otherwise (a log file, or ``tty=False`` when several
+    worker processes share the terminal) a full line is written every 30 s."""
 
     def __init__(self, label: str, stream=None, min_interval: float = 0.5,
                  tty: bool | None = None):
@@ -72,8 +74,10 @@ class ProgressPrinter:
         self.previous = (number, progress)
         line = progress_line(self.label, number, count, static, progress,
                              None if finished else since)
-        if self.tty:
-            self.stream.write("\r\033[K" + line + ("\n" if finished else ""))
+        if self.tty:  # redrawn in place: one terminal line, the full one when it ends
+            width = shutil.get_terminal_size((120, 24)).columns
+            shown = line if finished else line[:max(width - 1, 20)]
+            self.stream.write("\r\033[K" + shown + ("\n" if finished else ""))
         else:
             self.stream.write(line + "\n")
         self.stream.flush()

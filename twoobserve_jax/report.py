@@ -1,14 +1,15 @@
 """Reading a sweep: one row per grid point (or per value of one axis), and its curves.
 
-    rows = sweep_table("runs/sweep", window=500, by="alpha", sort="steps")
+    rows = sweep_table("runs/sweep", tail=500, by="alpha", sort="steps")
     curves = sweep_curves("runs/sweep", metric="steps", window=100)
 
 A result directory (a run, or merged shards) holds metrics [G, S, E] and the grid in
 config.json. Each row's numbers come from the runs of its grid points: per seed, the mean of
-a metric over the last ``window`` episodes; over seeds, the chosen statistic (default the
+a metric over the last ``tail`` episodes; over seeds, the chosen statistic (default the
 interquartile mean with a 95% stratified bootstrap interval, ``analysis.aggregate``). With
 ``by`` the runs of every grid point that shares that axis's value are pooled, each point a
-stratum of the bootstrap.
+stratum of the bootstrap. Curves are moving averages over ``window`` episodes
+(``analysis.moving_average``); a table and a heatmap read the same last ``tail`` episodes.
 """
 
 from __future__ import annotations
@@ -22,12 +23,13 @@ import numpy as np
 
 from twoobserve_jax.analysis import (DEFAULT_STATISTIC, STATISTIC_TEXT, aggregate,
                                      check_statistic, curve_aggregate, moving_average,
-                                     point_estimate, settle_episode)
+                                     point_estimate, settle_episode, settle_text)
 from twoobserve_jax.config import ConfigError
 from twoobserve_jax.results import load_result
 
 REPORTED = ("steps", "collisions", "coordinations")
-DEFAULT_WINDOW = 500
+DEFAULT_TAIL = 500
+DEFAULT_WINDOW = 100
 # The moving average a settle episode is read from: 100 episodes, or a tenth of a short run.
 SETTLE_SMOOTHING = 100
 
@@ -70,24 +72,25 @@ class Sweep:
                 np.repeat(np.asarray(points), values.shape[1]))
 
 
-def sweep_table(directory, window: int = DEFAULT_WINDOW, by: str | None = None,
+def sweep_table(directory, tail: int = DEFAULT_TAIL, by: str | None = None,
                 statistic: str = DEFAULT_STATISTIC, sort: str | None = None,
                 descending: bool = False) -> list[dict]:
     """One dict per grid point (or per value of ``by``): its hyperparameters, then for each
-    of steps, collisions and coordinations over the last ``window`` episodes the statistic
-    and its interval (``steps``, ``steps_low``, ``steps_high``), the settle episode, the
-    truncated fraction, useful steps, and the runs pooled. Sorted by ``sort`` (a column)."""
+    of steps, collisions and coordinations over the last ``tail`` episodes the statistic
+    and its interval (``steps``, ``steps_low``, ``steps_high``), the settle episode (None: it
+    never settled), the truncated fraction, useful steps, and the runs pooled. Sorted by
+    ``sort`` (a column)."""
     check_statistic(statistic)
-    if window < 1:
-        raise ConfigError(f"window must be >= 1, got {window}")
+    if tail < 1:
+        raise ConfigError(f"--tail {tail}: must be >= 1")
     sweep = Sweep(directory)
-    window = min(window, sweep.episodes)
+    tail = min(tail, sweep.episodes)
     rows = []
     for params, points in sweep.groups(by):
         row = dict(params)
         for name in REPORTED:
             runs, strata = sweep.runs(name, points)
-            last = runs[:, -window:].astype(np.float64).mean(1)
+            last = runs[:, -tail:].astype(np.float64).mean(1)
             estimate, low, high = aggregate(last, statistic, strata=strata)
             row.update({name: float(estimate), f"{name}_low": float(low),
                         f"{name}_high": float(high)})
@@ -95,7 +98,7 @@ def sweep_table(directory, window: int = DEFAULT_WINDOW, by: str | None = None,
         truncated, _ = sweep.runs("truncated", points)
         row["settle_episode"] = settle_episode(steps, min(SETTLE_SMOOTHING,
                                                           max(1, sweep.episodes // 10)),
-                                               window, statistic=statistic)
+                                               tail, statistic=statistic)
         row["truncated_fraction"] = float(truncated.mean())
         row["useful_steps"] = int(steps.sum(dtype=np.int64))
         row["runs"] = int(steps.shape[0])
@@ -107,11 +110,14 @@ def sweep_table(directory, window: int = DEFAULT_WINDOW, by: str | None = None,
     return rows
 
 
-def sweep_curves(directory, metric: str = "steps", window: int = 100, by: str | None = None,
+def sweep_curves(directory, metric: str = "steps", window: int = DEFAULT_WINDOW,
+                 by: str | None = None,
                  statistic: str = DEFAULT_STATISTIC) -> tuple[list[tuple[dict, tuple]], dict]:
     """[(the line's hyperparameters, (estimate, low, high) [E] each)] of the ``window``-episode
     moving average, one line per grid point or per value of ``by``; and the config."""
     check_statistic(statistic)
+    if window < 1:
+        raise ConfigError(f"--window {window}: must be >= 1")
     sweep = Sweep(directory)
     lines = []
     for params, points in sweep.groups(by):
@@ -122,9 +128,9 @@ def sweep_curves(directory, metric: str = "steps", window: int = 100, by: str | 
 
 
 def heatmap_values(directory, axes: tuple[str, str], metric: str = "steps",
-                   window: int = DEFAULT_WINDOW, statistic: str = DEFAULT_STATISTIC):
-    """(values [len(A), len(B)] of the statistic over the last ``window`` episodes, pooling the
-    other axes, A's values, B's values)."""
+                   tail: int = DEFAULT_TAIL, statistic: str = DEFAULT_STATISTIC):
+    """(values [len(A), len(B)] of the statistic over the last ``tail`` episodes, pooling the
+    other axes, A's values, B's values): the numbers ``sweep_table`` gives those points."""
     check_statistic(statistic)
     sweep = Sweep(directory)
     a, b = axes
@@ -134,19 +140,19 @@ def heatmap_values(directory, axes: tuple[str, str], metric: str = "steps",
                               f"({', '.join(sweep.axes) or 'it has none'})")
     if a == b:
         raise ConfigError(f"--heatmap {a},{b}: name two different axes")
-    window = min(window, sweep.episodes)
+    tail = min(tail, sweep.episodes)
     values_a, values_b = sweep.config["grid"][a], sweep.config["grid"][b]
     grid = np.full((len(values_a), len(values_b)), np.nan)
     for i, va in enumerate(values_a):
         for j, vb in enumerate(values_b):
             points = [g for g, p in enumerate(sweep.points) if p[a] == va and p[b] == vb]
             runs, _ = sweep.runs(metric, points)
-            grid[i, j] = float(point_estimate(runs[:, -window:].astype(np.float64).mean(1),
+            grid[i, j] = float(point_estimate(runs[:, -tail:].astype(np.float64).mean(1),
                                               statistic))
     return grid, values_a, values_b, sweep.config
 
 
-def markdown(rows: list[dict], statistic: str = DEFAULT_STATISTIC, window: int | None = None,
+def markdown(rows: list[dict], statistic: str = DEFAULT_STATISTIC, tail: int | None = None,
              title: str | None = None) -> str:
     """The table as Markdown: each reported metric as 'estimate [low, high]'."""
     if not rows:
@@ -157,13 +163,15 @@ def markdown(rows: list[dict], statistic: str = DEFAULT_STATISTIC, window: int |
     lines = []
     if title:
         lines += [f"# {title}", ""]
-    lines += [f"Last {window} episodes per seed; {STATISTIC_TEXT[statistic]}.", ""] \
-        if window else []
+    lines += [f"Last {tail} episodes per seed; {STATISTIC_TEXT[statistic]}. 'settles': the "
+              f"episode from which the seeds' smoothed steps stay within 10% of their final "
+              f"value ('no': never); 'useful steps': the environment steps of every episode "
+              f"(the work the run had to do).", ""] if tail else []
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [str(r[k]) for k in params]
         cells += [f"{r[m]:.3g} [{r[m + '_low']:.3g}, {r[m + '_high']:.3g}]" for m in REPORTED]
-        cells += [str(r["settle_episode"]), f"{100 * r['truncated_fraction']:.2f}%",
+        cells += [settle_text(r["settle_episode"]), f"{100 * r['truncated_fraction']:.2f}%",
                   f"{r['useful_steps']:,}", str(r["runs"])]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -17,12 +17,24 @@ from pathlib import Path
 import numpy as np
 
 import twoobserve_jax
-from twoobserve_jax.config import describe
-from twoobserve_jax.runner import BLOCK_STEPS
+from twoobserve_jax import shards
+from twoobserve_jax.options import describe
 
 
 class OutputExistsError(FileExistsError):
     pass
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def follow_umask(path: Path, directory: bool) -> None:
+    """Give ``path`` the mode a plain ``mkdir`` or ``open`` would have (mkdtemp and mkstemp
+    make theirs private), so that outputs follow the user's umask."""
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
 
 
 def check_output_dir(out: str | os.PathLike, force: bool) -> Path:
@@ -40,6 +52,7 @@ def write_atomically(out: str | os.PathLike, files: dict[str, callable], force: 
     path = check_output_dir(out, force)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    follow_umask(tmp, directory=True)
     try:
         for name, writer in files.items():
             writer(tmp / name)
@@ -65,6 +78,7 @@ def write_file(path: str | os.PathLike, write, force: bool = False) -> Path:
     os.close(handle)
     try:
         write(Path(tmp))
+        follow_umask(Path(tmp), directory=False)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -99,6 +113,8 @@ def versions() -> dict:
 
 def result_config(result, command: list[str] | None = None) -> dict:
     """Everything config.json records about a result."""
+    from twoobserve_jax.engine import BLOCK_STEPS
+
     return {
         "learner": result.learner,
         "map": {"name": result.map.name, "text": result.map.text},
@@ -116,8 +132,8 @@ def result_config(result, command: list[str] | None = None) -> dict:
         "useful_steps": result.useful_steps,
         "executed_lane_steps": result.executed_lane_steps,
         "utilisation": result.utilisation,
-        "programs": [{**vars(p), "static": {k: describe(v) for k, v in p.static.items()}}
-                     for p in result.programs],
+        "programs": [{**vars(p), "static": {k: describe(v) for k, v in p.static.items()},
+                      "utilisation": p.utilisation} for p in result.programs],
         "memory_estimate": (None if getattr(result, "memory", None) is None
                             else result.memory._asdict()),
         "block_steps": BLOCK_STEPS,
@@ -140,12 +156,7 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
         "config.json": lambda p: p.write_text(json.dumps(result_config(result, command), indent=2)),
     }
     if result.final_state is not None:
-        tables = {}
-        for field, value in result.final_state.items():
-            if isinstance(value, list):
-                tables.update({f"{field}_{g}": v for g, v in enumerate(value) if v is not None})
-            else:
-                tables[field] = value
+        tables = shards.tables_to_files(result.final_state)
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_atomically(out, files, force)
 
@@ -230,50 +241,26 @@ def merge_results(directories: list, out, force: bool = False) -> Path:
             missing = [d for (d, _, _), has in zip(parts, with_tables) if not has]
             raise MergeError(f"some parts have tables.npz and {', '.join(missing)} not: run "
                              f"every shard with --save-tables, or none")
-        tables = merge_tables([(Path(d) / "tables.npz", m["lane_index"]) for d, m, _ in parts],
-                              shape[:2])
+        try:
+            tables = shards.tables_to_files(shards.merge_tables(
+                [(_tables(Path(d) / "tables.npz", *shape[:2]),
+                  _mask(m["lane_index"], *shape[:2])) for d, m, _ in parts], shape[0]))
+        except shards.ConfigError as error:
+            raise MergeError(str(error)) from None
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_atomically(out, files, force)
 
 
-def merge_tables(parts, points_seeds) -> dict[str, np.ndarray]:
-    """The final learner state of the whole grid from the shards' tables.npz, as one process
-    saves it: ``parts`` = [(path, the shard's lane indices g * S + s)]. A shard saves a field
-    stacked ([G, S, ...]) or, where it did not run every point or points differ in shape, per
-    point (``name_g``, [S, ...]); each shard gives the seeds it ran, and a field every point
-    has with one shape is stacked again."""
-    import re
+def _tables(path: Path, n_points: int, n_seeds: int) -> dict:
+    with np.load(path) as data:
+        arrays = {name: data[name] for name in data.files}
+    try:
+        return shards.tables_from_files(arrays, n_points, n_seeds)
+    except shards.ConfigError as error:
+        raise shards.ConfigError(f"{path}: {error}") from None
 
-    n_points, n_seeds = points_seeds
-    per_point: dict[str, dict[int, np.ndarray]] = {}
-    for path, lane_index in parts:
-        mask = np.zeros(n_points * n_seeds, bool)
-        mask[lane_index] = True
-        mask = mask.reshape(n_points, n_seeds)
-        with np.load(path) as data:
-            for name in data.files:
-                value = data[name]
-                match = re.fullmatch(r"(.+)_(\d+)", name)
-                if match and value.shape[:1] == (n_seeds,):
-                    pieces = {int(match.group(2)): value}
-                    name = match.group(1)
-                elif value.shape[:2] == (n_points, n_seeds):
-                    pieces = dict(enumerate(value))
-                else:
-                    raise MergeError(f"{path}: {name} has shape {value.shape}, not [G, S, ...] "
-                                     f"or a grid point's [S, ...]")
-                for g, piece in pieces.items():
-                    if not mask[g].any():
-                        continue
-                    target = per_point.setdefault(name, {}).setdefault(g, np.zeros_like(piece))
-                    if target.shape != piece.shape:
-                        raise MergeError(f"{path}: {name} of point {g} has shape {piece.shape}; "
-                                         f"another part's has {target.shape}")
-                    target[mask[g]] = piece[mask[g]]
-    merged = {}
-    for name, points in per_point.items():
-        if len(points) == n_points and len({v.shape for v in points.values()}) == 1:
-            merged[name] = np.stack([points[g] for g in range(n_points)])
-        else:
-            merged.update({f"{name}_{g}": v for g, v in points.items()})
-    return merged
+
+def _mask(lane_index: np.ndarray, n_points: int, n_seeds: int) -> np.ndarray:
+    mask = np.zeros(n_points * n_seeds, bool)
+    mask[lane_index] = True
+    return mask.reshape(n_points, n_seeds)

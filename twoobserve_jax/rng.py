@@ -61,11 +61,10 @@ def block_words(keys: jax.Array, block: jax.Array, steps: int, words: int,
 
     A lane's words depend on its key and the block number only, never on
     the batch it ran in."""
-    # Hashed once per lane: fused into the words' loop, XLA recomputed it for every word.
+    # Hashed once per lane: fused into the words' loop, XLA would recompute it for every word.
     folded = jax.lax.optimization_barrier(fold_in(keys, block))  # [lanes, 2]
     # Hashed in [lanes, steps * words], the counter innermost, a loop that XLA:CPU vectorises
-    # (in [steps, lanes, words] one lane's innermost loop had `words` trips and ran scalar):
-    # a one-lane il step 0.12 -> 0.094 us, a 256-lane one 0.11 -> 0.085 us per lane.
+    # (in [steps, lanes, words] one lane's innermost loop has `words` trips and runs scalar).
     counter = jnp.arange(first_step * words, (first_step + steps) * words,
                          dtype=jnp.uint32)[None, :]
     high, low = threefry2x32(folded[:, 0, None], folded[:, 1, None], jnp.zeros_like(counter),

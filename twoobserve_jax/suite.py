@@ -1,7 +1,7 @@
 """`twoobserve suite`: every learner on every bundled map, one table and one figure.
 
 The three maps of the paper plus the five floor plans of the sparse-interaction benchmark
-(Melo & Veloso 2009; SPEC's second map table), each with il, js, mmdp, 2observe and the
+(Melo & Veloso 2009; docs/rules.md, "Maps"), each with il, js, mmdp, 2observe and the
 onehot-feature 2observe, on the paper's protocol and defaults (10 seeds x 10,000 episodes,
 unbounded episodes, float64). Writes into the output directory:
 
@@ -13,9 +13,10 @@ unbounded episodes, float64). Writes into the output directory:
   layout).
 
 ``caps`` sets a step cap per map, or per map and program, where the paper's unbounded
-protocol does not finish in reasonable time; the table says which cap each program ran with. Each finished program is
-kept in ``OUT/.programs/`` until the files are written, so the same command run again after a
-crash (or with a cap changed for one map) runs only what is missing. ``--quick``: 2 seeds x
+protocol does not finish in reasonable time; the table says which cap each program ran with.
+Each program keeps a record in ``OUT/.programs/`` until the files are written, so the same
+command run again after a crash (or with a cap changed for one map) goes on where it stopped
+(``protocol.py``). ``--quick``: 2 seeds x
 300 episodes, cap 2,000: the same files, fast (a smoke test).
 """
 
@@ -25,17 +26,16 @@ import csv
 import io
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 
-from twoobserve_jax.analysis import STATISTIC_TEXT, summarise
+from twoobserve_jax.analysis import STATISTIC_TEXT, settle_text, summarise, window_text
 from twoobserve_jax.config import DEFAULT_DTYPE, ConfigError
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS
-from twoobserve_jax import paper
-from twoobserve_jax.paper import _jsonable, resolve_workers, run_programs
+from twoobserve_jax.protocol import (check_outputs, jsonable, protocol, remove_records,
+                                     resolve_workers, run_programs)
 from twoobserve_jax.plots import LEARNER_STYLE, comparison_figure
 from twoobserve_jax.results import replace_files, versions
 
@@ -79,9 +79,8 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
               maps=BUNDLED_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
               pin: bool = False, command: str | None = None) -> dict:
     """Run every program and write the files; returns the machine-readable summary."""
-    out = paper.check_outputs(out, OUTPUT_FILES, force)
-    proto = paper.checked_protocol(quick, seeds, episodes, max_steps, dtype,
-                                   quick_defaults=QUICK)
+    out = check_outputs(out, OUTPUT_FILES, force)
+    proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype)
     caps = dict(caps or {})
     unknown = {key.partition(":")[0] for key in caps} - set(maps)
     if unknown:
@@ -93,10 +92,8 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     start = time.perf_counter()
     jobs = [(name, label, learner, params, cap_of(name, label))
             for name in maps for label, learner, params in PROGRAMS]
-    # Finished programs are kept until the files are written: the same command run again
-    # after a crash goes on from them.
-    store = out / ".programs"
-    outcomes = run_programs(jobs, proto, quiet, workers, pin, store=store)
+    store = out / ".programs"  # the programs' records: a rerun after a crash goes on from them
+    outcomes = run_programs(jobs, proto, quiet, workers, pin, store)
     rows, curves, optima = [], {}, {}
     for name in maps:
         grid = load_map(name)
@@ -125,15 +122,15 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     def write(tmp: Path) -> None:
         (tmp / "suite.md").write_text(markdown(summary))
         (tmp / "suite.csv").write_text(_csv(rows))
-        (tmp / "suite.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
+        (tmp / "suite.json").write_text(json.dumps(summary, indent=2, default=jsonable))
         comparison_figure(curves, STYLES, proto["window"],
                           f"twoobserve suite: {proto['seeds']} seeds x {proto['episodes']:,} "
-                          f"episodes per map; {proto['window']}-episode moving average; "
+                          f"episodes per map; {window_text(proto['window'])}; "
                           f"{STATISTIC_TEXT['iqm']}", [tmp / "suite.png"], optima=optima,
                           height=9.0, log_episodes=True, column_width=3.6)
 
     replace_files(out, OUTPUT_FILES, write)
-    shutil.rmtree(store, ignore_errors=True)
+    remove_records(store)
     if not quiet:
         print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
     return summary
@@ -151,8 +148,9 @@ def markdown(summary: dict) -> str:
                 + " (column 'cap')" if caps else "")
              + f", {proto['dtype']}. Per seed the mean over the last {proto['tail']} episodes; "
              f"over seeds the interquartile mean with its 95% stratified bootstrap interval. "
-             f"'settles': the episode from which the IQM of the seeds' {proto['window']}-episode "
-             f"moving averages of steps stays within 10% of its final value. Made by "
+             f"'settles': the episode from which the IQM of the seeds' steps "
+             f"({window_text(proto['window'])}) stays within 10% of its final value ('no': "
+             f"never). Made by "
              f"`{summary['command']}` "
              + (f"(which took {summary['reused_programs']} of its {len(summary['rows'])} "
                 f"programs from earlier invocations' finished runs kept in OUT/.programs; "
@@ -171,7 +169,7 @@ def markdown(summary: dict) -> str:
         lines.append(f"| {r['map']} | {r['cells']} | {r['learner']} | "
                      f"{'none' if r['max_steps'] is None else format(r['max_steps'], ',')} | "
                      f"{cell('steps')} ({r['joint_optimum']}) | {cell('collisions')} | "
-                     f"{cell('coordinations')} | {r['settle_episode']} | "
+                     f"{cell('coordinations')} | {settle_text(r['settle_episode'])} | "
                      f"{r['useful_steps']:,} | {r['longest_episode']:,} | "
                      f"{r['wall_seconds']:.1f} |")
     return "\n".join(lines) + "\n"

@@ -3,7 +3,7 @@
 Two ways to the same values, chosen by the batch's size, which is static: a scatter (one
 kernel; the fastest for a big batch), or, for at most ``SEQUENTIAL_MAX_LANES`` lanes, one
 ``dynamic_update_slice`` per entry in a loop. XLA:CPU compiles a loop without scatter into one
-function (:mod:`twoobserve_jax.backend`), so a small bucket's whole block runs as one kernel
+function (:mod:`twoobserve_jax.backend`), so a small chunk's whole block runs as one kernel
 instead of launching 19-58 kernels a step. Bit for bit the same: every entry is written once,
 and an added entry is the same float addition either way.
 """
@@ -14,9 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# A step in one kernel against the thunk runtime (pinned, float64, TunnelToGoal, interleaved):
-# 1 lane il 1.01 -> 0.29 us, 2observe 2.70 -> 0.68; 4 lanes 1.23 -> 0.58, 4.65 -> 2.34;
-# 16 lanes 2.15 -> 1.63, 8.84 -> 8.09; at 32 lanes the two are level (5.9 / 6.0, 14.3 / 15.0).
+# Up to here a step in one kernel beats the thunk runtime; at 32 lanes the two are level
+# (docs/speed.md).
 SEQUENTIAL_MAX_LANES = 16
 
 
@@ -42,7 +41,7 @@ def add_at(table: jnp.ndarray, coords: tuple, delta: jnp.ndarray) -> jnp.ndarray
     ones = (1,) * table.ndim
     # Computed apart from the add, as the scatter has it: fused into one function, XLA:CPU
     # may contract alpha * (target - q) + q into a fused multiply-add, one ulp off the
-    # scatter's sum (seen on mmdp's one-lane bucket).
+    # scatter's sum (seen on mmdp's one-lane chunk).
     delta = jax.lax.optimization_barrier(delta)
 
     def add_one(i, table):

@@ -11,28 +11,44 @@ from twoobserve_jax.learners.tabular import make_il, make_js, make_mmdp
 from twoobserve_jax.learners.twoobserve import (DANGER_MODES, FALLBACKS, FEEDBACKS,
                                                 make_twoobserve)
 from twoobserve_jax import gla, glanet
+from twoobserve_jax.options import LEARNER_NAMES
 
 
 def _network(value):
-    """'single' or canonical layer widths ('4-1'); raises ValueError with the rule."""
+    """'single' or layer widths such as 4-1 (the last 1: the decision unit)."""
     if isinstance(value, glanet.GlaModel) or value == "single":
         return value
     return "-".join(str(w) for w in glanet.parse_widths(value))
 
 
 LEARNERS = {"il": make_il, "js": make_js, "mmdp": make_mmdp, "2observe": make_twoobserve}
+assert tuple(LEARNERS) == LEARNER_NAMES
 
-# Static options per learner: name -> the allowed strings (other objects, e.g. a user's
-# FeatureMap, pass through the API), or a function that returns the option's canonical
-# value or raises ValueError.
+# The array hyperparameters (HPARAM_SPECS) each learner reads; another is refused.
+Q_PARAMS = ("alpha", "epsilon", "gamma")
+HYPERPARAMETERS = {"il": Q_PARAMS, "js": Q_PARAMS, "mmdp": Q_PARAMS,
+                   "2observe": (*Q_PARAMS, "lam", "K", "L")}
+
+# Static options per learner, the one home of their defaults and allowed values: name ->
+# (allowed, default). Allowed: the strings (other objects, e.g. a user's FeatureMap, pass
+# through the API), or a function that returns the option's canonical value or raises
+# ValueError (its docstring's first line says what it allows).
 STATIC_OPTIONS = {
     "il": {},
     "js": {},
     "mmdp": {},
-    "2observe": {"danger": DANGER_MODES, "features": ("distance", "onehot"),
-                 "fallback": FALLBACKS, "gla_network": _network, "gla_optimizer": gla.check_optimizer,
-                 "gla_feedback": FEEDBACKS},
+    "2observe": {"danger": (DANGER_MODES, "possible"),
+                 "features": (("distance", "onehot"), "distance"),
+                 "fallback": (FALLBACKS, "swap"),
+                 "gla_network": (_network, "single"),
+                 "gla_optimizer": (gla.check_optimizer, "eq5"),
+                 "gla_feedback": (FEEDBACKS, "danger")},
 }
+
+
+def static_defaults(name: str) -> dict:
+    """The default of every static option of learner ``name``."""
+    return {option: default for option, (_, default) in STATIC_OPTIONS[name].items()}
 
 
 def make_learner(name: str, tables, dtype="float32", **static) -> Learner:
@@ -55,7 +71,7 @@ def make_learner(name: str, tables, dtype="float32", **static) -> Learner:
     if dtype == jnp.float64 and not jax.config.jax_enable_x64:
         raise ValueError("dtype=float64 needs 64-bit JAX types: make and run the learner inside "
                          "`with jax.enable_x64(True):`")
-    return LEARNERS[name](tables, dtype=dtype, **static)
+    return LEARNERS[name](tables, dtype=dtype, **{**static_defaults(name), **static})
 
 
 def sizes(grid_or_tables) -> dict[str, dict[str, int]]:
@@ -74,5 +90,5 @@ def sizes(grid_or_tables) -> dict[str, dict[str, int]]:
     return out
 
 
-__all__ = ["HPARAM_SPECS", "Decision", "HParams", "Learner", "LEARNERS", "STATIC_OPTIONS",
-           "make_learner", "sizes"]
+__all__ = ["HPARAM_SPECS", "HYPERPARAMETERS", "Decision", "HParams", "Learner", "LEARNERS",
+           "STATIC_OPTIONS", "make_learner", "sizes", "static_defaults"]

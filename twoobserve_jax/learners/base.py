@@ -28,12 +28,12 @@ from typing import Any, Callable, NamedTuple
 
 import jax.numpy as jnp
 
-# name: (default, description, check, message) -- SPEC's defaults.
+# name: (default, description, check, message) -- the defaults of docs/rules.md.
 HPARAM_SPECS = {
-    "alpha": (0.05, "Q learning rate", lambda v: 0.0 < v <= 1.0, "a learning rate in (0, 1]"),
+    "alpha": (0.05, "Q learning rate", lambda v: 0.0 < v <= 1.0, "in (0, 1]"),
     "epsilon": (0.1, "epsilon-greedy exploration rate", lambda v: 0.0 <= v <= 1.0, "in [0, 1]"),
     "gamma": (0.9, "discount factor", lambda v: 0.0 <= v <= 1.0, "in [0, 1]"),
-    "lam": (0.01, "GLA learning rate (eq. 5's lambda)", lambda v: v > 0.0, "a learning rate > 0"),
+    "lam": (0.01, "GLA learning rate (eq. 5's lambda)", lambda v: v > 0.0, "> 0"),
     "K": (1.0, "GLA bound-restoring gain (eq. 5's K)", lambda v: v >= 0.0, ">= 0"),
     "L": (5.0, "GLA parameter bound (eq. 6's L)", lambda v: v > 0.0, "> 0"),
 }

@@ -1,6 +1,6 @@
 """2observe: independent Q-learners plus a GLA per agent that decides when to coordinate.
 
-Per step (SPEC, "Learners", 4):
+Per step (docs/rules.md, "Learners", 4):
 
 1. each agent picks its preferred action epsilon-greedily from its ``il`` table;
 2. only while both agents are active and in line of sight, each agent's GLA
@@ -12,16 +12,16 @@ Per step (SPEC, "Learners", 4):
 3. if either GLA says coordinate the step is a coordination, and if the
    preferred actions would collide, one agent chosen uniformly keeps its
    action while the other takes its highest-Q action among those that do not
-   collide with it (ties random). If none is safe, SPEC has it keep its own,
+   collide with it (ties random). If none is safe, the literal rule keeps its own,
    which collides in ISR's dead-end alcoves; the default ``fallback="swap"``
    lets the other agent keep and the first take its best safe action instead
-   (``fallback="keep"`` is SPEC's literal rule);
+   (``fallback="keep"`` is the literal rule);
 4. the Q tables learn from the executed actions.
 
-Extensions (static options, SPEC's rule the default): ``gla_network`` (a network of GLA
+Extensions (static options, the paper's rule the default): ``gla_network`` (a network of GLA
 units instead of one, :mod:`twoobserve_jax.glanet`), ``gla_optimizer`` (the learning rule, an
 optax chain ending in eq. (5)'s bounded step, :func:`twoobserve_jax.gla.make_optimizer`) and
-``gla_feedback``: ``danger`` (SPEC's immediate +-1) or ``return``: every GLA decision is
+``gla_feedback``: ``danger`` (the paper's immediate +-1) or ``return``: every GLA decision is
 reinforced by its agent's discounted return from that step until the GLA stops being
 consulted (out of sight, an agent absorbed) or the episode ends, scaled by
 (1 - gamma) / 20 into [-1, 1] (20 bounds a step's |reward|). The returns are accumulated
@@ -146,7 +146,7 @@ def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field,
     those that do not collide with it, ties broken by tie_field [B]. If none is safe
     (the keeper walks into a dead end the other stands in), ``fallback`` decides:
     ``swap`` (default) lets the other keep its action and the first agent take its best
-    safe action instead, so a coordinated step never collides; ``keep`` is SPEC's literal
+    safe action instead, so a coordinated step never collides; ``keep`` is the literal
     rule, the other keeps its own action."""
     keeper = (keeper_field & 1).astype(jnp.int32)
     other = 1 - keeper
@@ -171,8 +171,6 @@ def only_where(needed, compute, otherwise):
     if needed.shape[0] != 1:
         return compute()
     if not isinstance(otherwise, tuple) and jnp.ndim(otherwise) == 0:
-        # Built from the lane's own flag, so that under shard_map it varies over devices as
-        # the computed value does.
         fill = jnp.where(needed[0], otherwise, otherwise)
         otherwise = jax.tree.map(lambda leaf: jnp.broadcast_to(fill.astype(leaf.dtype),
                                                                leaf.shape),
@@ -186,15 +184,15 @@ def consulted_at(tables, env_state) -> jnp.ndarray:
     return env_state.active[:, 0] & env_state.active[:, 1] & tables.sight[pos[:, 0], pos[:, 1]]
 
 
-def make_twoobserve(tables, danger: str = "possible", features="distance",
-                    fallback: str = "swap", gla_network="single", gla_optimizer="eq5",
-                    gla_feedback: str = "danger", dtype=jnp.float32) -> Learner:
+def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network,
+                    gla_optimizer, gla_feedback: str, dtype) -> Learner:
     """2observe for two agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
     :class:`~twoobserve_jax.features.FeatureMap`, ``fallback`` in FALLBACKS (see
     :func:`coordinate`), ``gla_network`` 'single' or layer widths ('4-1'), ``gla_optimizer`` a
     name in :data:`twoobserve_jax.gla.OPTIMIZERS` or an optax transformation, ``gla_feedback``
     in FEEDBACKS, ``dtype`` the arithmetic of the Q tables and GLA parameters (the initial
-    parameters are drawn in float32 and converted, so both arithmetics start alike)."""
+    parameters are drawn in float32 and converted, so both arithmetics start alike). Their
+    defaults live in ``learners.STATIC_OPTIONS``; ``learners.make_learner`` applies them."""
     if tables.n_agents != 2:
         raise ValueError(f"2observe is defined for two agents; this map has {tables.n_agents}")
     if danger not in DANGER_MODES:

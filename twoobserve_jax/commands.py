@@ -1,0 +1,291 @@
+"""What each ``twoobserve`` subcommand does, given its parsed arguments (``cli.py`` parses).
+
+Each ``cmd_*`` returns the exit status; bad input raises an error that ``cli.main`` turns into
+status 2 and a message naming the flag, before anything compiles.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.results import OutputExistsError, check_output_dir
+
+# A run whose lower bound on steps needs longer than this at STEP_SECONDS a step is announced.
+LONG_RUN_SECONDS = 600.0
+STEP_SECONDS = 1e-7  # about one step of il or 2observe on one core (docs/speed.md)
+LARGE_METRICS_BYTES = 10 * 1000 ** 3
+
+
+class UsageError(Exception):
+    pass
+
+
+def _assignments(items: list[str], flag: str, multi: bool) -> dict:
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UsageError(f"{flag} {item!r}: expected NAME=VALUE{',VALUE...' if multi else ''}")
+        if name in out:
+            raise UsageError(f"{flag} names {name} twice")
+        if multi:
+            values = [v.strip() for v in value.split(",") if v.strip()]
+            if not values:
+                raise UsageError(f"{flag} {name}: the grid is empty")
+            out[name] = values
+        else:
+            out[name] = value
+    return out
+
+
+def cmd_maps(args) -> int:
+    from twoobserve_jax.dynamics import joint_optimum, motion
+
+    rows = []
+    for name in BUNDLED_MAPS:
+        grid = load_map(name)
+        rows.append({"name": name, "free_cells": grid.n_free, "agents": grid.n_agents,
+                     "height": grid.height, "width": grid.width,
+                     "shortest_paths": [grid.shortest_path(k) for k in range(grid.n_agents)],
+                     "joint_optimum": joint_optimum(motion(grid)),
+                     "description": grid.comments[0] if grid.comments else ""})
+    if args.format == "json":
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(f"{'name':16} {'cells':>5} {'agents':>6} {'shortest':>9} {'joint':>5}  description")
+    for r in rows:
+        print(f"{r['name']:16} {r['free_cells']:5d} {r['agents']:6d} "
+              f"{','.join(map(str, r['shortest_paths'])):>9} {r['joint_optimum']:5d}  "
+              f"{r['description'][:60]}")
+    return 0
+
+
+def cmd_show(args) -> int:
+    grid = load_map(args.map)
+    print(f"{grid.name}: {grid.height}x{grid.width}, {grid.n_free} free cells, "
+          f"{grid.n_agents} agents")
+    print(grid.render(numbering=False))
+    print("\ncell numbers:")
+    print(grid.render(numbering=True))
+    for k in range(grid.n_agents):
+        print(f"agent {k + 1}: start {grid.cell_number(grid.starts[k])}, "
+              f"goal {grid.cell_number(grid.goals[k])}, shortest path {grid.shortest_path(k)}")
+    return 0
+
+
+def parameter_rows(learner: str) -> list[tuple[str, str, str, str]]:
+    """(name, default, allowed, what it is) of every parameter of ``learner``."""
+    from twoobserve_jax import config
+    from twoobserve_jax.learners import HPARAM_SPECS, HYPERPARAMETERS, STATIC_OPTIONS
+
+    rows = [(name, str(HPARAM_SPECS[name][0]), config.describe_allowed(learner, name),
+             HPARAM_SPECS[name][1]) for name in HYPERPARAMETERS[learner]]
+    rows += [(name, str(default), config.describe_allowed(learner, name),
+              "static option: each value its own compiled program")
+             for name, (_, default) in STATIC_OPTIONS[learner].items()]
+    return rows
+
+
+def cmd_params(args) -> int:
+    rows = parameter_rows(args.learner)
+    print(f"parameters of {args.learner} (--set NAME=VALUE, --grid NAME=V1,V2,...):")
+    width = max(len(r[0]) for r in rows)
+    for name, default, allowed, what in rows:
+        print(f"  {name:{width}}  default {default:8}  {allowed}; {what}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from twoobserve_jax.api import auto_workers, load_gla, resolve_workers, run_prepared
+    from twoobserve_jax.experiment import prepare
+    from twoobserve_jax.progress import ProgressPrinter
+    from twoobserve_jax.results import save_result
+
+    fixed = _assignments(args.set, "--set", multi=False)
+    grid = _assignments(args.grid, "--grid", multi=True)
+    shard = None
+    if args.shard is not None:
+        index, sep, count = args.shard.partition("/")
+        if not sep:
+            raise UsageError(f"--shard {args.shard!r}: expected I/N, e.g. 0/4")
+        from twoobserve_jax.shards import check_shard
+        shard = check_shard((index, count))
+    init_state = None
+    if args.init_gla is not None:
+        if args.learner != "2observe":
+            raise UsageError(f"--init-gla needs --learner 2observe, not {args.learner}")
+        init_state = {"u": load_gla(args.init_gla)}
+    # Validate everything before compiling anything; seeds are a range, checked by its ends.
+    if args.seeds < 1:
+        raise UsageError(f"--seeds {args.seeds}: the number of seeds must be >= 1")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    experiment = prepare(args.map, args.learner, seeds, args.episodes, fixed, grid,
+                         args.max_steps, args.dtype, args.save_tables, init_state)
+    workers = resolve_workers(args.workers, experiment, shard)
+    check_output_dir(args.out, args.force)
+    checkpoint = _checkpointing(args)
+    if checkpoint is not None and checkpoint.resume:
+        from twoobserve_jax.checkpoint import read_identity
+        workers = int(read_identity(checkpoint.directory).get("workers", 1))
+    if not args.quiet:
+        if args.workers == "auto" and shard is None and not (checkpoint and checkpoint.resume):
+            print(f"twoobserve: workers auto: {auto_workers(experiment)[1]}", file=sys.stderr)
+        _announce(experiment, workers, checkpoint)
+    _cache(args)
+    if workers == 1 and args.pin:
+        from twoobserve_jax.processes import cores
+        cores.pin()  # a free-moving process steps a small batch 2-3x slower
+    printer = None if args.quiet else ProgressPrinter(f"{args.learner} on {args.map}")
+    result = run_prepared(experiment, workers, shard, printer, checkpoint)
+    path = save_result(result, args.out, force=args.force, command=sys.argv)
+    if checkpoint is not None:  # the result is saved: the checkpoint has served
+        import shutil
+        shutil.rmtree(checkpoint.directory, ignore_errors=True)
+    if not args.quiet:
+        print(f"wrote {path}: {result.useful_steps:,} steps in {result.wall_seconds:.1f}s "
+              f"(compile {result.compile_seconds:.1f}s, utilisation {result.utilisation:.2f})",
+              file=sys.stderr)
+    return 0
+
+
+def _announce(experiment, workers: int, checkpoint) -> None:
+    """Warn, before it starts, of a run that will take long or put much on disk."""
+    import tempfile
+
+    import numpy as np
+
+    from twoobserve_jax import memory
+
+    fewest = experiment.fewest_steps()
+    seconds = fewest * STEP_SECONDS / workers
+    if seconds > LONG_RUN_SECONDS:
+        print(f"twoobserve: warning: this run takes at least {fewest:,} steps (lanes x "
+              f"episodes x joint optimum); at about {STEP_SECONDS * 1e6:.1f} us a step on "
+              f"{workers} worker(s) that is at least {seconds / 3600:.1f} hours, and the first "
+              f"episodes are much longer than the optimum", file=sys.stderr)
+    metrics = int(np.prod(experiment.metrics_shape, dtype=np.int64)) * 8
+    mapped = metrics > memory.HOST_SHARE * memory.available_host_bytes() or workers > 1 \
+        or checkpoint is not None
+    if metrics > LARGE_METRICS_BYTES or (mapped and metrics > LARGE_METRICS_BYTES / 10):
+        where = (f"{checkpoint.directory}/metrics.npy" if checkpoint is not None
+                 else f"a memory-mapped file in {tempfile.gettempdir()} (set TMPDIR to move "
+                      f"it; removed when the run ends)" if mapped else "memory")
+        print(f"twoobserve: warning: the metrics take {memory.human(metrics)}, in {where}",
+              file=sys.stderr)
+
+
+def _checkpointing(args):
+    """The run's Checkpointing from --checkpoint-every / --checkpoint / --resume, or None."""
+    from pathlib import Path
+
+    from twoobserve_jax.checkpoint import DEFAULT_EVERY_SECONDS, Checkpointing
+
+    every = args.checkpoint_every
+    if every is not None and not every > 0:
+        raise UsageError(f"--checkpoint-every {every}: the interval must be > 0 seconds")
+    if args.resume is not None:
+        directory = Path(args.resume)
+        if not directory.is_dir():
+            raise UsageError(f"--resume {directory}: no such checkpoint directory")
+        return Checkpointing(directory, every or DEFAULT_EVERY_SECONDS, resume=True)
+    if every is None:
+        if args.checkpoint is not None:
+            raise UsageError("--checkpoint DIR needs --checkpoint-every SECONDS")
+        return None
+    directory = Path(args.checkpoint or f"{Path(args.out)}.checkpoint")
+    if directory.exists() and any(directory.iterdir()):
+        raise UsageError(f"--checkpoint {directory}: the directory is not empty: resume it with "
+                         f"--resume {directory}, or remove it")
+    return Checkpointing(directory, every)
+
+
+def cmd_merge(args) -> int:
+    from twoobserve_jax.results import merge_results
+
+    path = merge_results(args.parts, args.out, force=args.force)
+    print(f"merged {len(args.parts)} parts into {path}", file=sys.stderr)
+    return 0
+
+
+def cmd_report(args) -> int:
+    from twoobserve_jax import report
+    from twoobserve_jax.results import load_result, write_file
+
+    rows = report.sweep_table(args.run, tail=args.tail, by=args.by, statistic=args.statistic,
+                              sort=args.sort, descending=args.descending)
+    for path in (args.csv, args.json):  # refuse before writing either
+        if path is not None and os.path.exists(path) and not args.force:
+            raise OutputExistsError(f"{path} exists (use --force to replace it)")
+    if args.csv:
+        write_file(args.csv, lambda p: p.write_text(report.to_csv(rows)), args.force)
+    if args.json:
+        write_file(args.json, lambda p: p.write_text(report.to_json(
+            rows, run=str(args.run), tail=args.tail, by=args.by, statistic=args.statistic)),
+            args.force)
+    episodes = int(load_result(args.run)[1]["episodes"])
+    print(report.markdown(rows, args.statistic, min(args.tail, episodes)), end="")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from twoobserve_jax import report
+    from twoobserve_jax.analysis import STATISTIC_TEXT, window_text
+    from twoobserve_jax.plots import heatmap_figure, sweep_figure
+    from twoobserve_jax.results import write_file
+
+    if os.path.exists(args.out) and not args.force:
+        raise OutputExistsError(f"{args.out} exists (use --force to replace it)")
+    if args.heatmap:
+        axes = tuple(a.strip() for a in args.heatmap.split(","))
+        if len(axes) != 2:
+            raise UsageError(f"--heatmap {args.heatmap!r}: expected two axes, A,B")
+        values, values_a, values_b, config = report.heatmap_values(
+            args.run, axes, args.metric, args.tail, args.statistic)
+        title = (f"{config['learner']} on {config['map']['name']}: {args.metric}, last "
+                 f"{min(args.tail, config['episodes'])} episodes per seed, "
+                 f"{args.statistic} over seeds")
+        write_file(args.out, lambda p: heatmap_figure(values, axes[0], values_a, axes[1],
+                                                      values_b, args.metric, title, p),
+                   args.force)
+    else:
+        lines, config = report.sweep_curves(args.run, args.metric, args.window, args.by,
+                                            args.statistic)
+        title = (f"{config['learner']} on {config['map']['name']}: {args.metric}, "
+                 f"{window_text(args.window)}; {STATISTIC_TEXT[args.statistic]}")
+        write_file(args.out, lambda p: sweep_figure(lines, args.metric, title, p), args.force)
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def cmd_paper(args) -> int:
+    from twoobserve_jax.paper import run_paper
+
+    check_output_dir(args.out, True)  # a file there is refused; existing outputs: run_paper
+    _cache(args)
+    run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
+              seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
+              dtype=args.dtype, workers=args.workers, pin=args.pin,
+              command=" ".join(["twoobserve", *sys.argv[1:]]))
+    return 0
+
+
+def cmd_suite(args) -> int:
+    from twoobserve_jax.suite import parse_caps, run_suite
+
+    caps = parse_caps(args.cap)
+    check_output_dir(args.out, True)  # a file there is refused; existing outputs: run_suite
+    _cache(args)
+    run_suite(args.out, quick=args.quick, force=args.force, quiet=args.quiet, seeds=args.seeds,
+              episodes=args.episodes, max_steps=args.max_steps, caps=caps, dtype=args.dtype,
+              workers=args.workers, pin=args.pin,
+              command=" ".join(["twoobserve", *sys.argv[1:]]) if args.pin else None)
+    return 0
+
+
+def _cache(args) -> None:
+    if not getattr(args, "no_cache", False):
+        from twoobserve_jax.cache import enable_compilation_cache
+        enable_compilation_cache()

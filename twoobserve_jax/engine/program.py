@@ -1,0 +1,235 @@
+"""One experiment's compiled program: its chunk sizes, their executables and the initial state.
+
+``make_program(learner, tables, hp, seeds, episodes, max_steps)`` builds a ``Program``: the
+pure functions of ``engine.block`` jitted, lowered and compiled on first use, one executable
+per chunk size. A chunk's executable depends on its size alone, never on the run's lane
+count, so runs of other sizes or grids on the same map, learner and static options share it
+through the persistent compilation cache. The host loop (``twoobserve_jax.host``) keeps the
+live lanes in chunks of these sizes (``plan_chunks``).
+
+Chunk sizes, by the device's platform: the last size is a serial chunk's (its lanes one
+after another in one call), the others wide chunks'. On XLA:CPU a lane costs about as much
+alone as in a wide batch, so the CPU runs serial chunks only; elsewhere (a GPU) a lane alone
+wastes the device, so wide chunks run, and single lanes for the last few.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from twoobserve_jax import env as environment
+from twoobserve_jax.engine.block import make_blocks
+from twoobserve_jax.engine.lanes import METRIC_NAMES, check_x64
+from twoobserve_jax.learners import HParams, Learner
+
+CHUNK_SIZES = {"cpu": (32,), "default": (256, 1)}
+# A call costs the host about 0.1 ms whatever its size, so a chunk runs several blocks a
+# call: a wide chunk of c lanes up to MAX_BLOCKS_PER_CALL // c, each lane of a serial chunk
+# MAX_BLOCKS_PER_CALL or more (``serial_blocks_per_call``).
+MAX_BLOCKS_PER_CALL = 16
+# A serial chunk copies each live lane's state out and back once a call: a lane of large
+# tables runs more blocks a call, one more doubling per SERIAL_BYTES_PER_BLOCK of its learned
+# values per MAX_BLOCKS_PER_CALL blocks, up to SERIAL_MAX_BLOCKS.
+SERIAL_BYTES_PER_BLOCK = 16 * 1024
+SERIAL_MAX_BLOCKS = 128
+# The initial state runs once: LLVM's optimisations would cost more than they save.
+INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+
+
+def chunk_sizes(n_lanes: int, platform: str = "cpu") -> tuple[int, ...]:
+    """The chunk sizes of a run of ``n_lanes`` lanes, largest first, the last a serial
+    chunk's: the wide sizes of ``CHUNK_SIZES[platform]`` (or ``["default"]``) up to
+    ``n_lanes``, and a serial chunk of at most ``n_lanes``."""
+    menu = CHUNK_SIZES[platform if platform in CHUNK_SIZES else "default"]
+    wide = tuple(size for size in menu[:-1] if size <= n_lanes)
+    return wide + (min(menu[-1], max(n_lanes, 1)),)
+
+
+def blocks_per_call(size: int) -> int:
+    """How many blocks a wide chunk of ``size`` lanes may run in one call."""
+    return max(1, MAX_BLOCKS_PER_CALL // size)
+
+
+def serial_blocks_per_call(lane_bytes: int) -> int:
+    """How many blocks each lane of a serial chunk runs in a call, for a lane whose learned
+    values take ``lane_bytes``: MAX_BLOCKS_PER_CALL, doubled while its copies would cost more
+    than about SERIAL_BYTES_PER_BLOCK a block, at most SERIAL_MAX_BLOCKS."""
+    blocks = MAX_BLOCKS_PER_CALL
+    while blocks < SERIAL_MAX_BLOCKS and lane_bytes > blocks * SERIAL_BYTES_PER_BLOCK:
+        blocks *= 2
+    return blocks
+
+
+def plan_chunks(live: int, sizes: Sequence[int]) -> tuple[int, ...]:
+    """The chunks (their sizes, largest first) that ``live`` lanes run in: as many of the
+    largest size as they fill, then the rest in smaller ones, except that a rest over half a
+    size takes one more chunk of it (a few idle lanes cost less than more calls)."""
+    layout, rest = [], live
+    for index, size in enumerate(sizes):
+        count, rest = divmod(rest, size)
+        if rest and (index == len(sizes) - 1 or 2 * rest > size):
+            count, rest = count + 1, 0
+        layout += [size] * count
+    return tuple(layout)
+
+
+@dataclasses.dataclass
+class Program:
+    """One experiment's executables and inputs.
+
+    ``initial_state()`` gives the first lane state; ``block(size)`` the compiled call of a
+    chunk of ``size`` lanes, ``(state, block index, limits, blocks) -> (state,
+    BlockOutput)``: blocks ``block index``, ... of at most ``blocks`` (at most
+    ``blocks_per_call(size)``), stopping early once no lane is live. Each compiles on first
+    use. ``claims``, if set (the worker processes of one run, ``processes.claims``), decides
+    which process compiles an executable; the others then load it from the persistent cache.
+    """
+
+    learner: Learner
+    tables: environment.EnvTables
+    n_lanes: int
+    episodes: int
+    max_steps: int | None
+    sizes: tuple[int, ...]
+    rows_per_block: int
+    init: Callable  # a partial of the jitted init over its arguments
+    calls: dict  # size -> the jitted call of a chunk of that size
+    serial_blocks: int
+    limits: np.ndarray
+    claims: Any = None
+    compile_seconds: float = 0.0
+    _compiled: dict = dataclasses.field(default_factory=dict)
+    _lowered: dict = dataclasses.field(default_factory=dict)
+    _state_shape: Any = None
+
+    @property
+    def n_metrics(self) -> int:
+        return len(METRIC_NAMES) + self.tables.n_agents
+
+    def state_shape(self):
+        """The lane state's shapes and dtypes (``init`` traced once, not run; the trace counts
+        as compiling)."""
+        if self._state_shape is None:
+            begin = time.perf_counter()
+            self._state_shape = jax.eval_shape(self.init)
+            self.compile_seconds += time.perf_counter() - begin
+        return self._state_shape
+
+    def blocks_per_call(self, size: int) -> int:
+        """How many blocks a call of size ``size``'s executable may run."""
+        return self.serial_blocks if size == self.sizes[-1] else blocks_per_call(size)
+
+    def chunk_shape(self, lanes: int):
+        """The shapes of a chunk of ``lanes`` lanes of the lane state."""
+        return jax.tree.map(lambda leaf: jax.ShapeDtypeStruct((lanes, *leaf.shape[1:]),
+                                                              leaf.dtype), self.state_shape())
+
+    def lower(self, size: int):
+        """The call of a chunk of ``size`` lanes, lowered (not compiled), once. (A cache hit
+        needs the lowered program too: its key is the program's hash.)"""
+        if size not in self._lowered:
+            scalar = jax.ShapeDtypeStruct((), jnp.int32)
+            self._lowered[size] = self.calls[size].lower(
+                self.chunk_shape(size), scalar, jax.ShapeDtypeStruct((2,), jnp.int64), scalar)
+        return self._lowered[size]
+
+    def _obtain(self, what: str, lowered, options=None):
+        """``lowered`` compiled, coordinated by ``claims`` under the name ``what``: compiled
+        here if this process claims it, else loaded from the cache once its claimer has
+        compiled it (meanwhile this process compiles another size nobody has claimed)."""
+        claims = self.claims
+        with jax.enable_x64(True):
+            if claims is None or not claims.active:
+                return lowered.compile(options)
+            while True:
+                if claims.compiled(what):
+                    return lowered.compile(options)  # a cache hit
+                if claims.claim(what):
+                    compiled = lowered.compile(options)
+                    claims.mark_compiled(what)
+                    return compiled
+                if not self._compile_unclaimed():
+                    time.sleep(0.02)
+
+    def _compile_unclaimed(self) -> bool:
+        """Compile one chunk size that nobody has claimed and this process lacks; False if
+        there is none."""
+        for size in self.sizes:
+            if size not in self._compiled and self.claims.claim(f"chunk{size}"):
+                self._compiled[size] = self.lower(size).compile()
+                self.claims.mark_compiled(f"chunk{size}")
+                return True
+        return False
+
+    def compile_if_unclaimed(self, size: int) -> None:
+        """With claims, compile size ``size``'s call now unless another process claimed it
+        (then ``block`` waits for it later)."""
+        claims = self.claims
+        if claims is None or not claims.active or size in self._compiled:
+            return
+        start = time.perf_counter()
+        if claims.claim(f"chunk{size}"):
+            with jax.enable_x64(True):
+                self._compiled[size] = self.lower(size).compile()
+            claims.mark_compiled(f"chunk{size}")
+        self.compile_seconds += time.perf_counter() - start
+
+    def block(self, size: int):
+        """The compiled call of a chunk of ``size`` lanes; ``compile_seconds`` adds the wait."""
+        if size not in self._compiled:
+            start = time.perf_counter()
+            self._compiled[size] = self._obtain(f"chunk{size}", self.lower(size))
+            self.compile_seconds += time.perf_counter() - start
+        return self._compiled[size]
+
+    def initial_state(self):
+        """``init()``'s lane state. Seeds and hyperparameters are arguments, so processes with
+        equal lane counts share one executable (coordinated by ``claims`` like a block's)."""
+        jitted, args = self.init.func, self.init.args
+        start = time.perf_counter()
+        compiled = self._obtain("init", jitted.lower(*args), INIT_COMPILER_OPTIONS)
+        self.compile_seconds += time.perf_counter() - start
+        return compiled(*args)
+
+
+def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, seeds: np.ndarray,
+                 episodes: int, max_steps: int | None = None, init_learner: Any = None,
+                 chunks: Sequence[int] | None = None) -> Program:
+    """The program for lanes with per-lane hyperparameters ``hp`` ([N] leaves) and seeds
+    ``seeds`` ([N] ints). ``max_steps``: the per-episode step cap, None for unbounded episodes.
+    ``init_learner``, if given, replaces the learner's initial state (leading axis N).
+    ``chunks``: the chunk sizes, distinct, largest first, the last a serial chunk's (default
+    ``chunk_sizes`` for the default device). Call it, and run it, inside
+    ``jax.enable_x64(True)``."""
+    check_x64()
+    tables = environment.EnvTables(*map(jnp.asarray, tables))
+    n_lanes = int(np.asarray(seeds).shape[0])
+    if chunks is not None and (not chunks or min(chunks) < 1
+                               or list(chunks) != sorted(set(chunks), reverse=True)):
+        raise ValueError(f"chunk sizes {chunks} must be distinct positive sizes, largest first")
+    sizes = tuple(chunks) if chunks is not None else chunk_sizes(n_lanes,
+                                                                 jax.devices()[0].platform)
+    serial_blocks = serial_blocks_per_call(
+        learner.n_values * jnp.dtype(jax.tree.leaves(hp)[0].dtype).itemsize)
+    blocks = make_blocks(learner, tables, max_steps)
+
+    def call(size):
+        body = blocks.serial(size, serial_blocks) if size == sizes[-1] \
+            else blocks.wide(size, blocks_per_call(size))
+        return jax.jit(body, donate_argnums=0)  # the state is updated in place
+
+    # Seeds and hyperparameters are arguments, not constants: equal lane counts share it.
+    init = functools.partial(jax.jit(blocks.init), np.asarray(seeds, np.uint32), hp,
+                             init_learner)
+    return Program(learner=learner, tables=tables, n_lanes=n_lanes, episodes=episodes,
+                   max_steps=max_steps, sizes=sizes, rows_per_block=blocks.rows_per_block,
+                   init=init, calls={size: call(size) for size in sizes},
+                   serial_blocks=serial_blocks,
+                   limits=np.asarray([episodes, max_steps or 0], np.int64))

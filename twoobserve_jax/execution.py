@@ -1,0 +1,229 @@
+"""An experiment's lanes run in this process: grid points grouped into programs by their
+static options, each program's lanes executed by the host loop, the metrics streamed into
+one array and the final tables gathered per grid point.
+
+``run_lanes(experiment, ...)`` is what one process does, alone or as one worker of a split
+run (``processes.split``); ``ExperimentResult`` is what it returns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from twoobserve_jax import config as cfg
+from twoobserve_jax import memory, rng, shards
+from twoobserve_jax.engine import METRIC_NAMES, make_program
+from twoobserve_jax.env import build_tables
+from twoobserve_jax.experiment import Experiment
+from twoobserve_jax.gridmap import GridMap
+from twoobserve_jax.host import ProgramStats, execute
+from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
+from twoobserve_jax.learners.qlearning import CACHE_FIELDS
+
+
+@dataclasses.dataclass
+class ExperimentResult:
+    """Metrics of a grid run. ``metrics[name]`` is [G, S, E] int64 (``returns``: [G, S, E, n]).
+
+    ``final_state`` (with ``save_tables``) maps each learner-state field (``q``, ``u``) to an
+    array [G, S, ...], or to a list over grid points where their shapes differ."""
+
+    map: GridMap
+    learner: str
+    seeds: list[int]
+    episodes: int
+    max_steps: int | None
+    grid: dict[str, list]
+    points: list[dict]
+    metrics: dict[str, np.ndarray]
+    programs: list[ProgramStats]
+    wall_seconds: float
+    final_state: dict[str, Any] | None = None
+    shard: tuple[int, int] | None = None
+    lane_mask: np.ndarray | None = None  # [G, S] bool: the lanes this (partial) run ran
+    dtype: str = cfg.DEFAULT_DTYPE
+    memory: Any = None  # memory.MemoryEstimate: what the run was estimated to need
+
+    @property
+    def compile_seconds(self) -> float:
+        return sum(p.compile_seconds for p in self.programs)
+
+    @property
+    def useful_steps(self) -> int:
+        return sum(p.useful_steps for p in self.programs)
+
+    @property
+    def executed_lane_steps(self) -> int:
+        return sum(p.executed_lane_steps for p in self.programs)
+
+    @property
+    def utilisation(self) -> float:
+        return self.useful_steps / max(self.executed_lane_steps, 1)
+
+
+def metrics_by_name(flat: np.ndarray, n_points: int, n_seeds: int) -> dict[str, np.ndarray]:
+    """The flat [G * S, E, M] metrics as named [G, S, E] views (``returns`` [G, S, E, n])."""
+    grid = flat.reshape(n_points, n_seeds, *flat.shape[1:])
+    out = {name: grid[..., i] for i, name in enumerate(METRIC_NAMES)}
+    out["returns"] = grid[..., len(METRIC_NAMES):]
+    return out
+
+
+def program_name(static: dict) -> str:
+    """A program's name, the same in every worker of a run: its static options' digest."""
+    import hashlib
+    import json
+
+    text = json.dumps({k: str(v) for k, v in sorted(static.items())})
+    return "program-" + hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def plan_programs(experiment: Experiment, mask: np.ndarray):
+    """[(static options, Program, lanes [(point, seed)])] for the lanes ``mask`` [G, S]
+    selects, one program per static options; nothing is compiled."""
+    tables = build_tables(experiment.map)
+    float_dtype = jnp.dtype(experiment.dtype)
+    n_seeds = len(experiment.seeds)
+    groups: dict[tuple, list[int]] = {}
+    for index, point in enumerate(experiment.points):
+        groups.setdefault(cfg.static_key(experiment.learner, point), []).append(index)
+    planned = []
+    for key, indices in groups.items():
+        lanes = [(i, k) for i in indices for k in range(n_seeds) if mask[i, k]]
+        if not lanes:
+            continue
+        static = dict(key)
+        learner = make_learner(experiment.learner, tables, dtype=float_dtype, **static)
+        # A hyperparameter the learner does not read keeps its default (the same program).
+        hp = HParams(**{name: jnp.asarray([experiment.points[i].get(name, spec[0])
+                                           for i, _ in lanes], float_dtype)
+                        for name, spec in HPARAM_SPECS.items()})
+        seeds = np.asarray([experiment.seeds[k] for _, k in lanes], np.uint32)
+        init_learner = None
+        if experiment.init_state is not None:
+            init_learner = initial_learner_state(learner, tables, hp, seeds,
+                                                 experiment.init_state,
+                                                 [k for _, k in lanes], n_seeds)
+        planned.append((static, make_program(learner, tables, hp, seeds, experiment.episodes,
+                                             experiment.max_steps, init_learner=init_learner),
+                        lanes))
+    return planned
+
+
+def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
+              sink: np.ndarray | None = None,
+              progress: Callable[[int, int, dict, Any], None] | None = None,
+              checkpoint: Any = None, claims_for: Callable[[str], Any] | None = None,
+              handoff: Any = None) -> ExperimentResult:
+    """Run the lanes of ``shard`` (all lanes for None) in this process.
+
+    sink: the flat metrics [G * S, E, M] to write into (a worker's: the run's shared file);
+      default a new array, or a memory map where the metrics would not fit in memory.
+    progress: called after every round of calls with (program index, program count, static
+      options, host.Progress).
+    checkpoint: a ``checkpoint.ShardCheckpoint``; its program i keeps program i's state.
+    claims_for: program name -> ``processes.claims.CompileClaims`` (the workers of one run).
+    handoff: a ``processes.handoff.LaneHandoff`` (the workers of one run).
+    Call it inside ``jax.enable_x64(True)``."""
+    start = time.perf_counter()
+    n_points, n_seeds = len(experiment.points), len(experiment.seeds)
+    mask = shards.lane_mask(n_points, n_seeds, shard)
+    planned = plan_programs(experiment, mask)
+    shape = experiment.metrics_shape
+    need = memory.estimate([p for _, p, _ in planned], shape, experiment.save_tables,
+                           streamed=True if sink is not None else None,
+                           sink_given=sink is not None)
+    memory.check(need, jax.devices()[0])
+    if sink is None:
+        sink = memory.temporary_memmap(shape) if need.streamed else np.zeros(shape, np.int64)
+    final: dict[str, list] = {}
+    programs = []
+    for number, (static, program, lanes) in enumerate(planned):
+        report = None if progress is None else (
+            lambda p, number=number, static=static: progress(number, len(planned), static, p))
+        if claims_for is not None:
+            program.claims = claims_for(program_name(static))
+        state, _, stats = execute(
+            program, report, sink=sink, lane_rows=np.asarray([i * n_seeds + k for i, k in lanes]),
+            checkpoint=checkpoint and checkpoint.program(number),
+            handoff=handoff and handoff.program(program_name(static)))
+        programs.append(dataclasses.replace(stats, static=static))
+        if experiment.save_tables:
+            gather_tables(final, state.learner, lanes, n_points, n_seeds)
+    if handoff is not None:  # nothing of its own left: run other workers' lanes
+        handoff.finished()
+        handoff.serve({program_name(static): program for static, program, _ in planned}, sink)
+    return ExperimentResult(
+        map=experiment.map, learner=experiment.learner, seeds=list(experiment.seeds),
+        episodes=experiment.episodes, max_steps=experiment.max_steps, grid=experiment.grid,
+        points=list(experiment.points), metrics=metrics_by_name(sink, n_points, n_seeds),
+        programs=programs, wall_seconds=time.perf_counter() - start,
+        final_state=({k: shards.stack_points(v) for k, v in final.items()}
+                     if experiment.save_tables else None),
+        shard=None if shard is None else tuple(shard), lane_mask=mask, dtype=experiment.dtype,
+        memory=need)
+
+
+def gather_tables(final: dict, learner_state, lanes, n_points: int, n_seeds: int) -> None:
+    """Lay one program's final learner arrays into ``final`` (field -> per grid point [S, ...])."""
+    for field, value in learner_arrays(learner_state).items():
+        per_point = final.setdefault(field, [None] * n_points)
+        for j, (i, k) in enumerate(lanes):
+            if per_point[i] is None:
+                per_point[i] = np.zeros((n_seeds, *value.shape[1:]), value.dtype)
+            per_point[i][k] = value[j]
+
+
+def learner_arrays(state) -> dict[str, np.ndarray]:
+    """A learner state's arrays by name, [N, ...] each: a field that is one array by its name
+    (``q``, ``u``), the leaves of a nested field by path (a network's ``u[0]``, ``u[1]``;
+    an optimizer's ``opt[1][0].mu``); empty fields and caches are left out."""
+    out = {}
+    for field, value in state._asdict().items():
+        if field in CACHE_FIELDS:  # derived from the tables
+            continue
+        for path, leaf in jax.tree_util.tree_flatten_with_path(value)[0]:
+            out[field + jax.tree_util.keystr(path)] = np.asarray(leaf)
+    return out
+
+
+def initial_learner_state(learner, tables, hp, lane_seeds, init_state, seed_index, n_seeds):
+    """The learner's own initial state with the given fields replaced: a lane-shaped value is
+    broadcast to every lane, a value with a leading seed axis goes to each lane by its seed."""
+    _, keys = rng.split_lane_keys(lane_seeds)
+    state = learner.init(keys, jax.tree.map(jnp.asarray, tables), hp)
+    fields = state._asdict()
+    for name, value in init_state.items():
+        if name not in fields:
+            raise cfg.ConfigError(f"the {learner.name} state has no field {name!r}; "
+                                  f"it has {', '.join(fields)}")
+        ours = jax.tree_util.tree_structure(fields[name])
+        if not isinstance(value, (tuple, list)):
+            value = jax.tree_util.tree_unflatten(ours, [value]) if ours.num_leaves == 1 else value
+        leaves = jax.tree_util.tree_leaves(value)
+        if len(leaves) != ours.num_leaves:
+            raise cfg.ConfigError(f"initial {name} has {len(leaves)} arrays; this run's has "
+                                  f"{ours.num_leaves} (a different GLA network?)")
+        fields[name] = jax.tree_util.tree_unflatten(ours, [
+            _lane_values(name, jnp.asarray(v, current.dtype), current, seed_index, n_seeds)
+            for v, current in zip(leaves, jax.tree_util.tree_leaves(fields[name]))])
+    return type(state)(**fields)
+
+
+def _lane_values(name, value, current, seed_index, n_seeds):
+    """One lane's value broadcast to every lane, or per-seed values [S, ...] sent to each
+    lane by its seed."""
+    lane_shape = current.shape[1:]
+    if value.shape == lane_shape:
+        return jnp.broadcast_to(value, current.shape)
+    if value.shape == (n_seeds, *lane_shape):
+        return value[jnp.asarray(seed_index)]
+    raise cfg.ConfigError(f"initial {name} has shape {tuple(value.shape)}; this run needs "
+                          f"{tuple(lane_shape)} (one lane) or {(n_seeds, *lane_shape)} "
+                          f"(one per seed)")

@@ -1,0 +1,262 @@
+"""The one-process host loop: deal a program's live lanes into chunks, call their blocks,
+stream each call's ended episodes into the metrics array, report progress, save checkpoints.
+
+Every lane's state lives on the host in lane order; the live ones also in device chunks of
+the program's sizes (``engine.plan_chunks``). When the live lanes fit a cheaper plan, the
+chunks come back to the host and the live lanes are dealt into new ones; finished lanes stay
+on the host. A chunk is filled up with padding lanes (lane id -1, every episode done), which
+never act or write. The device never holds the [lanes, E] metrics: each call returns the
+rows of the episodes it ended, and they are copied into the host's array (memory or a
+memory map).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import numpy as np
+
+from twoobserve_jax.engine import BLOCK_STEPS, BlockOutput, Program, plan_chunks
+
+
+@dataclasses.dataclass
+class ProgramStats:
+    """How one program ran: its static options and lanes, its times and its steps.
+
+    compile_seconds: the time it waited for tracing and compiling; first_compile_seconds: up
+    to its first call's executable, the wait before the first step; useful_steps: the steps
+    of its episodes; executed_lane_steps: the lane-steps its calls ran (padding and finished
+    lanes of a wide chunk included); lanes_handed_off: live lanes another worker ran to their
+    end (``processes.handoff``)."""
+
+    static: dict
+    lanes: int
+    wall_seconds: float
+    compile_seconds: float
+    useful_steps: int
+    executed_lane_steps: int
+    blocks: int
+    first_compile_seconds: float = 0.0
+    lanes_handed_off: int = 0
+
+    @property
+    def utilisation(self) -> float:
+        return self.useful_steps / max(self.executed_lane_steps, 1)
+
+
+class Progress(NamedTuple):
+    """What the loop reports after each round of calls (elapsed: seconds since the first
+    executable was ready).
+
+    longest_episode: the most steps any live lane's current episode has taken so far;
+    sequential_steps: steps every live lane has advanced (blocks x BLOCK_STEPS), the
+    distance a lane in one long episode has covered."""
+
+    episodes_done: int
+    episodes_total: int
+    executed_lane_steps: int
+    live_lanes: int
+    elapsed: float
+    longest_episode: int = 0
+    sequential_steps: int = 0
+
+
+class Position(NamedTuple):
+    """Where a run stands between calls: enough, with the lane state, to go on from there
+    (block b's random words depend on the lane keys and b alone)."""
+
+    block_index: int = 0
+    executed_lane_steps: int = 0
+    useful_steps: int = 0
+    elapsed: float = 0.0
+
+
+def write_rows(sink: np.ndarray, lane_rows: np.ndarray, out: BlockOutput) -> int:
+    """Copy one call's ended episodes into ``sink`` ([R, E, M]; lane j of the call's lane set
+    is sink row ``lane_rows[j]``). Returns the useful steps they add."""
+    ended = np.asarray(out.ended)
+    if not ended.any():
+        return 0
+    position, k = np.nonzero(np.arange(out.rows.shape[1]) < ended[:, None])
+    lane = np.asarray(out.lane)[position]
+    real = (lane >= 0) & (lane < len(lane_rows))  # padding never ends an episode; a guard
+    position, k, lane = position[real], k[real], lane[real]
+    rows = np.asarray(out.rows)[position, k]
+    sink[lane_rows[lane], np.asarray(out.first)[position] + k] = rows
+    return int(rows[:, 0].sum(dtype=np.int64))
+
+
+class LaneSet:
+    """A program's lanes: all of them on the host in lane order, the live ones also in device
+    chunks (see the module docstring)."""
+
+    def __init__(self, program: Program, state):
+        self.program = program
+        self.host = jax.tree.map(lambda leaf: np.array(leaf), state)
+        self.chunks: list = []  # device chunk states
+        self.last_outs: list = []  # each chunk's last output
+        self.lane_ids: list[np.ndarray] = []  # each chunk's lane ids (-1: padding)
+        self.layout: tuple[int, ...] | None = ()
+        self.away = np.zeros(len(self.host.lane), bool)  # lanes another worker runs
+        self.live = int((self.host.episode < program.episodes).sum())
+
+    def done(self) -> bool:
+        return self.live == 0
+
+    def _to_host(self) -> None:
+        """Copy every chunk's real lanes into the host state."""
+        for chunk, ids in zip(self.chunks, self.lane_ids):
+            real = ids >= 0
+            for whole, part in zip(jax.tree.leaves(self.host), jax.tree.leaves(chunk)):
+                whole[ids[real]] = np.asarray(part)[real]
+
+    def _deal(self, layout: tuple[int, ...]) -> None:
+        self._to_host()
+        live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
+        ids = np.full(sum(layout), -1, np.int64)
+        ids[:len(live)] = live
+        self.lane_ids = np.split(ids, np.cumsum(layout)[:-1])
+        self.chunks = [jax.device_put(self._chunk(ids)) for ids in self.lane_ids]
+        self.layout = layout
+
+    def _chunk(self, ids: np.ndarray):
+        padding = ids < 0
+        part = jax.tree.map(lambda leaf: leaf[np.where(padding, 0, ids)], self.host)
+        return part._replace(lane=np.where(padding, -1, part.lane).astype(part.lane.dtype),
+                             episode=np.where(padding, self.program.episodes,
+                                              part.episode).astype(part.episode.dtype))
+
+    def first_size(self) -> int:
+        """The size of the first chunk the live lanes are dealt into."""
+        plan = plan_chunks(self.live, self.program.sizes)
+        return plan[0] if plan else self.program.sizes[-1]
+
+    def run_calls(self, block_index: int) -> tuple[list[BlockOutput], int]:
+        """Every chunk's calls from block ``block_index`` on: (their outputs, blocks advanced).
+        Every chunk advances alike, as many blocks as the smallest chunk runs in a call; a
+        larger one is called once a block."""
+        program = self.program
+        plan = plan_chunks(self.live, program.sizes)
+        if plan != self.layout:
+            self._deal(plan)
+        outs, self.last_outs = [], []
+        blocks = program.blocks_per_call(min(self.layout))
+        for i, size in enumerate(self.layout):  # dispatched one after another, run async
+            compiled = program.block(size)
+            per_call = min(blocks, program.blocks_per_call(size))
+            for first in range(0, blocks, per_call):
+                self.chunks[i], out = compiled(self.chunks[i], np.int32(block_index + first),
+                                               program.limits, np.int32(per_call))
+                outs.append(out)
+            self.last_outs.append(out)
+        self.live = sum(int(np.asarray(out.live).sum()) for out in self.last_outs)
+        return outs, blocks
+
+    def hand_off(self, count: int):
+        """Take ``count`` live lanes out of this set for another worker: (lane ids, their
+        state as NumPy leaves). They are dealt no more; ``take_back`` returns them."""
+        self._to_host()
+        # Every lane is on the host now: the next call deals new chunks without copying these.
+        self.chunks, self.lane_ids, self.layout = [], [], None
+        live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
+        ids = live[1::2][:count]  # every other one: the two halves alike
+        self.away[ids] = True
+        self.live -= len(ids)
+        return ids, [leaf[ids] for leaf in jax.tree.leaves(self.host)]
+
+    def take_back(self, ids: np.ndarray, leaves: list) -> None:
+        """The final state of lanes handed off, run to their end elsewhere."""
+        for whole, part in zip(jax.tree.leaves(self.host), leaves):
+            whole[ids] = part
+        self.away[ids] = False
+
+    def episodes_done(self) -> int:
+        """The chunks' episodes done after their last calls (padding lanes' not counted) and
+        the other lanes' on the host (lanes run elsewhere count as finished)."""
+        in_chunks = sum(int((ids >= 0).sum()) for ids in self.lane_ids)
+        padding = sum(self.layout or ()) - in_chunks
+        return (sum(int(np.asarray(out.episodes_done).sum()) for out in self.last_outs)
+                + (self.program.n_lanes - in_chunks - padding) * self.program.episodes)
+
+    def lane_state(self):
+        self._to_host()
+        return self.host
+
+
+def advance(lanes: LaneSet, block_index: int, sink: np.ndarray, lane_rows: np.ndarray):
+    """One round of ``lanes``' calls from ``block_index`` on, their ended episodes written
+    into ``sink``: (outputs, useful steps, executed lane steps, blocks advanced)."""
+    outs, blocks = lanes.run_calls(block_index)
+    useful = sum(write_rows(sink, lane_rows, out) for out in outs)
+    # A wide chunk's blocks are one count for all its lanes; a serial chunk's one per lane.
+    executed = sum(int((np.asarray(out.blocks) * (len(out.lane) // len(out.blocks))).sum())
+                   for out in outs)
+    return outs, useful, executed * BLOCK_STEPS, blocks
+
+
+def execute(program: Program, progress: Callable[[Progress], None] | None = None,
+            sink: np.ndarray | None = None, lane_rows: np.ndarray | None = None,
+            checkpoint: Any = None, handoff: Any = None):
+    """Run a program to the end, streaming each call's ended episodes into ``sink`` ([R, E, M],
+    an array or a memory map; default a new [N, E, M] array), program lane j into row
+    ``lane_rows[j]`` (default j).
+
+    ``checkpoint``, if given, has ``restore(state)`` (None, or the (state, Position) to go on
+    from), ``due()`` and ``save(state, Position)``. ``handoff``, if given (a worker of a run,
+    ``processes.handoff``), has ``someone_idle()``, ``awaiting()``, ``offer(ids, leaves,
+    rows, block_index)`` and ``returned()``: half the live lanes go to a worker that has run
+    out of work. Returns (final LaneState in lane order, sink, ProgramStats).
+    KeyboardInterrupt propagates after the current call."""
+    start = time.perf_counter()
+    if sink is None:
+        sink = np.zeros((program.n_lanes, program.episodes, program.n_metrics), np.int64)
+    lane_rows = np.arange(program.n_lanes) if lane_rows is None else np.asarray(lane_rows)
+    if checkpoint is None:
+        # The first chunk's executable is the longest compile a run waits for: a worker that
+        # finds it unclaimed takes it first, and one that finds it claimed the initial state's.
+        program.compile_if_unclaimed(plan_chunks(program.n_lanes, program.sizes)[0])
+    state = program.initial_state()
+    position = Position()
+    restored = checkpoint.restore(state) if checkpoint is not None else None
+    if restored is not None:
+        state, position = restored
+    lanes = LaneSet(program, state)
+    program.block(lanes.first_size())
+    first_compile = program.compile_seconds
+    running = time.perf_counter()
+    total = program.n_lanes * program.episodes
+    block_index, executed, useful, elapsed = position
+
+    while not lanes.done():
+        outs, call_useful, call_executed, blocks = advance(lanes, block_index, sink, lane_rows)
+        useful, executed = useful + call_useful, executed + call_executed
+        block_index += blocks
+        elapsed = position.elapsed + time.perf_counter() - running
+        if progress is not None:
+            progress(Progress(lanes.episodes_done(), total, executed, lanes.live, elapsed,
+                              max(int(np.asarray(out.longest).max()) for out in outs),
+                              block_index * BLOCK_STEPS))
+        if checkpoint is not None and checkpoint.due():
+            checkpoint.save(lanes.lane_state(), Position(block_index, executed, useful, elapsed))
+        if handoff is not None and lanes.live >= 2 and handoff.someone_idle() \
+                and not handoff.awaiting():
+            ids, leaves = lanes.hand_off(lanes.live // 2)
+            handoff.offer(ids, leaves, lane_rows[ids], block_index)
+    handed_off = 0
+    if handoff is not None:
+        for ids, leaves, their_useful, their_executed in handoff.returned():
+            lanes.take_back(ids, leaves)
+            useful, executed = useful + their_useful, executed + their_executed
+            handed_off += len(ids)
+    state = lanes.lane_state()
+    if checkpoint is not None:  # finished: a resume of a later program skips this one's work
+        checkpoint.save(state, Position(block_index, executed, useful, elapsed))
+    stats = ProgramStats(static={}, lanes=program.n_lanes,
+                         wall_seconds=time.perf_counter() - start,
+                         compile_seconds=program.compile_seconds, useful_steps=useful,
+                         executed_lane_steps=executed, blocks=block_index,
+                         first_compile_seconds=first_compile, lanes_handed_off=handed_off)
+    return state, sink, stats

@@ -1,0 +1,129 @@
+"""Live lanes handed between the worker processes of one run, so that a worker whose lanes
+have all finished takes over half of a busy worker's instead of waiting for it (a sweep's few
+trapped lanes often sit in one worker).
+
+A worker with nothing left to run marks itself idle; a busy one seeing that offers half its
+live lanes (their state, metric rows and the block they are at) and runs on with the rest;
+the idle one takes the offer, runs those lanes to their end with its own program of the same
+static options (the same executables, so the same random stream and the same bits), writing
+their metrics into the run's shared metrics file, and returns their final state; the
+offering worker takes it back before it returns. Files in the run's directory: ``idle-W``,
+``NAME-W-K.offer`` (renamed ``.takenW`` by the worker that takes it), ``NAME-W-K.back``,
+``finished-W``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from twoobserve_jax.host import LaneSet, advance
+
+
+def _save(path: Path, arrays: dict) -> None:
+    temporary = path.with_name(path.name + ".tmp")
+    with open(temporary, "wb") as handle:
+        np.savez(handle, **arrays)
+    os.replace(temporary, path)
+
+
+def _leaves(data) -> list:
+    return [data[f"leaf_{i}"] for i in range(sum(n.startswith("leaf_") for n in data.files))]
+
+
+class LaneHandoff:
+    """Worker ``worker`` of ``workers``'s side of the hand-offs, for its program ``name``."""
+
+    def __init__(self, directory, worker: int, workers: int, name: str = ""):
+        self.directory, self.worker, self.workers = Path(directory), worker, workers
+        self.name = name
+        self.outstanding: list = []  # (ids, path of the return) of this worker's offers
+        self.count = 0
+        self._checked = 0.0
+
+    def program(self, name: str) -> "LaneHandoff":
+        """This worker's hand-offs of the program ``name`` (the same in every worker)."""
+        return LaneHandoff(self.directory, self.worker, self.workers, name)
+
+    def someone_idle(self) -> bool:
+        """Whether another worker waits for work (looked up at most every 0.1 s)."""
+        now = time.monotonic()
+        if now - self._checked < 0.1:
+            return False
+        self._checked = now
+        return any(self.directory.glob("idle-*"))
+
+    def awaiting(self) -> bool:
+        """Whether an offer of this worker's is still being run elsewhere."""
+        return any(not back.exists() for _, back in self.outstanding)
+
+    def offer(self, ids, leaves, rows, block_index: int) -> None:
+        stem = f"{self.name}-{self.worker}-{self.count}"
+        self.count += 1
+        _save(self.directory / f"{stem}.offer",
+              {"rows": rows, "block_index": np.int64(block_index),
+               **{f"leaf_{i}": leaf for i, leaf in enumerate(leaves)}})
+        self.outstanding.append((ids, self.directory / f"{stem}.back"))
+
+    def returned(self):
+        """Wait for every offer's return: [(ids, leaves, useful steps, executed lane steps)]."""
+        out = []
+        for ids, path in self.outstanding:
+            while not path.exists():
+                time.sleep(0.01)
+            with np.load(path) as data:
+                out.append((ids, _leaves(data), int(data["useful"]), int(data["executed"])))
+        self.outstanding = []
+        return out
+
+    def serve(self, programs: dict, sink: np.ndarray) -> None:
+        """Take other workers' offers and run them (``programs``: name -> Program) until every
+        other worker has finished."""
+        idle = self.directory / f"idle-{self.worker}"
+        others = [self.directory / f"finished-{w}" for w in range(self.workers)
+                  if w != self.worker]
+        idle.touch()
+        while not all(path.exists() for path in others):
+            taken = self._take(programs)
+            if taken is None:
+                time.sleep(0.01)
+                continue
+            idle.unlink()
+            self._run_offer(programs[taken.name.rsplit("-", 2)[0]], taken, sink)
+            idle.touch()
+        idle.unlink()
+
+    def _take(self, programs: dict) -> Path | None:
+        for offer in sorted(self.directory.glob("*.offer")):
+            if offer.name.rsplit("-", 2)[0] not in programs:
+                continue  # a program this worker does not have: another worker's to take
+            claim = offer.with_suffix(f".taken{self.worker}")
+            try:
+                os.rename(offer, claim)
+            except OSError:  # another worker took it
+                continue
+            return claim
+        return None
+
+    def _run_offer(self, program, path: Path, sink: np.ndarray) -> None:
+        with np.load(path) as data:
+            rows, block_index, leaves = data["rows"], int(data["block_index"]), _leaves(data)
+        state = jax.tree.unflatten(jax.tree.structure(program.state_shape()), leaves)
+        state = state._replace(lane=np.arange(len(rows), dtype=state.lane.dtype))
+        lanes = LaneSet(program, state)
+        useful = executed = 0
+        while not lanes.done():
+            _, their_useful, their_executed, blocks = advance(lanes, block_index, sink, rows)
+            useful, executed = useful + their_useful, executed + their_executed
+            block_index += blocks
+        final = jax.tree.leaves(lanes.lane_state())
+        _save(path.with_suffix(".back"),
+              {"useful": np.int64(useful), "executed": np.int64(executed),
+               **{f"leaf_{i}": leaf for i, leaf in enumerate(final)}})
+
+    def finished(self) -> None:
+        (self.directory / f"finished-{self.worker}").touch()

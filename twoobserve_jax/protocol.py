@@ -1,0 +1,129 @@
+"""What ``twoobserve paper`` and ``twoobserve suite`` share: the protocol's counts, its
+programs run in worker processes, and the record of each program that lets the same command,
+run again after a crash, go on where it stopped.
+
+A job is ``(map, label, learner, params, step cap)``. Its record is a directory
+``OUT/.programs/<map>-<learner>-<digest of job and protocol>/``: while the program runs, a
+run checkpoint (``checkpoint.py``, saved every minute); once it has finished,
+also ``outcome.pkl``. So a record is a half-finished run (resumed) or a finished program
+(reused), and the two commands share the programs they have in common. The records are
+removed once the output files are written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from twoobserve_jax.config import DEFAULT_DTYPE, check_counts, check_dtype
+from twoobserve_jax.results import OutputExistsError
+
+FULL = {"seeds": 10, "episodes": 10_000, "max_steps": None, "window": 100, "tail": 500}
+# Which programs tend to run longest (trapped lanes): started first so that the workers
+# finish together.
+SLOW_FIRST = ("il", "2observe (danger=imminent)")
+
+
+def protocol(quick_defaults: dict, quick: bool, seeds: int | None = None,
+             episodes: int | None = None, max_steps: int | None = None,
+             dtype: str = DEFAULT_DTYPE) -> dict:
+    """FULL or ``quick_defaults``, with the given overrides (tail and window shrink with a
+    short run), its dtype and counts checked before anything compiles."""
+    check_dtype(dtype)
+    chosen = dict(quick_defaults if quick else FULL, dtype=dtype)
+    if max_steps is not None:
+        chosen["max_steps"] = max_steps
+    if seeds is not None:
+        chosen["seeds"] = seeds
+    if episodes is not None:
+        chosen["episodes"] = episodes
+        chosen["tail"] = min(chosen["tail"], max(1, episodes // 5))
+        chosen["window"] = min(chosen["window"], max(1, episodes // 10))
+    check_counts(range(chosen["seeds"]), chosen["episodes"], chosen["max_steps"])
+    return chosen
+
+
+def check_outputs(out, names, force: bool) -> Path:
+    """``out`` as a Path; refuse it if it already holds any of ``names`` and not ``force``."""
+    out = Path(out)
+    existing = [name for name in names if (out / name).exists()]
+    if existing and not force:
+        raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
+    return out
+
+
+def resolve_workers(workers: int | None) -> int:
+    """Programs run at once: ``workers``, default one per core."""
+    from twoobserve_jax.processes import cores
+    return max(1, int(workers if workers is not None else cores.count()))
+
+
+def run_program(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
+    """One program of the protocol, as plain arrays, through its record in ``store``.
+    ``lines``: progress as whole lines (workers share the terminal)."""
+    from twoobserve_jax.api import Checkpointing, run_experiment
+    from twoobserve_jax.progress import ProgressPrinter
+
+    map_name, label, learner, params, cap = job
+    key = hashlib.sha256(json.dumps([job, proto], sort_keys=True, default=str).encode())
+    record = Path(store) / f"{map_name}-{learner}-{key.hexdigest()[:16]}"
+    finished = record / "outcome.pkl"
+    if finished.exists():
+        with open(finished, "rb") as handle:
+            return {**pickle.load(handle), "reused": True}
+    printer = None if quiet else ProgressPrinter(f"{map_name} {label}",
+                                                 tty=False if lines else None)
+    record.parent.mkdir(parents=True, exist_ok=True)
+    checkpoint = Checkpointing(record, resume=(record / "identity.json").exists())
+    result = run_experiment(map_name, learner, seeds=proto["seeds"], episodes=proto["episodes"],
+                            params=params, max_steps=cap, dtype=proto["dtype"],
+                            save_tables=learner == "2observe", progress=printer,
+                            checkpoint=checkpoint)
+    outcome = {"metrics": {k: np.array(v[0]) for k, v in result.metrics.items()},
+               "u": result.final_state["u"][0] if learner == "2observe" else None,
+               "wall_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
+               "useful_steps": result.useful_steps,
+               "executed_lane_steps": result.executed_lane_steps,
+               "utilisation": result.utilisation}
+    temporary = record / f".outcome.{os.getpid()}.tmp"
+    with open(temporary, "wb") as handle:
+        pickle.dump(outcome, handle)
+    os.replace(temporary, finished)
+    return outcome
+
+
+def run_programs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
+                 store: Path) -> dict:
+    """{(map, label): run_program(...)} for every job, ``workers`` at a time, each worker
+    pinned to a core of its own."""
+    from twoobserve_jax.processes import cores
+    from twoobserve_jax.processes.pool import WorkerPool
+
+    workers = min(resolve_workers(workers), len(jobs))
+    if workers == 1:
+        if pin:
+            cores.pin()
+        return {(j[0], j[1]): run_program(j, proto, quiet, False, str(store)) for j in jobs}
+    ordered = sorted(jobs, key=lambda j: j[1] not in SLOW_FIRST)
+    results = WorkerPool(workers).run(run_program, [(j, proto, quiet, True, str(store))
+                                                    for j in ordered])
+    return {(j[0], j[1]): r for j, r in zip(ordered, results)}
+
+
+def remove_records(store: Path) -> None:
+    shutil.rmtree(store, ignore_errors=True)
+
+
+def jsonable(value):
+    """``json.dumps``'s default for NumPy values."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(type(value))
