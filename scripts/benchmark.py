@@ -146,8 +146,8 @@ def measure_grid(seeds: int, episodes: int, max_steps: int | None) -> dict:
 
 def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     """The 1000-lane sweep as a user runs it the first time: every core (``workers="auto"``: one
-    pinned worker process per core; they share their compiled blocks and hand lanes to an idle
-    one), a new (cold) persistent compilation cache."""
+    pinned worker process per core; they share their compiled executables and hand lanes to
+    an idle one), a new (cold) persistent compilation cache."""
     import numpy as np
 
     from twoobserve_jax.api import run_experiment
@@ -159,16 +159,13 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     result = run_experiment("tunnel_to_goal", learner, seeds=10, episodes=episodes,
                             grid={"alpha": alphas, "epsilon": epsilons}, max_steps=max_steps,
                             workers="auto")
-    # Workers compile side by side: the wait is the slowest worker's, not their sum (and what
-    # compiled in the background while a worker stepped is not a wait).
+    # Workers compile side by side: the wait is the slowest worker's, not their sum.
     compile_wait = max(p.compile_seconds for p in result.programs)
     run_seconds = result.wall_seconds - compile_wait
     return {"learner": learner, "lanes": 1000, "episodes": episodes,
             "workers": len(result.programs), "wall_seconds": result.wall_seconds,
             "compile_seconds": compile_wait,
             "compile_seconds_per_worker": [p.compile_seconds for p in result.programs],
-            "background_compile_seconds_per_worker": [p.background_compile_seconds
-                                                      for p in result.programs],
             "first_compile_seconds": max(p.first_compile_seconds for p in result.programs),
             "useful_steps": result.useful_steps, "utilisation": result.utilisation,
             "useful_steps_per_second": result.useful_steps / max(run_seconds, 1e-9),
@@ -218,7 +215,7 @@ def measure_maps(blocks: int = 8) -> dict:
                                if lanes == "serial_32" else
                                default_program(learner, tables, lanes, 10**6, chunk=lanes))
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
-                    block = program.block(program.sizes[0])
+                    block = program.executable(program.sizes[0])
                     state = chunk_of(program.init(), program.sizes[0])
                     per_call = program.blocks_per_call(program.sizes[0])  # as a run calls it
                     timings = []
@@ -264,7 +261,7 @@ def measure_profile(lanes: int = 256, top: int = 8) -> dict:
         tables = env.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
             program = default_program(learner, tables, lanes, 10**6, chunk=lanes)
-            block = program.block(program.sizes[0])
+            block = program.executable(program.sizes[0])
             state = chunk_of(program.init(), program.sizes[0])
             text = block.as_text()
             origin = dict(re.findall(r"%([\w.\-]+) = \S+ fusion\(.*?op_name=\"([^\"]+)\"", text))

@@ -95,11 +95,11 @@ def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persiste
         first.claims = second.claims = CompileClaims(tmp_path, "program0")
         assert first.claims.active
         state = first.initial_state()  # claimed and compiled: the cache holds it
-        first.block(16)
+        first.executable(16)
         assert first.claims.compiled("init") and first.claims.compiled("chunk16")
         assert not hits
         second_state = second.initial_state()
-        second.block(16)
+        second.executable(16)
         assert len(hits) == 2  # neither compiled again
         for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(second_state)):
             assert np.asarray(a).tobytes() == np.asarray(b).tobytes()

@@ -150,7 +150,7 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
         if claims_for is not None:
             program.claims = claims_for(program_name(static))
         state, _, stats = execute(
-            program, report, sink=sink, lane_rows=np.asarray([i * n_seeds + k for i, k in lanes]),
+            program, report, sink=sink, sink_lanes=np.asarray([i * n_seeds + k for i, k in lanes]),
             checkpoint=checkpoint and checkpoint.program(number),
             handoff=handoff and handoff.program(program_name(static)))
         programs.append(dataclasses.replace(stats, static=static))

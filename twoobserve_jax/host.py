@@ -74,18 +74,18 @@ class Position(NamedTuple):
     elapsed: float = 0.0
 
 
-def write_rows(sink: np.ndarray, lane_rows: np.ndarray, out: BlockOutput) -> int:
+def write_rows(sink: np.ndarray, sink_lanes: np.ndarray, out: BlockOutput) -> int:
     """Copy one call's ended episodes into ``sink`` ([R, E, M]; lane j of the call's lane set
-    is sink row ``lane_rows[j]``). Returns the useful steps they add."""
+    is sink row ``sink_lanes[j]``). Returns the useful steps they add."""
     ended = np.asarray(out.ended)
     if not ended.any():
         return 0
     position, k = np.nonzero(np.arange(out.rows.shape[1]) < ended[:, None])
     lane = np.asarray(out.lane)[position]
-    real = (lane >= 0) & (lane < len(lane_rows))  # padding never ends an episode; a guard
+    real = (lane >= 0) & (lane < len(sink_lanes))  # padding never ends an episode; a guard
     position, k, lane = position[real], k[real], lane[real]
     rows = np.asarray(out.rows)[position, k]
-    sink[lane_rows[lane], np.asarray(out.first)[position] + k] = rows
+    sink[sink_lanes[lane], np.asarray(out.first)[position] + k] = rows
     return int(rows[:, 0].sum(dtype=np.int64))
 
 
@@ -145,7 +145,7 @@ class LaneSet:
         outs, self.last_outs = [], []
         blocks = program.blocks_per_call(min(self.layout))
         for i, size in enumerate(self.layout):  # dispatched one after another, run async
-            compiled = program.block(size)
+            compiled = program.executable(size)
             per_call = min(blocks, program.blocks_per_call(size))
             for first in range(0, blocks, per_call):
                 self.chunks[i], out = compiled(self.chunks[i], np.int32(block_index + first),
@@ -186,11 +186,11 @@ class LaneSet:
         return self.host
 
 
-def advance(lanes: LaneSet, block_index: int, sink: np.ndarray, lane_rows: np.ndarray):
+def advance(lanes: LaneSet, block_index: int, sink: np.ndarray, sink_lanes: np.ndarray):
     """One round of ``lanes``' calls from ``block_index`` on, their ended episodes written
     into ``sink``: (outputs, useful steps, executed lane steps, blocks advanced)."""
     outs, blocks = lanes.run_calls(block_index)
-    useful = sum(write_rows(sink, lane_rows, out) for out in outs)
+    useful = sum(write_rows(sink, sink_lanes, out) for out in outs)
     # A wide chunk's blocks are one count for all its lanes; a serial chunk's one per lane.
     executed = sum(int((np.asarray(out.blocks) * (len(out.lane) // len(out.blocks))).sum())
                    for out in outs)
@@ -198,11 +198,11 @@ def advance(lanes: LaneSet, block_index: int, sink: np.ndarray, lane_rows: np.nd
 
 
 def execute(program: Program, progress: Callable[[Progress], None] | None = None,
-            sink: np.ndarray | None = None, lane_rows: np.ndarray | None = None,
+            sink: np.ndarray | None = None, sink_lanes: np.ndarray | None = None,
             checkpoint: Any = None, handoff: Any = None):
     """Run a program to the end, streaming each call's ended episodes into ``sink`` ([R, E, M],
     an array or a memory map; default a new [N, E, M] array), program lane j into row
-    ``lane_rows[j]`` (default j).
+    ``sink_lanes[j]`` (default j).
 
     ``checkpoint``, if given, has ``restore(state)`` (None, or the (state, Position) to go on
     from), ``due()`` and ``save(state, Position)``. ``handoff``, if given (a worker of a run,
@@ -213,7 +213,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     start = time.perf_counter()
     if sink is None:
         sink = np.zeros((program.n_lanes, program.episodes, program.n_metrics), np.int64)
-    lane_rows = np.arange(program.n_lanes) if lane_rows is None else np.asarray(lane_rows)
+    sink_lanes = np.arange(program.n_lanes) if sink_lanes is None else np.asarray(sink_lanes)
     if checkpoint is None:
         # The first chunk's executable is the longest compile a run waits for: a worker that
         # finds it unclaimed takes it first, and one that finds it claimed the initial state's.
@@ -224,14 +224,14 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     if restored is not None:
         state, position = restored
     lanes = LaneSet(program, state)
-    program.block(lanes.first_size())
+    program.executable(lanes.first_size())
     first_compile = program.compile_seconds
     running = time.perf_counter()
     total = program.n_lanes * program.episodes
     block_index, executed, useful, elapsed = position
 
     while not lanes.done():
-        outs, call_useful, call_executed, blocks = advance(lanes, block_index, sink, lane_rows)
+        outs, call_useful, call_executed, blocks = advance(lanes, block_index, sink, sink_lanes)
         useful, executed = useful + call_useful, executed + call_executed
         block_index += blocks
         elapsed = position.elapsed + time.perf_counter() - running
@@ -244,7 +244,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
         if handoff is not None and lanes.live >= 2 and handoff.someone_idle() \
                 and not handoff.awaiting():
             ids, leaves = lanes.hand_off(lanes.live // 2)
-            handoff.offer(ids, leaves, lane_rows[ids], block_index)
+            handoff.offer(ids, leaves, sink_lanes[ids], block_index)
     handed_off = 0
     if handoff is not None:
         for ids, leaves, their_useful, their_executed in handoff.returned():

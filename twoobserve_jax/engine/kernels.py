@@ -52,7 +52,7 @@ def _one_kernel(text: str, bodies: dict[str, list[str]], scans: set[str]) -> boo
 
 def block_in_one_kernel(program, size: int) -> bool:
     """Whether XLA:CPU compiled the scan of a chunk of ``size`` lanes into one function."""
-    text = program.block(size).as_text()
+    text = program.executable(size).as_text()
     return _one_kernel(text, _computations(text), set(_scan_loops(text)))
 
 
@@ -60,7 +60,7 @@ def step_kernels(program, size: int) -> dict[str, int]:
     """The kernels one step of a chunk of ``size`` lanes launches, by kind ({"fusion": 20,
     "copy": 10, ...}), read from the body of the scan over a block's steps; {} for a block in
     one kernel."""
-    text = program.block(size).as_text()
+    text = program.executable(size).as_text()
     bodies, scans = _computations(text), set(_scan_loops(text))
     if _one_kernel(text, bodies, scans):
         return {}

@@ -84,7 +84,7 @@ def plan_chunks(live: int, sizes: Sequence[int]) -> tuple[int, ...]:
 class Program:
     """One experiment's executables and inputs.
 
-    ``initial_state()`` gives the first lane state; ``block(size)`` the compiled call of a
+    ``initial_state()`` gives the first lane state; ``executable(size)`` the compiled call of a
     chunk of ``size`` lanes, ``(state, block index, limits, blocks) -> (state,
     BlockOutput)``: blocks ``block index``, ... of at most ``blocks`` (at most
     ``blocks_per_call(size)``), stopping early once no lane is live. Each compiles on first
@@ -170,7 +170,7 @@ class Program:
 
     def compile_if_unclaimed(self, size: int) -> None:
         """With claims, compile size ``size``'s call now unless another process claimed it
-        (then ``block`` waits for it later)."""
+        (then ``executable`` waits for it later)."""
         claims = self.claims
         if claims is None or not claims.active or size in self._compiled:
             return
@@ -181,7 +181,7 @@ class Program:
             claims.mark_compiled(f"chunk{size}")
         self.compile_seconds += time.perf_counter() - start
 
-    def block(self, size: int):
+    def executable(self, size: int):
         """The compiled call of a chunk of ``size`` lanes; ``compile_seconds`` adds the wait."""
         if size not in self._compiled:
             start = time.perf_counter()

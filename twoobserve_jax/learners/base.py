@@ -1,8 +1,9 @@
 """The interface every learner shares, and the hyperparameters a sweep may vary.
 
 A learner is three pure functions written for a batch of B lanes (leading
-axis B on every leaf; no control flow on traced values, so nothing turns
-into a select over tables):
+axis B on every leaf; for B > 1 no control flow on traced values, so nothing turns
+into a select over tables; a one-lane batch may branch past work its state does not
+need, giving the same bits, as 2observe's ``only_where`` does):
 
 - ``init(keys [B, 2], tables, hp) -> state``
 - ``act(state, tables, env_state, words, hp) -> (actions [B, n], Decision)``:

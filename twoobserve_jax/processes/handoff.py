@@ -3,7 +3,7 @@ have all finished takes over half of a busy worker's instead of waiting for it (
 trapped lanes often sit in one worker).
 
 A worker with nothing left to run marks itself idle; a busy one seeing that offers half its
-live lanes (their state, metric rows and the block they are at) and runs on with the rest;
+live lanes (their state, their lanes of the metrics and the block they are at) and runs on with the rest;
 the idle one takes the offer, runs those lanes to their end with its own program of the same
 static options (the same executables, so the same random stream and the same bits), writing
 their metrics into the run's shared metrics file, and returns their final state; the
@@ -61,11 +61,11 @@ class LaneHandoff:
         """Whether an offer of this worker's is still being run elsewhere."""
         return any(not back.exists() for _, back in self.outstanding)
 
-    def offer(self, ids, leaves, rows, block_index: int) -> None:
+    def offer(self, ids, leaves, sink_lanes, block_index: int) -> None:
         stem = f"{self.name}-{self.worker}-{self.count}"
         self.count += 1
         _save(self.directory / f"{stem}.offer",
-              {"rows": rows, "block_index": np.int64(block_index),
+              {"sink_lanes": sink_lanes, "block_index": np.int64(block_index),
                **{f"leaf_{i}": leaf for i, leaf in enumerate(leaves)}})
         self.outstanding.append((ids, self.directory / f"{stem}.back"))
 
@@ -111,13 +111,14 @@ class LaneHandoff:
 
     def _run_offer(self, program, path: Path, sink: np.ndarray) -> None:
         with np.load(path) as data:
-            rows, block_index, leaves = data["rows"], int(data["block_index"]), _leaves(data)
+            sink_lanes, block_index = data["sink_lanes"], int(data["block_index"])
+            leaves = _leaves(data)
         state = jax.tree.unflatten(jax.tree.structure(program.state_shape()), leaves)
-        state = state._replace(lane=np.arange(len(rows), dtype=state.lane.dtype))
+        state = state._replace(lane=np.arange(len(sink_lanes), dtype=state.lane.dtype))
         lanes = LaneSet(program, state)
         useful = executed = 0
         while not lanes.done():
-            _, their_useful, their_executed, blocks = advance(lanes, block_index, sink, rows)
+            _, their_useful, their_executed, blocks = advance(lanes, block_index, sink, sink_lanes)
             useful, executed = useful + their_useful, executed + their_executed
             block_index += blocks
         final = jax.tree.leaves(lanes.lane_state())
