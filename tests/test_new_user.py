@@ -106,3 +106,37 @@ def test_params_lists_a_learners_parameters_and_only_those(capsys):
                  "gla_optimizer", "gla_feedback"):
         assert name in out, name
     assert "adam" in out and "``" not in out
+
+
+def test_a_long_run_and_large_metrics_are_announced_before_they_start(capsys):
+    from twoobserve_jax.commands import _announce
+    from twoobserve_jax.experiment import prepare
+
+    experiment = prepare("tunnel_to_goal", "il", seeds=10, episodes=100_000_000)
+    _announce(experiment, 1, None)
+    err = capsys.readouterr().err
+    # 10 lanes x 1e8 episodes x 11 steps at least; 56 GB of metrics, memory-mapped
+    assert "at least 11,000,000,000 steps" in err and "hours" in err
+    assert "56.0 GB" in err
+    small = prepare("tunnel_to_goal", "il", seeds=4, episodes=100)
+    _announce(small, 1, None)
+    assert capsys.readouterr().err == ""
+
+
+def test_a_terminals_progress_line_fits_its_width(monkeypatch):
+    import io
+    import os as _os
+    import shutil
+
+    from twoobserve_jax.host import Progress
+    from twoobserve_jax.progress import ProgressPrinter
+
+    monkeypatch.setattr(shutil, "get_terminal_size", lambda fallback=None: _os.terminal_size((80, 24)))
+    stream = io.StringIO()
+    printer = ProgressPrinter("2observe on cmu", stream=stream, tty=True)
+    printer(0, 1, {"danger": "possible", "features": "distance"},
+            Progress(12_345, 100_000, 10 ** 9, 977, 12.5, 94_293_106, 10 ** 8))
+    drawn = stream.getvalue().split("\r\033[K")[-1]
+    assert 0 < len(drawn) < 80 and "ETA" in drawn
+    printer(0, 1, {}, Progress(100_000, 100_000, 10 ** 9, 0, 20.0, 0, 10 ** 8))
+    assert stream.getvalue().endswith("\n") and "lane-steps/s" in stream.getvalue()

@@ -174,129 +174,161 @@ def parse_map(text: str, name: str = "map", source: str | None = None) -> GridMa
         missing corner '+', no start or goal for an agent, two starts for one
         agent, a start or goal in a blocked cell, an unreachable goal.
     """
-    source = source or name
-    raw_lines = text.splitlines()
-    comments = tuple(line[1:].strip() for line in raw_lines if line.startswith(";"))
-    # (1-based file line number, text without trailing whitespace)
-    grid_lines = [(i + 1, line.rstrip()) for i, line in enumerate(raw_lines)
-                  if not line.startswith(";") and line.strip()]
+    return _Parser(text, name, source or name).grid()
 
-    def fail(line: int, column: int, message: str):
-        raise MapError(source, line, column, message)
 
-    if not grid_lines:
-        fail(1, 1, "no grid lines in the map")
-    first_no, first = grid_lines[0]
-    width_chars = len(first)
-    if width_chars < 5 or (width_chars - 1) % 4:
-        fail(first_no, width_chars, f"a grid line must be 4*W+1 characters long, this one is {width_chars}")
-    for line_no, line in grid_lines:
-        if len(line) != width_chars:
-            fail(line_no, min(len(line), width_chars) + 1,
-                 f"ragged row: {len(line)} characters where the first grid line has {width_chars}")
-    if len(grid_lines) < 3 or len(grid_lines) % 2 == 0:
-        fail(grid_lines[-1][0], 1, f"a map has 2*H+1 grid lines, this one has {len(grid_lines)}")
-    height, width = (len(grid_lines) - 1) // 2, (width_chars - 1) // 4
+class _Parser:
+    """One map text's parse: its grid lines read one by one into walls, blocked cells,
+    starts and goals, every fault raised as a MapError at its line and column."""
 
-    blocked = np.zeros((height, width), bool)
-    wall_east = np.zeros((height, width), bool)
-    wall_south = np.zeros((height, width), bool)
-    starts: dict[int, tuple[int, int]] = {}
-    goals: dict[int, tuple[int, int]] = {}
-    goal_where: dict[int, tuple[int, int]] = {}  # agent -> (line, column) of its goal mark
-    start_where: dict[int, tuple[int, int]] = {}
-    shared_goals: list[tuple[tuple[int, int], tuple[int, int]]] = []
+    def __init__(self, text: str, name: str, source: str):
+        self.text, self.name, self.source = text, name, source
+        raw_lines = text.splitlines()
+        self.comments = tuple(line[1:].strip() for line in raw_lines if line.startswith(";"))
+        # (1-based file line number, text without trailing whitespace)
+        self.lines = [(i + 1, line.rstrip()) for i, line in enumerate(raw_lines)
+                      if not line.startswith(";") and line.strip()]
+        self.starts: dict[int, tuple[int, int]] = {}
+        self.goals: dict[int, tuple[int, int]] = {}
+        self.goal_where: dict[int, tuple[int, int]] = {}  # agent -> (line, column) of its goal
+        self.start_where: dict[int, tuple[int, int]] = {}
+        self.shared_goals: list[tuple[tuple[int, int], tuple[int, int]]] = []
 
-    for r2, (line_no, line) in enumerate(grid_lines):
-        if r2 % 2 == 0:  # an edge line: corners and horizontal walls
-            for c in range(width + 1):
-                if line[4 * c] != "+":
-                    fail(line_no, 4 * c + 1, f"expected '+' at a corner, found {line[4 * c]!r}")
-            for c in range(width):
-                seg = line[4 * c + 1:4 * c + 4]
-                if seg not in ("---", "   "):
-                    fail(line_no, 4 * c + 2, f"an edge is '---' or '   ', found {seg!r}")
-                is_wall = seg == "---"
-                border = r2 in (0, 2 * height)
-                if border and not is_wall:
-                    fail(line_no, 4 * c + 2, "the outer border is open here")
-                if 0 < r2 < 2 * height:
-                    wall_south[r2 // 2 - 1, c] = is_wall
-            continue
-        r = r2 // 2
+    def fail(self, line: int, column: int, message: str):
+        raise MapError(self.source, line, column, message)
+
+    def shape(self) -> tuple[int, int]:
+        """(height, width) in cells, after checking the lines' lengths and count."""
+        if not self.lines:
+            self.fail(1, 1, "no grid lines in the map")
+        first_no, first = self.lines[0]
+        chars = len(first)
+        if chars < 5 or (chars - 1) % 4:
+            self.fail(first_no, chars,
+                      f"a grid line must be 4*W+1 characters long, this one is {chars}")
+        for line_no, line in self.lines:
+            if len(line) != chars:
+                self.fail(line_no, min(len(line), chars) + 1,
+                          f"ragged row: {len(line)} characters where the first grid line has "
+                          f"{chars}")
+        if len(self.lines) < 3 or len(self.lines) % 2 == 0:
+            self.fail(self.lines[-1][0], 1,
+                      f"a map has 2*H+1 grid lines, this one has {len(self.lines)}")
+        return (len(self.lines) - 1) // 2, (chars - 1) // 4
+
+    def grid(self) -> GridMap:
+        height, width = self.shape()
+        self.blocked = np.zeros((height, width), bool)
+        self.wall_east = np.zeros((height, width), bool)
+        self.wall_south = np.zeros((height, width), bool)
+        for r2, (line_no, line) in enumerate(self.lines):
+            if r2 % 2 == 0:
+                self.edge_line(r2, line_no, line, height, width)
+            else:
+                self.cell_line(r2 // 2, line_no, line, width)
+        n_agents = self.agents()
+        grid = GridMap(name=self.name, text=self.text, blocked=_frozen(self.blocked),
+                       wall_east=_frozen(self.wall_east), wall_south=_frozen(self.wall_south),
+                       starts=tuple(self.starts[k] for k in range(n_agents)),
+                       goals=tuple(self.goals[k] for k in range(n_agents)),
+                       comments=self.comments)
+        for agent in range(n_agents):
+            if grid.shortest_path(agent) < 0:
+                self.fail(*self.goal_where[agent],
+                          f"agent {agent + 1}'s goal is unreachable from its start")
+        return grid
+
+    def edge_line(self, r2: int, line_no: int, line: str, height: int, width: int) -> None:
+        """An even line: corners and horizontal walls."""
+        for c in range(width + 1):
+            if line[4 * c] != "+":
+                self.fail(line_no, 4 * c + 1, f"expected '+' at a corner, found {line[4 * c]!r}")
+        for c in range(width):
+            seg = line[4 * c + 1:4 * c + 4]
+            if seg not in ("---", "   "):
+                self.fail(line_no, 4 * c + 2, f"an edge is '---' or '   ', found {seg!r}")
+            is_wall = seg == "---"
+            if r2 in (0, 2 * height) and not is_wall:
+                self.fail(line_no, 4 * c + 2, "the outer border is open here")
+            if 0 < r2 < 2 * height:
+                self.wall_south[r2 // 2 - 1, c] = is_wall
+
+    def cell_line(self, r: int, line_no: int, line: str, width: int) -> None:
+        """An odd line: vertical walls and the cells of row ``r``."""
         for c in range(width + 1):
             ch = line[4 * c]
             if ch not in ("|", " "):
-                fail(line_no, 4 * c + 1, f"a cell edge is '|' or ' ', found {ch!r}")
+                self.fail(line_no, 4 * c + 1, f"a cell edge is '|' or ' ', found {ch!r}")
             if c in (0, width) and ch != "|":
-                fail(line_no, 4 * c + 1, "the outer border is open here")
+                self.fail(line_no, 4 * c + 1, "the outer border is open here")
             if 0 < c:
-                wall_east[r, c - 1] = ch == "|"
+                self.wall_east[r, c - 1] = ch == "|"
         for c in range(width):
-            col = 4 * c + 2
-            content = line[4 * c + 1:4 * c + 4].strip()
-            if content == "###":
-                blocked[r, c] = True
-                continue
-            if content == ".":
-                continue
-            if not content:
-                fail(line_no, col, "empty cell: write '.' for a free cell or '###' for a blocked one")
-            if "#" in content:
-                if len(content.replace("#", "")) and all(ch.isalnum() for ch in content.replace("#", "")):
-                    fail(line_no, col, f"a start or goal in a blocked cell: {content!r}")
-                fail(line_no, col, f"unknown cell {content!r}: use '###', '.', start digits and goal letters")
-            for offset, ch in enumerate(line[4 * c + 1:4 * c + 4]):
-                where = (line_no, 4 * c + 2 + offset)
-                if ch == " ":
-                    continue
-                if ch.isdigit() and ch != "0":
-                    agent = int(ch) - 1
-                    if agent in starts:
-                        fail(*where, f"a second start for agent {agent + 1}")
-                    if (r, c) in starts.values():
-                        fail(*where, "two agents start in one cell")
-                    starts[agent] = (r, c)
-                    start_where[agent] = where
-                elif ch == "G":
-                    shared_goals.append(((r, c), where))
-                elif "a" <= ch <= "i":
-                    agent = ord(ch) - ord("a")
-                    if agent in goals:
-                        fail(*where, f"a second goal for agent {agent + 1}")
-                    goals[agent] = (r, c)
-                    goal_where[agent] = where
-                else:
-                    fail(*where, f"unknown character {ch!r} in a cell")
+            self.cell(r, c, line_no, line[4 * c + 1:4 * c + 4])
 
-    first_cell_line = grid_lines[1][0]
-    if not starts:
-        fail(first_cell_line, 1, "the map has no agent start (digits 1-9)")
-    n_agents = max(max(starts, default=-1), max(goals, default=-1)) + 1
-    if len(shared_goals) > 1:
-        fail(*shared_goals[1][1], "a second shared goal 'G'")
-    for agent in range(n_agents):
-        if shared_goals:
-            if agent in goals:
-                fail(*goal_where[agent], f"agent {agent + 1} has both its own goal and the shared goal 'G'")
-            goals[agent] = shared_goals[0][0]
-            goal_where[agent] = shared_goals[0][1]
-        if agent not in starts:
-            where = goal_where.get(agent, (first_cell_line, 1))
-            fail(*where, f"agent {agent + 1} has no start (digit {agent + 1})")
-        if agent not in goals:
-            fail(*start_where[agent], f"agent {agent + 1} has no goal ('{chr(ord('a') + agent)}' or 'G')")
-        if goals[agent] == starts[agent]:
-            fail(*goal_where[agent], f"agent {agent + 1} starts on its own goal")
+    def cell(self, r: int, c: int, line_no: int, chars: str) -> None:
+        col = 4 * c + 2
+        content = chars.strip()
+        if content == "###":
+            self.blocked[r, c] = True
+            return
+        if content == ".":
+            return
+        if not content:
+            self.fail(line_no, col,
+                      "empty cell: write '.' for a free cell or '###' for a blocked one")
+        if "#" in content:
+            rest = content.replace("#", "")
+            if rest and all(ch.isalnum() for ch in rest):
+                self.fail(line_no, col, f"a start or goal in a blocked cell: {content!r}")
+            self.fail(line_no, col,
+                      f"unknown cell {content!r}: use '###', '.', start digits and goal letters")
+        for offset, ch in enumerate(chars):
+            if ch != " ":
+                self.mark(r, c, ch, (line_no, col + offset))
 
-    grid = GridMap(name=name, text=text, blocked=_frozen(blocked), wall_east=_frozen(wall_east),
-                   wall_south=_frozen(wall_south),
-                   starts=tuple(starts[k] for k in range(n_agents)),
-                   goals=tuple(goals[k] for k in range(n_agents)), comments=comments)
-    for agent in range(n_agents):
-        if grid.shortest_path(agent) < 0:
-            fail(*goal_where[agent], f"agent {agent + 1}'s goal is unreachable from its start")
-    return grid
+    def mark(self, r: int, c: int, ch: str, where: tuple[int, int]) -> None:
+        """A start digit, a goal letter or the shared goal G in cell (r, c)."""
+        if ch.isdigit() and ch != "0":
+            agent = int(ch) - 1
+            if agent in self.starts:
+                self.fail(*where, f"a second start for agent {agent + 1}")
+            if (r, c) in self.starts.values():
+                self.fail(*where, "two agents start in one cell")
+            self.starts[agent], self.start_where[agent] = (r, c), where
+        elif ch == "G":
+            self.shared_goals.append(((r, c), where))
+        elif "a" <= ch <= "i":
+            agent = ord(ch) - ord("a")
+            if agent in self.goals:
+                self.fail(*where, f"a second goal for agent {agent + 1}")
+            self.goals[agent], self.goal_where[agent] = (r, c), where
+        else:
+            self.fail(*where, f"unknown character {ch!r} in a cell")
+
+    def agents(self) -> int:
+        """The number of agents, after checking that each has one start and one goal."""
+        first_cell_line = self.lines[1][0]
+        if not self.starts:
+            self.fail(first_cell_line, 1, "the map has no agent start (digits 1-9)")
+        n_agents = max(max(self.starts, default=-1), max(self.goals, default=-1)) + 1
+        if len(self.shared_goals) > 1:
+            self.fail(*self.shared_goals[1][1], "a second shared goal 'G'")
+        for agent in range(n_agents):
+            if self.shared_goals:
+                if agent in self.goals:
+                    self.fail(*self.goal_where[agent], f"agent {agent + 1} has both its own goal "
+                                                       f"and the shared goal 'G'")
+                self.goals[agent], self.goal_where[agent] = self.shared_goals[0]
+            if agent not in self.starts:
+                where = self.goal_where.get(agent, (first_cell_line, 1))
+                self.fail(*where, f"agent {agent + 1} has no start (digit {agent + 1})")
+            if agent not in self.goals:
+                self.fail(*self.start_where[agent], f"agent {agent + 1} has no goal "
+                                                    f"('{chr(ord('a') + agent)}' or 'G')")
+            if self.goals[agent] == self.starts[agent]:
+                self.fail(*self.goal_where[agent], f"agent {agent + 1} starts on its own goal")
+        return n_agents
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:

@@ -40,12 +40,13 @@ def progress_line(label: str, number: int, count: int, static: dict, progress,
     executed = progress.executed_lane_steps - (since.executed_lane_steps if since else 0)
     options = " ".join(f"{k}={v}" for k, v in static.items())
     # The most important first: a terminal line is cut at the terminal's width.
-    return (f"{label} [{number + 1}/{count}{' ' + options if options else ''}] "
+    return (f"{label} [{number + 1}/{count}] "
             f"episodes {progress.episodes_done:,}/{progress.episodes_total:,} "
             f"({100 * fraction:.0f}%)  {eta_text(progress)}  live lanes {progress.live_lanes}  "
             f"longest current episode {progress.longest_episode:,} steps  "
             f"{sequential / elapsed / 1e6:.2f}M steps/s per lane "
-            f"({executed / elapsed / 1e6:.1f}M lane-steps/s)")
+            f"({executed / elapsed / 1e6:.1f}M lane-steps/s)"
+            f"{'  ' + options if options else ''}")
 
 
 class ProgressPrinter:
