@@ -153,12 +153,13 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     from twoobserve_jax.api import run_experiment
     from twoobserve_jax.cache import enable_compilation_cache
 
-    enable_compilation_cache(tempfile.mkdtemp(prefix="twoobserve-benchmark-cache-"))
     alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]
     epsilons = [round(float(e), 4) for e in np.linspace(0.02, 0.2, 10)]
-    result = run_experiment("tunnel_to_goal", learner, seeds=10, episodes=episodes,
-                            grid={"alpha": alphas, "epsilon": epsilons}, max_steps=max_steps,
-                            workers="auto")
+    with tempfile.TemporaryDirectory(prefix="twoobserve-benchmark-cache-") as cache:
+        enable_compilation_cache(cache)
+        result = run_experiment("tunnel_to_goal", learner, seeds=10, episodes=episodes,
+                                grid={"alpha": alphas, "epsilon": epsilons},
+                                max_steps=max_steps, workers="auto")
     # Workers compile side by side: the wait is the slowest worker's, not their sum.
     compile_wait = max(p.compile_seconds for p in result.programs)
     run_seconds = result.wall_seconds - compile_wait
