@@ -95,13 +95,10 @@ def run_prepared(experiment: Experiment, workers: int = 1, shard=None, progress=
             from twoobserve_jax.processes.split import run_split
             return run_split(experiment, workers, progress is not None, run_checkpoint)
         with jax.enable_x64(True):
-            shard_checkpoint = None
-            if run_checkpoint is not None:
-                shard_checkpoint = run_checkpoint.shard(0, 1)
-                shard_checkpoint.metrics = run_checkpoint.metrics
-            return run_lanes(experiment, shard,
-                             None if run_checkpoint is None else run_checkpoint.metrics,
-                             progress, shard_checkpoint)
+            if run_checkpoint is None:
+                return run_lanes(experiment, shard, None, progress)
+            return run_lanes(experiment, shard, run_checkpoint.metrics, progress,
+                             run_checkpoint.shard(0, 1, run_checkpoint.metrics))
     finally:
         if run_checkpoint is not None:
             run_checkpoint.close()
@@ -136,7 +133,7 @@ def auto_workers(experiment: Experiment) -> tuple[int, str]:
     AUTO_MIN_STEPS steps (lanes x episodes x joint optimum), else one."""
     from twoobserve_jax.processes import cores
 
-    fewest = experiment.fewest_steps()
+    fewest = experiment.fewest_steps
     if fewest >= AUTO_MIN_STEPS and experiment.n_lanes > 1:
         count = min(cores.count(), experiment.n_lanes)
         return count, (f"{count}, one per core: the run takes at least {fewest:,} steps "

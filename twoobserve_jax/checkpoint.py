@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -105,22 +104,17 @@ class RunCheckpoint:
     def metrics_path(self) -> Path:
         return self.directory / "metrics.npy"
 
-    def shard(self, worker: int, workers: int) -> "ShardCheckpoint":
-        """Worker ``worker`` of ``workers``'s part (picklable, for a worker process)."""
+    def shard(self, worker: int, workers: int, metrics=None) -> "ShardCheckpoint":
+        """Worker ``worker`` of ``workers``'s part (picklable, for a worker process, which
+        opens its own ``metrics``; in this process pass them)."""
         return ShardCheckpoint(str(self.directory), self.checkpointing.every_seconds, worker,
-                               workers)
+                               workers, metrics)
 
     def close(self) -> None:
         """Release the lock (the files stay for a resume)."""
         if self._lock is not None:
             os.close(self._lock)
             self._lock = None
-
-    def remove(self) -> None:
-        """Delete the checkpoint (the run's result is saved)."""
-        self.metrics = None
-        self.close()
-        shutil.rmtree(self.directory, ignore_errors=True)
 
 
 @dataclasses.dataclass

@@ -83,9 +83,9 @@ def parameter_rows(learner: str) -> list[tuple[str, str, str, str]]:
 
     rows = [(name, str(HPARAM_SPECS[name][0]), config.describe_allowed(learner, name),
              HPARAM_SPECS[name][1]) for name in HYPERPARAMETERS[learner]]
-    rows += [(name, str(default), config.describe_allowed(learner, name),
+    rows += [(name, str(spec.default), config.describe_allowed(learner, name),
               "static option: each value its own compiled program")
-             for name, (_, default) in STATIC_OPTIONS[learner].items()]
+             for name, spec in STATIC_OPTIONS[learner].items()]
     return rows
 
 
@@ -159,7 +159,7 @@ def _announce(experiment, workers: int, checkpoint) -> None:
 
     from twoobserve_jax import memory
 
-    fewest = experiment.fewest_steps()
+    fewest = experiment.fewest_steps
     seconds = fewest * STEP_SECONDS / workers
     if seconds > LONG_RUN_SECONDS:
         print(f"twoobserve: warning: this run takes at least {fewest:,} steps (lanes x "
@@ -167,8 +167,7 @@ def _announce(experiment, workers: int, checkpoint) -> None:
               f"{workers} worker(s) that is at least {seconds / 3600:.1f} hours, and the first "
               f"episodes are much longer than the optimum", file=sys.stderr)
     metrics = int(np.prod(experiment.metrics_shape, dtype=np.int64)) * 8
-    mapped = metrics > memory.HOST_SHARE * memory.available_host_bytes() or workers > 1 \
-        or checkpoint is not None
+    mapped = not memory.fits_in_memory(metrics) or workers > 1 or checkpoint is not None
     if metrics > LARGE_METRICS_BYTES or (mapped and metrics > LARGE_METRICS_BYTES / 10):
         where = (f"{checkpoint.directory}/metrics.npy" if checkpoint is not None
                  else f"a memory-mapped file in {tempfile.gettempdir()} (set TMPDIR to move "
@@ -183,14 +182,13 @@ def _checkpointing(args):
 
     from twoobserve_jax.checkpoint import DEFAULT_EVERY_SECONDS, Checkpointing
 
-    every = args.checkpoint_every
-    if every is not None and not every > 0:
-        raise UsageError(f"--checkpoint-every {every}: the interval must be > 0 seconds")
+    every = args.checkpoint_every  # its range is checked where the checkpoint opens
     if args.resume is not None:
         directory = Path(args.resume)
         if not directory.is_dir():
             raise UsageError(f"--resume {directory}: no such checkpoint directory")
-        return Checkpointing(directory, every or DEFAULT_EVERY_SECONDS, resume=True)
+        return Checkpointing(directory, DEFAULT_EVERY_SECONDS if every is None else every,
+                             resume=True)
     if every is None:
         if args.checkpoint is not None:
             raise UsageError("--checkpoint DIR needs --checkpoint-every SECONDS")
@@ -212,7 +210,7 @@ def cmd_merge(args) -> int:
 
 def cmd_report(args) -> int:
     from twoobserve_jax import report
-    from twoobserve_jax.results import load_result, write_file
+    from twoobserve_jax.results import load_config, write_file
 
     rows = report.sweep_table(args.run, tail=args.tail, by=args.by, statistic=args.statistic,
                               sort=args.sort, descending=args.descending)
@@ -225,7 +223,7 @@ def cmd_report(args) -> int:
         write_file(args.json, lambda p: p.write_text(report.to_json(
             rows, run=str(args.run), tail=args.tail, by=args.by, statistic=args.statistic)),
             args.force)
-    episodes = int(load_result(args.run)[1]["episodes"])
+    episodes = int(load_config(args.run)["episodes"])
     print(report.markdown(rows, args.statistic, min(args.tail, episodes)), end="")
     return 0
 

@@ -38,10 +38,7 @@ def describe_allowed(learner: str, name: str) -> str:
     """What parameter ``name`` of ``learner`` allows, in words."""
     if name in HPARAM_SPECS:
         return HPARAM_SPECS[name][3]
-    allowed, _ = STATIC_OPTIONS[learner][name]
-    if callable(allowed):
-        return (allowed.__doc__ or "").strip().splitlines()[0].rstrip(".")
-    return "one of " + ", ".join(allowed)
+    return STATIC_OPTIONS[learner][name].rule
 
 
 def coerce(learner: str, name: str, value: Any) -> Any:
@@ -57,7 +54,7 @@ def coerce(learner: str, name: str, value: Any) -> Any:
             raise ConfigError(f"{name}={value} is out of range: {description} must be {rule}")
         return number
     if name in STATIC_OPTIONS[learner]:
-        allowed, _ = STATIC_OPTIONS[learner][name]
+        allowed = STATIC_OPTIONS[learner][name].allowed
         if callable(allowed):
             try:
                 return allowed(value)
@@ -81,8 +78,7 @@ def _grid_values(name: str, values) -> list:
     return values
 
 
-def count_points(learner: str, fixed: Mapping[str, Any] | None,
-                 grid: Mapping[str, Sequence[Any]] | None) -> int:
+def count_points(learner: str, grid: Mapping[str, Sequence[Any]] | None) -> int:
     """How many grid points ``grid`` makes (nothing is built)."""
     check_learner(learner)
     count = 1
@@ -144,25 +140,22 @@ def check_episodes_end(points: Sequence[Mapping[str, Any]], max_steps: int | Non
 
 
 def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> None:
-    """The counts, cheaply: a ``range`` of seeds is checked by its ends."""
+    """The counts and the seeds: a ``range`` of seeds is checked by its ends (nothing in
+    proportion to it), seeds given one by one each (integers in [0, 2**32), distinct)."""
     if len(seeds) < 1:
         raise ConfigError(f"--seeds {len(seeds)}: the number of seeds must be >= 1")
-    if isinstance(seeds, range) and (seeds.start < 0 or seeds[-1] >= SEED_LIMIT):
-        raise ConfigError(f"--first-seed {seeds.start} --seeds {len(seeds)}: seeds "
-                          f"{seeds.start}..{seeds[-1]} must lie in [0, 2**32)")
+    if isinstance(seeds, range):
+        if seeds.start < 0 or seeds[-1] >= SEED_LIMIT:
+            raise ConfigError(f"--first-seed {seeds.start} --seeds {len(seeds)}: seeds "
+                              f"{seeds.start}..{seeds[-1]} must lie in [0, 2**32)")
+    else:
+        bad = [s for s in seeds if not 0 <= int(s) < SEED_LIMIT]
+        if bad:
+            raise ConfigError(f"seeds: {bad[0]} is not an integer in [0, 2**32)")
+        if len(set(int(s) for s in seeds)) != len(seeds):
+            raise ConfigError("seeds: each seed must be given once")
     if int(episodes) < 1:
         raise ConfigError(f"--episodes {episodes}: must be >= 1")
     if max_steps is not None and int(max_steps) < 1:
         raise ConfigError(f"--max-steps {max_steps}: must be >= 1 (or absent: unbounded "
                           f"episodes)")
-
-
-def check_seeds(seeds: Sequence[int]) -> None:
-    """Seeds given one by one: integers in [0, 2**32), distinct."""
-    if isinstance(seeds, range):
-        return
-    bad = [s for s in seeds if not 0 <= int(s) < SEED_LIMIT]
-    if bad:
-        raise ConfigError(f"seeds: {bad[0]} is not an integer in [0, 2**32)")
-    if len(set(int(s) for s in seeds)) != len(seeds):
-        raise ConfigError("seeds: each seed must be given once")

@@ -137,7 +137,6 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     planned = plan_programs(experiment, mask)
     shape = experiment.metrics_shape
     need = memory.estimate([p for _, p, _ in planned], shape, experiment.save_tables,
-                           streamed=True if sink is not None else None,
                            sink_given=sink is not None)
     memory.check(need, jax.devices()[0])
     if sink is None:
@@ -147,12 +146,13 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     for number, (static, program, lanes) in enumerate(planned):
         report = None if progress is None else (
             lambda p, number=number, static=static: progress(number, len(planned), static, p))
+        name = program_name(static)
         if claims_for is not None:
-            program.claims = claims_for(program_name(static))
+            program.claims = claims_for(name)
         state, _, stats = execute(
             program, report, sink=sink, sink_lanes=np.asarray([i * n_seeds + k for i, k in lanes]),
             checkpoint=checkpoint and checkpoint.program(number),
-            handoff=handoff and handoff.program(program_name(static)))
+            handoff=handoff and handoff.program(name))
         programs.append(dataclasses.replace(stats, static=static))
         if experiment.save_tables:
             gather_tables(final, state.learner, lanes, n_points, n_seeds)

@@ -6,6 +6,7 @@ checkpoint, a result directory) reads the same ``Experiment``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import pickle
 from typing import Any, Mapping, Sequence
@@ -43,10 +44,11 @@ class Experiment:
         """The flat metrics array: [G * S, E, M] int64."""
         return (self.n_lanes, self.episodes, len(METRIC_NAMES) + self.map.n_agents)
 
+    @functools.cached_property
     def fewest_steps(self) -> int:
         """A lower bound on the steps the run must take: lanes x episodes x the joint optimum
-        (or the cap, if shorter). Real runs take several times it (exploration, the first
-        episodes' search), trapped lanes far more."""
+        (or the cap, if shorter), searched once. Real runs take several times it
+        (exploration, the first episodes' search), trapped lanes far more."""
         from twoobserve_jax.dynamics import joint_optimum, motion
 
         shortest = max(1, joint_optimum(motion(self.map)))
@@ -103,7 +105,7 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
     cfg.check_learner(learner)
     cfg.check_dtype(dtype)
     seed_list = seed_range(seeds)
-    n_points = cfg.count_points(learner, params, grid)
+    n_points = cfg.count_points(learner, grid)
     cfg.check_counts(seed_list, episodes, max_steps)
     grid_map = load_map(map_or_path)
     from twoobserve_jax import memory
@@ -112,7 +114,6 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
                          what=f" ({n_points} grid point(s) x --seeds {len(seed_list):,} x "
                               f"--episodes {int(episodes):,}, 8 bytes for each of "
                               f"{len(METRIC_NAMES) + grid_map.n_agents} metrics)")
-    cfg.check_seeds(seed_list)
     points = cfg.resolve_points(learner, params, grid)
     cfg.check_episodes_end(points, max_steps)
     axes = {name: list(dict.fromkeys(p[name] for p in points)) for name in (grid or {})}

@@ -152,13 +152,9 @@ def make_optimizer(spec, lam, K, L):
 
 
 def check_optimizer(spec):
+    """``spec`` itself if :func:`make_optimizer` accepts it, else its ValueError."""
     make_optimizer(spec, 0.01, 1.0, 5.0)
     return spec
-
-
-check_optimizer.__doc__ = (f"one of {', '.join(OPTIMIZERS)}, or an optax transformation (API)."
-                           f"\n\n``spec`` itself if :func:`make_optimizer` accepts it, else "
-                           f"its ValueError.")
 
 
 def describe_optimizer(spec) -> str:

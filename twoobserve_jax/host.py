@@ -207,7 +207,7 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
     ``checkpoint``, if given, has ``restore(state)`` (None, or the (state, Position) to go on
     from), ``due()`` and ``save(state, Position)``. ``handoff``, if given (a worker of a run,
     ``processes.handoff``), has ``someone_idle()``, ``awaiting()``, ``offer(ids, leaves,
-    rows, block_index)`` and ``returned()``: half the live lanes go to a worker that has run
+    sink_lanes, block_index)`` and ``returned()``: half the live lanes go to a worker that has run
     out of work. Returns (final LaneState in lane order, sink, ProgramStats).
     KeyboardInterrupt propagates after the current call."""
     start = time.perf_counter()

@@ -48,6 +48,13 @@ class MemoryEstimate(NamedTuple):
                 f"{', memory-mapped' if self.streamed else ''})")
 
 
+def fits_in_memory(metrics_bytes: int, host_available: int | None = None) -> bool:
+    """Whether a run's metrics stay in memory: at most ``HOST_SHARE`` of the memory available
+    (else they go to a memory-mapped file)."""
+    host_available = available_host_bytes() if host_available is None else host_available
+    return metrics_bytes <= HOST_SHARE * host_available
+
+
 def human(n: float) -> str:
     for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
         if abs(n) < 1000 or unit == "PB":
@@ -99,25 +106,20 @@ def program_device_bytes(program) -> int:
 
 
 def estimate(programs: Sequence, metrics_shape: tuple[int, ...], save_tables: bool,
-             streamed: bool | None = None, host_available: int | None = None,
-             sink_given: bool = False) -> MemoryEstimate:
+             host_available: int | None = None, sink_given: bool = False) -> MemoryEstimate:
     """The run's needs: programs run one after another (device: the largest); the metrics
     array is ``metrics_shape`` int64; ``save_tables`` keeps every lane's final state on the
-    host. ``streamed`` None: decide by ``HOST_SHARE`` of the memory available;
-    ``sink_given``: the metrics file exists already (a checkpoint's, a split run's)."""
-    device = max((program_device_bytes(p) for p in programs), default=0)
-    tables = 0
-    if save_tables:
-        tables = sum(program_device_bytes(p) // STATE_COPIES for p in programs)
+    host. The metrics stream to a memory map when ``sink_given`` (a checkpoint's or a split
+    run's file, which exists already) or when they would take more than ``HOST_SHARE`` of
+    the memory available (a new file then needs the disk)."""
+    per_program = [program_device_bytes(p) for p in programs]
+    tables = sum(b // STATE_COPIES for b in per_program) if save_tables else 0
     metrics = int(np.prod(metrics_shape, dtype=np.int64)) * 8
-    if streamed is None:
-        host_available = available_host_bytes() if host_available is None else host_available
-        streamed = metrics > HOST_SHARE * host_available
+    streamed = sink_given or not fits_in_memory(metrics, host_available)
     host = tables + (0 if streamed else metrics)
-    return MemoryEstimate(device_bytes=device, host_bytes=host,
+    return MemoryEstimate(device_bytes=max(per_program, default=0), host_bytes=host,
                           disk_bytes=metrics if streamed and not sink_given else 0,
-                          metrics_bytes=metrics,
-                          streamed=streamed)
+                          metrics_bytes=metrics, streamed=streamed)
 
 
 def check(need: MemoryEstimate, device, disk_path: str | os.PathLike | None = None,
@@ -155,7 +157,7 @@ def check_metrics(metrics_bytes: int, host_available: int | None = None,
     """The cheap first check, before any program or worker exists: the metrics array alone must
     fit in memory or, memory-mapped, on the temporary directory's disk."""
     host_available = available_host_bytes() if host_available is None else host_available
-    if metrics_bytes <= HOST_SHARE * host_available:
+    if fits_in_memory(metrics_bytes, host_available):
         return
     path = tempfile.gettempdir()
     free = shutil.disk_usage(path).free if disk_free is None else disk_free

@@ -41,7 +41,7 @@ from twoobserve_jax.gridmap import PAPER_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS, sizes
 from twoobserve_jax.plots import figure3, gla_distance
 from twoobserve_jax.protocol import (check_outputs, jsonable, protocol, remove_records,
-                                     resolve_workers, run_programs)
+                                     program_workers, run_programs)
 from twoobserve_jax.results import replace_files, versions
 
 OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
@@ -100,7 +100,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
                "rows": rows, "runs": runs, "joint_optima": optima, "wall_seconds": wall,
                "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
                "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
-               "workers": resolve_workers(workers),
+               "workers": program_workers(workers),
                "compile_seconds": sum(r["compile_seconds"] for r in runs),
                "state_space": {m: sizes(m) for m in maps}, "versions": versions()}
     _write_all(out, curves, summary, gla_panels, proto)

@@ -58,7 +58,7 @@ def check_outputs(out, names, force: bool) -> Path:
     return out
 
 
-def resolve_workers(workers: int | None) -> int:
+def program_workers(workers: int | None) -> int:
     """Programs run at once: ``workers``, default one per core."""
     from twoobserve_jax.processes import cores
     return max(1, int(workers if workers is not None else cores.count()))
@@ -105,7 +105,7 @@ def run_programs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
     from twoobserve_jax.processes import cores
     from twoobserve_jax.processes.pool import WorkerPool
 
-    workers = min(resolve_workers(workers), len(jobs))
+    workers = min(program_workers(workers), len(jobs))
     if workers == 1:
         if pin:
             cores.pin()

@@ -166,12 +166,17 @@ def _savez(path: Path, arrays: dict) -> None:
         np.savez_compressed(handle, **arrays)
 
 
+def load_config(directory: str | os.PathLike) -> dict:
+    """The config.json of a result directory."""
+    return json.loads((Path(directory) / "config.json").read_text())
+
+
 def load_result(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     """(metrics arrays, config) of a result directory."""
     directory = Path(directory)
     with np.load(directory / "metrics.npz") as data:
         metrics = {k: data[k] for k in data.files}
-    return metrics, json.loads((directory / "config.json").read_text())
+    return metrics, load_config(directory)
 
 
 MERGE_KEYS = ("learner", "map", "seeds", "episodes", "max_steps", "dtype", "grid", "points",
@@ -244,7 +249,8 @@ def merge_results(directories: list, out, force: bool = False) -> Path:
         try:
             tables = shards.tables_to_files(shards.merge_tables(
                 [(_tables(Path(d) / "tables.npz", *shape[:2]),
-                  _mask(m["lane_index"], *shape[:2])) for d, m, _ in parts], shape[0]))
+                  shards.lane_mask(*shape[:2], tuple(c["shard"]))) for d, _, c in parts],
+                shape[0]))
         except shards.ConfigError as error:
             raise MergeError(str(error)) from None
         files["tables.npz"] = lambda p: _savez(p, tables)
@@ -259,8 +265,3 @@ def _tables(path: Path, n_points: int, n_seeds: int) -> dict:
     except shards.ConfigError as error:
         raise shards.ConfigError(f"{path}: {error}") from None
 
-
-def _mask(lane_index: np.ndarray, n_points: int, n_seeds: int) -> np.ndarray:
-    mask = np.zeros(n_points * n_seeds, bool)
-    mask[lane_index] = True
-    return mask.reshape(n_points, n_seeds)

@@ -35,7 +35,7 @@ from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax.protocol import (check_outputs, jsonable, protocol, remove_records,
-                                     resolve_workers, run_programs)
+                                     program_workers, run_programs)
 from twoobserve_jax.plots import LEARNER_STYLE, comparison_figure
 from twoobserve_jax.results import replace_files, versions
 
@@ -116,7 +116,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
                "joint_optima": optima, "wall_seconds": wall,
                "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
                "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
-               "workers": resolve_workers(workers),
+               "workers": program_workers(workers),
                "command": command or "twoobserve suite", "versions": versions()}
 
     def write(tmp: Path) -> None:

@@ -158,27 +158,28 @@ class Program:
                 if not self._compile_unclaimed():
                     time.sleep(0.02)
 
+    def _claim_and_compile(self, size: int) -> bool:
+        """Compile size ``size``'s call here if this process lacks it and is the first to
+        claim it; whether it did."""
+        if size in self._compiled or not self.claims.claim(f"chunk{size}"):
+            return False
+        with jax.enable_x64(True):
+            self._compiled[size] = self.lower(size).compile()
+        self.claims.mark_compiled(f"chunk{size}")
+        return True
+
     def _compile_unclaimed(self) -> bool:
         """Compile one chunk size that nobody has claimed and this process lacks; False if
         there is none."""
-        for size in self.sizes:
-            if size not in self._compiled and self.claims.claim(f"chunk{size}"):
-                self._compiled[size] = self.lower(size).compile()
-                self.claims.mark_compiled(f"chunk{size}")
-                return True
-        return False
+        return any(self._claim_and_compile(size) for size in self.sizes)
 
     def compile_if_unclaimed(self, size: int) -> None:
         """With claims, compile size ``size``'s call now unless another process claimed it
         (then ``executable`` waits for it later)."""
-        claims = self.claims
-        if claims is None or not claims.active or size in self._compiled:
+        if self.claims is None or not self.claims.active:
             return
         start = time.perf_counter()
-        if claims.claim(f"chunk{size}"):
-            with jax.enable_x64(True):
-                self._compiled[size] = self.lower(size).compile()
-            claims.mark_compiled(f"chunk{size}")
+        self._claim_and_compile(size)
         self.compile_seconds += time.perf_counter() - start
 
     def executable(self, size: int):

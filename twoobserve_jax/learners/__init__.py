@@ -6,6 +6,8 @@ many values each learns on a map (the paper's Section 4 table).
 
 from __future__ import annotations
 
+from typing import Callable, NamedTuple
+
 from twoobserve_jax.learners.base import HPARAM_SPECS, Decision, HParams, Learner
 from twoobserve_jax.learners.tabular import make_il, make_js, make_mmdp
 from twoobserve_jax.learners.twoobserve import (DANGER_MODES, FALLBACKS, FEEDBACKS,
@@ -15,7 +17,7 @@ from twoobserve_jax.options import LEARNER_NAMES
 
 
 def _network(value):
-    """'single' or layer widths such as 4-1 (the last 1: the decision unit)."""
+    """'single' or canonical layer widths ('4-1'); raises ValueError with the rule."""
     if isinstance(value, glanet.GlaModel) or value == "single":
         return value
     return "-".join(str(w) for w in glanet.parse_widths(value))
@@ -29,26 +31,41 @@ Q_PARAMS = ("alpha", "epsilon", "gamma")
 HYPERPARAMETERS = {"il": Q_PARAMS, "js": Q_PARAMS, "mmdp": Q_PARAMS,
                    "2observe": (*Q_PARAMS, "lam", "K", "L")}
 
-# Static options per learner, the one home of their defaults and allowed values: name ->
-# (allowed, default). Allowed: the strings (other objects, e.g. a user's FeatureMap, pass
-# through the API), or a function that returns the option's canonical value or raises
-# ValueError (its docstring's first line says what it allows).
+class Option(NamedTuple):
+    """A static option: ``allowed``, the strings (other objects, e.g. a user's FeatureMap,
+    pass through the API) or a function that returns the option's canonical value or raises
+    ValueError; its ``default``; and ``rule``, what it allows in words."""
+
+    allowed: tuple | Callable
+    default: str
+    rule: str
+
+
+def _one_of(names: tuple, default: str) -> Option:
+    return Option(names, default, "one of " + ", ".join(names))
+
+
+# Static options per learner, the one home of their defaults and allowed values.
 STATIC_OPTIONS = {
     "il": {},
     "js": {},
     "mmdp": {},
-    "2observe": {"danger": (DANGER_MODES, "possible"),
-                 "features": (("distance", "onehot"), "distance"),
-                 "fallback": (FALLBACKS, "swap"),
-                 "gla_network": (_network, "single"),
-                 "gla_optimizer": (gla.check_optimizer, "eq5"),
-                 "gla_feedback": (FEEDBACKS, "danger")},
+    "2observe": {
+        "danger": _one_of(DANGER_MODES, "possible"),
+        "features": _one_of(("distance", "onehot"), "distance"),
+        "fallback": _one_of(FALLBACKS, "swap"),
+        "gla_network": Option(_network, "single", "'single' or layer widths such as 4-1 (the "
+                                                  "last 1: the decision unit)"),
+        "gla_optimizer": Option(gla.check_optimizer, "eq5",
+                                f"one of {', '.join(gla.OPTIMIZERS)}, or an optax "
+                                f"transformation (API)"),
+        "gla_feedback": _one_of(FEEDBACKS, "danger")},
 }
 
 
 def static_defaults(name: str) -> dict:
     """The default of every static option of learner ``name``."""
-    return {option: default for option, (_, default) in STATIC_OPTIONS[name].items()}
+    return {option: spec.default for option, spec in STATIC_OPTIONS[name].items()}
 
 
 def make_learner(name: str, tables, dtype="float32", **static) -> Learner:
@@ -91,4 +108,4 @@ def sizes(grid_or_tables) -> dict[str, dict[str, int]]:
 
 
 __all__ = ["HPARAM_SPECS", "HYPERPARAMETERS", "Decision", "HParams", "Learner", "LEARNERS",
-           "STATIC_OPTIONS", "make_learner", "sizes", "static_defaults"]
+           "Option", "STATIC_OPTIONS", "make_learner", "sizes", "static_defaults"]

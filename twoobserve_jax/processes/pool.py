@@ -81,11 +81,11 @@ class _Worker:
 
 class WorkerPool:
     """``workers`` worker processes, worker i pinned to core ``first_core + i`` (modulo the
-    cores available; -1 for no pinning), sharing this process's compilation cache."""
+    cores available), sharing this process's compilation cache."""
 
-    def __init__(self, workers: int, first_core: int = 0, pin: bool = True,
+    def __init__(self, workers: int, first_core: int = 0,
                  numbering: tuple[int, int] | None = None):
-        self.count, self.first_core, self.pin = workers, first_core, pin
+        self.count, self.first_core = workers, first_core
         # How messages number the workers: (the first's number - 1, the total), e.g. (1, 3)
         # when the calling process is worker 1 of 3 and the pool's are 2 and 3.
         self.numbering = numbering or (0, workers)
@@ -104,7 +104,7 @@ class WorkerPool:
         main_path = ""
         if getattr(fn, "__module__", None) == "__main__":
             main_path = getattr(sys.modules["__main__"], "__file__", "") or ""
-        workers = [_Worker(i, self.first_core + i if self.pin else -1, cache_dir, main_path)
+        workers = [_Worker(i, self.first_core + i, cache_dir, main_path)
                    for i in range(min(self.count, len(jobs)))]
         state = {"results": [None] * len(jobs), "failure": None, "done": threading.Event(),
                  "here_running": here is not None}

@@ -48,7 +48,7 @@ def main(argv: list[str]) -> int:
     script = argv[5] if len(argv) > 5 else ""
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    if core >= 0 and hasattr(os, "sched_setaffinity"):
+    if hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))
         os.sched_setaffinity(0, {cores[core % len(cores)]})  # threads started later inherit it
     from multiprocessing.connection import Connection
