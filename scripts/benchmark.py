@@ -20,7 +20,12 @@
 6. maps: per bundled map and learner, the lane state's bytes, the kernels of a 16-lane step on
    the thunk runtime, whether a 16-lane block is one kernel, and the steady-state step time at
    1, 16 and 256 lanes (a chunk of each size) and per lane in a serial chunk of 32.
-7. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
+7. sparse: per bundled map, il against the sparse-interaction learners cq and loc: the lane
+   state's bytes per lane and one lane's steady-state step (a one-lane chunk after 40 calls of
+   warm-up, the best of 8 further calls, unbounded episodes, pinned, float64); and a 1000-lane
+   cq sweep on CMU (10 alphas x 10 epsilons x 10 seeds, 20 episodes, every core): its memory
+   estimate, peak memory and step rate.
+8. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
    time, from the JAX profiler's trace of one block.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
@@ -187,20 +192,37 @@ def measure_listing(repeats: int = 3) -> dict:
     return {"maps_seconds": min(times), "all_seconds": times}
 
 
+def block_us_per_step(program, warmup: int, blocks: int) -> float:
+    """One step's time in microseconds in the program's first chunk, called as a run calls
+    it: the best of ``blocks`` calls after ``warmup`` calls."""
+    import jax
+    import jax.numpy as jnp
+
+    from twoobserve_jax.engine import BLOCK_STEPS
+
+    block = program.executable(program.sizes[0])
+    state = chunk_of(program.init(), program.sizes[0])
+    per_call = program.blocks_per_call(program.sizes[0])
+    timings = []
+    for b in range(warmup + blocks):
+        begin = time.perf_counter()
+        state, result = block(state, jnp.int32(b * per_call), program.limits,
+                              jnp.int32(per_call))
+        jax.block_until_ready(result.live)
+        timings.append(time.perf_counter() - begin)
+    return 1e6 * min(timings[warmup:]) / BLOCK_STEPS / per_call
+
+
 def measure_maps(blocks: int = 8) -> dict:
     """Per bundled map and learner: the lane state's bytes per lane, the kernels of a 16-lane
     step (thunk runtime), whether a 16-lane block is one kernel, and the steady-state time of
     one step at 1, 16 and 256 lanes and of one lane's step in a serial chunk of 32 (the CPU's
     default; ``blocks`` calls after two of warm-up, unbounded episodes, pinned), float64."""
-    import time
-
     import jax
-    import jax.numpy as jnp
 
     from twoobserve_jax import env, memory
     from twoobserve_jax.processes import cores
     from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-    from twoobserve_jax.engine import BLOCK_STEPS
     from twoobserve_jax.engine.kernels import block_in_one_kernel
 
     cores.pin()
@@ -216,17 +238,7 @@ def measure_maps(blocks: int = 8) -> dict:
                                if lanes == "serial_32" else
                                default_program(learner, tables, lanes, 10**6, chunk=lanes))
                     state_bytes = memory.program_device_bytes(program) // memory.STATE_COPIES
-                    block = program.executable(program.sizes[0])
-                    state = chunk_of(program.init(), program.sizes[0])
-                    per_call = program.blocks_per_call(program.sizes[0])  # as a run calls it
-                    timings = []
-                    for b in range(blocks + 2):
-                        begin = time.perf_counter()
-                        state, result = block(state, jnp.int32(b * per_call), program.limits,
-                                              jnp.int32(per_call))
-                        jax.block_until_ready(result.live)
-                        timings.append(time.perf_counter() - begin)
-                    row[f"us_per_step_{lanes}"] = 1e6 * min(timings[2:]) / BLOCK_STEPS / per_call
+                    row[f"us_per_step_{lanes}"] = block_us_per_step(program, 2, blocks)
                     if lanes == "serial_32":  # per lane: the chunk's lanes run in turn
                         row["us_per_step_serial_32"] /= 32
                     if lanes == 16:
@@ -236,6 +248,57 @@ def measure_maps(blocks: int = 8) -> dict:
                         row["kernels_16_thunk"] = sum(thunk_step_kernels(learner, tables).values())
                 out[f"{name} {learner}"] = row
     return out
+
+
+SPARSE_LEARNERS = ("il", "cq", "loc")
+
+
+def measure_sparse(warmup: int = 40, blocks: int = 8) -> dict:
+    """Per bundled map and learner of SPARSE_LEARNERS: the lane state's bytes and one lane's
+    steady-state step in microseconds (see the module docstring, part 7)."""
+    import jax
+
+    from twoobserve_jax import env
+    from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+    from twoobserve_jax.processes import cores
+
+    cores.pin()
+    out = {}
+    with jax.enable_x64(True):
+        for name in BUNDLED_MAPS:
+            tables = env.build_tables(load_map(name))
+            for learner in SPARSE_LEARNERS:
+                program = default_program(learner, tables, 1, 10**6)
+                out[f"{name} {learner}"] = {
+                    "state_bytes_per_lane": int(sum(
+                        leaf.size * leaf.dtype.itemsize
+                        for leaf in jax.tree.leaves(program.state_shape()))),
+                    "us_per_step": block_us_per_step(program, warmup, blocks)}
+    return out
+
+
+def measure_cq_sweep(episodes: int = 20) -> dict:
+    """A 1000-lane cq sweep on CMU on every core: memory estimate, peak memory, step rate."""
+    import numpy as np
+
+    from twoobserve_jax.api import run_experiment
+    from twoobserve_jax.cache import enable_compilation_cache
+
+    enable_compilation_cache()
+    alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]
+    epsilons = [round(float(e), 4) for e in np.linspace(0.02, 0.2, 10)]
+    result = run_experiment("cmu", "cq", seeds=10, episodes=episodes,
+                            grid={"alpha": alphas, "epsilon": epsilons}, workers="auto")
+    compile_wait = max(p.compile_seconds for p in result.programs)
+    return {"lanes": 1000, "episodes": episodes, "workers": len(result.programs),
+            "wall_seconds": result.wall_seconds, "compile_seconds": compile_wait,
+            "useful_steps": result.useful_steps,
+            "useful_steps_per_second":
+                result.useful_steps / max(result.wall_seconds - compile_wait, 1e-9),
+            "estimated_device_bytes": result.memory.device_bytes,
+            "estimated_host_bytes": result.memory.host_bytes,
+            "peak_rss_mb": max(resource.getrusage(who).ru_maxrss for who in
+                               (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024}
 
 
 def measure_profile(lanes: int = 256, top: int = 8) -> dict:
@@ -302,7 +365,7 @@ def in_subprocess(args: list[str], env: dict) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", help="also write the figures to this JSON file")
-    parser.add_argument("--parts", default="kernels,latency,grid,sweep,maps,listing")
+    parser.add_argument("--parts", default="kernels,latency,grid,sweep,maps,listing,sparse")
     parser.add_argument("--seeds", type=int, default=10, help="paper grid seeds")
     parser.add_argument("--episodes", type=int, default=10_000, help="paper grid episodes")
     parser.add_argument("--sweep-episodes", type=int, default=300)
@@ -324,6 +387,12 @@ def main() -> int:
         return 0
     if args._part == "maps":
         print(json.dumps(measure_maps()))
+        return 0
+    if args._part == "sparse":
+        print(json.dumps(measure_sparse()))
+        return 0
+    if args._part == "cq_sweep":
+        print(json.dumps(measure_cq_sweep()))
         return 0
     if args._part == "profile":
         print(json.dumps(measure_profile()))
@@ -359,6 +428,9 @@ def main() -> int:
             report["listing"] = measure_listing()
         if "maps" in parts:
             report["maps"] = in_subprocess(["--_part", "maps", *common], env)
+        if "sparse" in parts:
+            report["sparse"] = in_subprocess(["--_part", "sparse", *common], env)
+            report["cq_sweep"] = in_subprocess(["--_part", "cq_sweep", *common], env)
         if "profile" in parts:
             traced = {**env, "XLA_FLAGS": "--xla_cpu_enable_xprof_traceme=true"}
             report["profile"] = in_subprocess(["--_part", "profile", *common], traced)
@@ -417,6 +489,23 @@ def print_report(report: dict) -> None:
                   f"{row['kernels_16_thunk']:7d} {str(row['one_kernel_16']):>8} "
                   f"{row['us_per_step_1']:7.2f} {row['us_per_step_16']:8.2f} "
                   f"{row['us_per_step_256']:9.2f} {row.get('us_per_step_serial_32', 0):9.3f}")
+    if "sparse" in report:
+        print("\nil, cq and loc per map (float64, one lane, steady state after 40 calls, pinned):")
+        print(f"  {'map':15} " + " ".join(f"{lr + ' state':>11} {lr + ' us':>8}"
+                                          for lr in SPARSE_LEARNERS) + "  cq / il")
+        names = dict.fromkeys(key.split()[0] for key in report["sparse"])
+        for name in names:
+            rows = {lr: report["sparse"][f"{name} {lr}"] for lr in SPARSE_LEARNERS}
+            print(f"  {name:15} " + " ".join(
+                f"{rows[lr]['state_bytes_per_lane'] / 1e3:9.1f}KB {rows[lr]['us_per_step']:8.3f}"
+                for lr in SPARSE_LEARNERS)
+                + f"  {rows['cq']['us_per_step'] / rows['il']['us_per_step']:6.2f}x")
+    if "cq_sweep" in report:
+        c = report["cq_sweep"]
+        print(f"\ncq sweep on cmu, {c['lanes']} lanes x {c['episodes']} episodes, {c['workers']} "
+              f"worker(s): {c['wall_seconds']:.1f}s (compile {c['compile_seconds']:.1f}s), "
+              f"{c['useful_steps_per_second'] / 1e6:.2f}M steps/s, estimated device "
+              f"{c['estimated_device_bytes'] / 1e9:.2f} GB, peak RSS {c['peak_rss_mb']:.0f} MB")
     for row in report.get("sweep", []):
         print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes, "
               f"{row.get('workers', 1)} workers: "

@@ -118,6 +118,9 @@ def test_existing_output_is_refused_unless_forced(tmp_path, capsys):
     assert main(argv) == 2 and "not empty" in capsys.readouterr().err
     assert (out / "keep.txt").exists()
     assert main(argv + ["--force"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "evaluation.npz",
+                                                     "metrics.npz"]
+    assert main(argv + ["--force", "--eval", "0"]) == 0  # nothing stale is left
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "metrics.npz"]
     assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no temporary left behind
 

@@ -2,7 +2,6 @@
 a killed run resumes from its checkpoint bit for bit."""
 
 import json
-import os
 import signal
 import subprocess
 import sys

@@ -45,8 +45,10 @@ def test_numbers_are_finite_and_in_range(quick):
         assert r["settle_episode"] is None or \
             0 <= r["settle_episode"] <= summary["protocol"]["episodes"]
         assert r["wall_seconds"] > 0
-        if not r["learner"].startswith("2observe"):
-            assert r["coordinations"] == 0  # only 2observe coordinates
+        if r["learner"] in ("il", "js", "mmdp"):
+            assert r["coordinations"] == 0  # they have no coordination mechanism
+        assert 0 <= r["greedy_arrived"] <= 1 and r["greedy_own_steps_low"] <= \
+            r["greedy_own_steps"] <= r["greedy_own_steps_high"] <= 1000
     with open(quick / "suite.csv") as handle:
         assert len(list(csv.DictReader(handle))) == len(rows)
     text = (quick / "suite.md").read_text()

@@ -15,7 +15,6 @@ mean, the median and the min-max range stay available.
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import numpy as np
@@ -92,6 +91,35 @@ def summarise(metrics: dict[str, np.ndarray], tail: int, window: int) -> dict:
     row["truncated_fraction"] = float(metrics["truncated"].mean())
     row["useful_steps"] = int(metrics["steps"].astype(np.int64).sum())
     return row
+
+
+def greedy_summary(evaluation: dict[str, np.ndarray]) -> dict:
+    """Summary of one configuration's greedy evaluation ([S, V] arrays, ``own_steps``
+    [S, V, n]): per seed the mean over its evaluation episodes, over seeds the mean and its
+    95% bootstrap interval, of ``greedy_steps`` (the slowest agent's), ``greedy_own_steps``
+    (the mean over agents of their own steps; an agent that never arrives counts at the cap)
+    and ``greedy_collisions``; ``greedy_arrived``, the share of episodes in which every agent
+    arrived; ``greedy_own_steps_arrived``, the mean own steps over those (None if none)."""
+    columns = {"greedy_steps": evaluation["steps"],
+               "greedy_own_steps": evaluation["own_steps"].mean(-1),
+               "greedy_collisions": evaluation["collisions"]}
+    row = {}
+    for name, values in columns.items():
+        per_seed = values.astype(np.float64).mean(1)
+        estimate, low, high = aggregate(per_seed, "mean")
+        row[name], row[f"{name}_low"], row[f"{name}_high"] = (float(estimate), float(low),
+                                                              float(high))
+    arrived = evaluation["arrived"].astype(bool)
+    row["greedy_arrived"] = float(arrived.mean())
+    row["greedy_own_steps_arrived"] = (float(columns["greedy_own_steps"][arrived].mean())
+                                       if arrived.any() else None)
+    return row
+
+
+def greedy_text(row: dict) -> str:
+    """A greedy mean with its arrival share beside it: '10.50 [10.40, 10.60] (100%)'."""
+    return (f"{row['greedy_own_steps']:.2f} [{row['greedy_own_steps_low']:.2f}, "
+            f"{row['greedy_own_steps_high']:.2f}] ({100 * row['greedy_arrived']:.0f}%)")
 
 
 def check_statistic(statistic: str) -> None:

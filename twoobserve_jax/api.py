@@ -35,7 +35,9 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    shard: tuple[int, int] | None = None,
                    dtype: str = cfg.DEFAULT_DTYPE,
                    workers: int | str = 1,
-                   checkpoint: Checkpointing | None = None) -> ExperimentResult:
+                   checkpoint: Checkpointing | None = None,
+                   evaluation_episodes: int = cfg.DEFAULT_EVALUATION_EPISODES
+                   ) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
     The run enables 64-bit JAX types for its own duration only (``jax.enable_x64(True)`` as a
@@ -44,7 +46,7 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
 
     Args:
       map_or_path: a bundled map name, a map file path or a GridMap.
-      learner: 'il', 'js', 'mmdp' or '2observe'.
+      learner: 'il', 'js', 'mmdp', '2observe', 'cq' or 'loc'.
       seeds: a count (seeds 0..S-1) or the seeds themselves.
       episodes: episodes per lane.
       params: fixed hyperparameters (``twoobserve params LEARNER`` lists a learner's).
@@ -73,12 +75,15 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
         there every so often (its metrics stream into a memory map there), or, with
         ``resume=True``, go on from the checkpoint there; the result is bit-identical to an
         uninterrupted run. The directory is locked while the run uses it.
+      evaluation_episodes: greedy episodes per lane after training (epsilon 0, nothing
+        learns, each capped at ``options.EVAL_STEP_CAP`` steps, on a random stream
+        of their own); the result's ``evaluation`` holds them. 0: none.
 
     Before anything compiles the run's memory is estimated (``memory.estimate``); a run that
     does not fit is refused with a ConfigError that gives the figure and the limit.
     """
     experiment = prepare(map_or_path, learner, seeds, episodes, params, grid, max_steps, dtype,
-                         save_tables, init_state)
+                         save_tables, init_state, evaluation_episodes)
     count = resolve_workers(workers, experiment, shard)
     return run_prepared(experiment, count, shard, progress, checkpoint)
 

@@ -32,7 +32,9 @@ import numpy as np
 from twoobserve_jax.config import ConfigError
 from twoobserve_jax.host import Position
 
-FORMAT = 2
+# The layout's version; a checkpoint of another is refused. Version 3's lane state holds every
+# HParams field, loc's coordinate_cost included.
+FORMAT = 3
 DEFAULT_EVERY_SECONDS = 60.0
 
 

@@ -24,7 +24,8 @@ from twoobserve_jax import __version__, commands
 from twoobserve_jax.analysis import DEFAULT_STATISTIC, STATISTICS
 from twoobserve_jax.commands import UsageError
 from twoobserve_jax.gridmap import BUNDLED_MAPS, MapError
-from twoobserve_jax.options import DEFAULT_DTYPE, DTYPES, LEARNER_NAMES, ConfigError
+from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, DTYPES,
+                                    EVAL_STEP_CAP, LEARNER_NAMES, ConfigError)
 from twoobserve_jax.processes.pool import WorkerFailed
 from twoobserve_jax.results import MergeError, OutputExistsError
 
@@ -62,6 +63,13 @@ def _common(p, dtype=True, cache=True, quiet="no progress output",
                             "or $TWOOBSERVE_CACHE): every program compiles anew")
 
 
+def _evaluation(p) -> None:
+    p.add_argument("--eval", type=int, default=DEFAULT_EVALUATION_EPISODES, metavar="N",
+                   help=f"greedy evaluation episodes per seed after training: epsilon 0, "
+                        f"nothing learns, each capped at {EVAL_STEP_CAP:,} steps; written to "
+                        f"evaluation.npz and shown by report (0: none)")
+
+
 def _run_parser(sub) -> None:
     p = sub.add_parser("run", help="run one learner's grid of hyperparameters x seeds",
                        formatter_class=HelpFormatter)
@@ -83,6 +91,7 @@ def _run_parser(sub) -> None:
                         "unbounded as in the paper; epsilon=0 then is refused)")
     p.add_argument("--save-tables", action="store_true",
                    help="also write tables.npz with the final Q tables and GLA parameters")
+    _evaluation(p)
     p.add_argument("--workers", default="auto",
                    help="worker processes, one core each, each running a shard of the lanes "
                         "(results are bit-identical to one process); 'auto': one per core "
@@ -176,8 +185,10 @@ def _protocol_parsers(sub) -> None:
         if name == "suite":
             p.add_argument("--cap", action="append", metavar="MAP[:PROGRAM]=STEPS",
                            help="a step cap for one map, or one program on it (PROGRAM: il, "
-                                "js, mmdp, 2observe, onehot), where unbounded episodes take "
+                                "js, mmdp, 2observe, cq, loc, onehot), where unbounded episodes "
+                                "take "
                                 "too long; the table says which cap each program ran with")
+        _evaluation(p)
         p.add_argument("--workers", type=int, default=None,
                        help="worker processes, one core each, each running whole programs "
                             "(default: one per core)")

@@ -79,10 +79,14 @@ def cmd_show(args) -> int:
 def parameter_rows(learner: str) -> list[tuple[str, str, str, str]]:
     """(name, default, allowed, what it is) of every parameter of ``learner``."""
     from twoobserve_jax import config
-    from twoobserve_jax.learners import HPARAM_SPECS, HYPERPARAMETERS, STATIC_OPTIONS
+    from twoobserve_jax.learners import (HPARAM_SPECS, HYPERPARAMETERS, STATIC_OPTIONS,
+                                         TABLE_HYPERPARAMETERS)
 
+    tables = TABLE_HYPERPARAMETERS.get(learner, ())
     rows = [(name, str(HPARAM_SPECS[name][0]), config.describe_allowed(learner, name),
-             HPARAM_SPECS[name][1]) for name in HYPERPARAMETERS[learner]]
+             HPARAM_SPECS[name][1] + ("; its static tables are built from it: each value its "
+                                      "own compiled program" if name in tables else ""))
+            for name in HYPERPARAMETERS[learner]]
     rows += [(name, str(spec.default), config.describe_allowed(learner, name),
               "static option: each value its own compiled program")
              for name, spec in STATIC_OPTIONS[learner].items()]
@@ -123,7 +127,7 @@ def cmd_run(args) -> int:
         raise UsageError(f"--seeds {args.seeds}: the number of seeds must be >= 1")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     experiment = prepare(args.map, args.learner, seeds, args.episodes, fixed, grid,
-                         args.max_steps, args.dtype, args.save_tables, init_state)
+                         args.max_steps, args.dtype, args.save_tables, init_state, args.eval)
     workers = resolve_workers(args.workers, experiment, shard)
     check_output_dir(args.out, args.force)
     checkpoint = _checkpointing(args)
@@ -265,6 +269,7 @@ def cmd_paper(args) -> int:
     _cache(args)
     run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
               seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
+              evaluation=args.eval,
               dtype=args.dtype, workers=args.workers, pin=args.pin,
               command=" ".join(["twoobserve", *sys.argv[1:]]))
     return 0
@@ -278,6 +283,7 @@ def cmd_suite(args) -> int:
     _cache(args)
     run_suite(args.out, quick=args.quick, force=args.force, quiet=args.quiet, seeds=args.seeds,
               episodes=args.episodes, max_steps=args.max_steps, caps=caps, dtype=args.dtype,
+              evaluation=args.eval,
               workers=args.workers, pin=args.pin,
               command=" ".join(["twoobserve", *sys.argv[1:]]) if args.pin else None)
     return 0

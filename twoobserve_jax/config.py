@@ -17,9 +17,10 @@ import math
 from typing import Any, Mapping, Sequence
 
 from twoobserve_jax.learners import (HPARAM_SPECS, HYPERPARAMETERS, LEARNERS, STATIC_OPTIONS,
-                                     static_defaults)
+                                     TABLE_HYPERPARAMETERS, static_defaults)
 
-from twoobserve_jax.options import DEFAULT_DTYPE, DTYPES, ConfigError, describe  # noqa: F401
+from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES,  # noqa: F401
+                                    DTYPES, MAX_EVALUATION_EPISODES, ConfigError, describe)
 
 SEED_LIMIT = 2 ** 32
 
@@ -119,8 +120,10 @@ def resolve_points(learner: str, fixed: Mapping[str, Any] | None = None,
 
 
 def static_key(learner: str, point: Mapping[str, Any]) -> tuple:
-    """The static options of a grid point, as a hashable key (points with one key share a program)."""
-    return tuple((name, point[name]) for name in STATIC_OPTIONS[learner])
+    """The static options of a grid point and the hyperparameters its learner's static tables
+    are built from, as a hashable key (points with one key share a program)."""
+    return tuple((name, point[name]) for name in (*STATIC_OPTIONS[learner],
+                                                  *TABLE_HYPERPARAMETERS.get(learner, ())))
 
 
 def check_dtype(dtype) -> None:
@@ -159,3 +162,15 @@ def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> 
     if max_steps is not None and int(max_steps) < 1:
         raise ConfigError(f"--max-steps {max_steps}: must be >= 1 (or absent: unbounded "
                           f"episodes)")
+
+
+def check_evaluation(episodes) -> int:
+    """The greedy evaluation's episodes per lane: an integer in [0, MAX_EVALUATION_EPISODES]."""
+    try:
+        count = int(episodes)
+    except (TypeError, ValueError):
+        count = -1
+    if count != episodes or not 0 <= count <= MAX_EVALUATION_EPISODES:
+        raise ConfigError(f"--eval {episodes}: the greedy evaluation's episodes per seed must be "
+                          f"an integer in [0, {MAX_EVALUATION_EPISODES:,}] (0: no evaluation)")
+    return count

@@ -19,12 +19,14 @@ import numpy as np
 from twoobserve_jax import config as cfg
 from twoobserve_jax import memory, rng, shards
 from twoobserve_jax.engine import METRIC_NAMES, make_program
+from twoobserve_jax.engine.evaluation import EVALUATION_NAMES
 from twoobserve_jax.env import build_tables
 from twoobserve_jax.experiment import Experiment
 from twoobserve_jax.gridmap import GridMap
 from twoobserve_jax.host import ProgramStats, execute
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
 from twoobserve_jax.learners.qlearning import CACHE_FIELDS
+from twoobserve_jax.options import episode_metrics
 
 
 @dataclasses.dataclass
@@ -49,6 +51,9 @@ class ExperimentResult:
     lane_mask: np.ndarray | None = None  # [G, S] bool: the lanes this (partial) run ran
     dtype: str = cfg.DEFAULT_DTYPE
     memory: Any = None  # memory.MemoryEstimate: what the run was estimated to need
+    # The greedy evaluation (engine.evaluation): name -> [G, S, V] int64 (``own_steps``
+    # [G, S, V, n]); None when it was off.
+    evaluation: dict[str, np.ndarray] | None = None
 
     @property
     def compile_seconds(self) -> float:
@@ -67,11 +72,17 @@ class ExperimentResult:
         return self.useful_steps / max(self.executed_lane_steps, 1)
 
 
-def metrics_by_name(flat: np.ndarray, n_points: int, n_seeds: int) -> dict[str, np.ndarray]:
-    """The flat [G * S, E, M] metrics as named [G, S, E] views (``returns`` [G, S, E, n])."""
+def metrics_by_name(flat: np.ndarray, n_points: int, n_seeds: int,
+                    learner: str) -> dict[str, np.ndarray]:
+    """The flat [G * S, E, M] metrics as named [G, S, E] views (``returns`` and the learner's
+    per-agent counts, ``options.EPISODE_METRICS``: [G, S, E, n])."""
     grid = flat.reshape(n_points, n_seeds, *flat.shape[1:])
     out = {name: grid[..., i] for i, name in enumerate(METRIC_NAMES)}
-    out["returns"] = grid[..., len(METRIC_NAMES):]
+    per_agent = ("returns", *episode_metrics(learner))
+    n_agents = (flat.shape[-1] - len(METRIC_NAMES)) // len(per_agent)
+    for k, name in enumerate(per_agent):
+        first = len(METRIC_NAMES) + k * n_agents
+        out[name] = grid[..., first:first + n_agents]
     return out
 
 
@@ -142,6 +153,7 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     if sink is None:
         sink = memory.temporary_memmap(shape) if need.streamed else np.zeros(shape, np.int64)
     final: dict[str, list] = {}
+    evaluation: dict[str, np.ndarray] = {}
     programs = []
     for number, (static, program, lanes) in enumerate(planned):
         report = None if progress is None else (
@@ -153,6 +165,14 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
             program, report, sink=sink, sink_lanes=np.asarray([i * n_seeds + k for i, k in lanes]),
             checkpoint=checkpoint and checkpoint.program(number),
             handoff=handoff and handoff.program(name))
+        if experiment.evaluation_episodes:
+            begin = program.compile_seconds
+            rows = program.evaluate(state, [experiment.seeds[k] for _, k in lanes],
+                                    experiment.evaluation_episodes)
+            stats = dataclasses.replace(stats, compile_seconds=program.compile_seconds,
+                                        wall_seconds=stats.wall_seconds
+                                        + program.compile_seconds - begin)
+            gather_evaluation(evaluation, rows, lanes, n_points, n_seeds)
         programs.append(dataclasses.replace(stats, static=static))
         if experiment.save_tables:
             gather_tables(final, state.learner, lanes, n_points, n_seeds)
@@ -162,12 +182,26 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     return ExperimentResult(
         map=experiment.map, learner=experiment.learner, seeds=list(experiment.seeds),
         episodes=experiment.episodes, max_steps=experiment.max_steps, grid=experiment.grid,
-        points=list(experiment.points), metrics=metrics_by_name(sink, n_points, n_seeds),
+        points=list(experiment.points),
+        metrics=metrics_by_name(sink, n_points, n_seeds, experiment.learner),
         programs=programs, wall_seconds=time.perf_counter() - start,
         final_state=({k: shards.stack_points(v) for k, v in final.items()}
                      if experiment.save_tables else None),
         shard=None if shard is None else tuple(shard), lane_mask=mask, dtype=experiment.dtype,
-        memory=need)
+        memory=need, evaluation=evaluation if experiment.evaluation_episodes else None)
+
+
+def gather_evaluation(evaluation: dict, rows: np.ndarray, lanes, n_points: int,
+                      n_seeds: int) -> None:
+    """Lay one program's evaluation rows [N, V, K] into ``evaluation`` (name -> [G, S, V], or
+    [G, S, V, n] for ``own_steps``; zero for lanes no program of this process ran)."""
+    columns = {name: rows[..., i] for i, name in enumerate(EVALUATION_NAMES)}
+    columns["own_steps"] = rows[..., len(EVALUATION_NAMES):]
+    points, seeds = (np.asarray(index) for index in zip(*lanes))
+    for name, value in columns.items():
+        if name not in evaluation:
+            evaluation[name] = np.zeros((n_points, n_seeds, *value.shape[1:]), value.dtype)
+        evaluation[name][points, seeds] = value
 
 
 def gather_tables(final: dict, learner_state, lanes, n_points: int, n_seeds: int) -> None:

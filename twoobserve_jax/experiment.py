@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 from twoobserve_jax import config as cfg
-from twoobserve_jax.engine import BLOCK_STEPS, METRIC_NAMES
+from twoobserve_jax.engine import BLOCK_STEPS, n_metrics
 from twoobserve_jax.gridmap import GridMap, load_map
 
 
@@ -34,6 +34,7 @@ class Experiment:
     dtype: str = cfg.DEFAULT_DTYPE
     save_tables: bool = False
     init_state: Mapping[str, Any] | None = None
+    evaluation_episodes: int = cfg.DEFAULT_EVALUATION_EPISODES
 
     @property
     def n_lanes(self) -> int:
@@ -42,7 +43,7 @@ class Experiment:
     @property
     def metrics_shape(self) -> tuple[int, int, int]:
         """The flat metrics array: [G * S, E, M] int64."""
-        return (self.n_lanes, self.episodes, len(METRIC_NAMES) + self.map.n_agents)
+        return (self.n_lanes, self.episodes, n_metrics(self.learner, self.map.n_agents))
 
     @functools.cached_property
     def fewest_steps(self) -> int:
@@ -98,7 +99,8 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
             grid: Mapping[str, Sequence[Any]] | None = None,
             max_steps: int | None = None, dtype: str = cfg.DEFAULT_DTYPE,
             save_tables: bool = False,
-            init_state: Mapping[str, Any] | None = None) -> Experiment:
+            init_state: Mapping[str, Any] | None = None,
+            evaluation_episodes: int = cfg.DEFAULT_EVALUATION_EPISODES) -> Experiment:
     """Validate everything and resolve the grid, before any compile; sizes are checked from
     the counts first, so a huge request is refused before anything in proportion to it is
     built."""
@@ -107,19 +109,21 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
     seed_list = seed_range(seeds)
     n_points = cfg.count_points(learner, grid)
     cfg.check_counts(seed_list, episodes, max_steps)
+    evaluation_episodes = cfg.check_evaluation(evaluation_episodes)
     grid_map = load_map(map_or_path)
     from twoobserve_jax import memory
-    memory.check_metrics(n_points * len(seed_list) * int(episodes)
-                         * (len(METRIC_NAMES) + grid_map.n_agents) * 8,
+    columns = n_metrics(learner, grid_map.n_agents)
+    memory.check_metrics(n_points * len(seed_list) * int(episodes) * columns * 8,
                          what=f" ({n_points} grid point(s) x --seeds {len(seed_list):,} x "
                               f"--episodes {int(episodes):,}, 8 bytes for each of "
-                              f"{len(METRIC_NAMES) + grid_map.n_agents} metrics)")
+                              f"{columns} metrics)")
     points = cfg.resolve_points(learner, params, grid)
     cfg.check_episodes_end(points, max_steps)
     axes = {name: list(dict.fromkeys(p[name] for p in points)) for name in (grid or {})}
-    if learner == "2observe" and grid_map.n_agents != 2:
-        raise cfg.ConfigError(f"2observe needs two agents; {grid_map.name} has {grid_map.n_agents}")
+    if learner in ("2observe", "cq", "loc") and grid_map.n_agents != 2:
+        raise cfg.ConfigError(f"--learner {learner} needs two agents; {grid_map.name} has "
+                              f"{grid_map.n_agents}")
     return Experiment(map=grid_map, learner=learner, seeds=tuple(int(s) for s in seed_list),
                       episodes=int(episodes), points=tuple(points), grid=axes,
                       max_steps=max_steps, dtype=dtype, save_tables=bool(save_tables),
-                      init_state=init_state)
+                      init_state=init_state, evaluation_episodes=evaluation_episodes)

@@ -3,12 +3,28 @@ learners' names, the arithmetic, and the error type of bad input. Their one home
 modules that use them import them from here."""
 
 # The learners behind the one interface (``learners.LEARNERS`` maps each to its maker).
-LEARNER_NAMES = ("il", "js", "mmdp", "2observe")
+LEARNER_NAMES = ("il", "js", "mmdp", "2observe", "cq", "loc")
+# The paper's own four (its Figure 3); cq and loc came after it.
+PAPER_LEARNERS = LEARNER_NAMES[:4]
+# Per-agent counts a learner adds to each episode's metrics row, after the returns.
+EPISODE_METRICS = {"cq": ("augmented", "overflow")}
 # The arithmetic of Q tables, GLA parameters and hyperparameters. float64 is the default: the
 # rules' arithmetic is real arithmetic, and XLA:CPU flushes float32 subnormals to zero, which
 # can make il's traps much longer (docs/speed.md).
 DTYPES = ("float64", "float32")
 DEFAULT_DTYPE = "float64"
+# Greedy evaluation episodes per lane after training (0: none), and the most allowed.
+DEFAULT_EVALUATION_EPISODES = 10
+MAX_EVALUATION_EPISODES = 10_000
+# A greedy policy can loop: each evaluation episode stops after this many steps.
+EVAL_STEP_CAP = 1_000
+
+
+
+
+def episode_metrics(learner: str) -> tuple[str, ...]:
+    """The per-agent episode counts of ``learner`` (``EPISODE_METRICS``), none for most."""
+    return EPISODE_METRICS.get(learner, ())
 
 
 class ConfigError(ValueError):

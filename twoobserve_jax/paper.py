@@ -33,12 +33,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from twoobserve_jax import gla
-from twoobserve_jax.analysis import settle_text, summarise, window_text
+from twoobserve_jax.analysis import greedy_summary, settle_text, summarise, window_text
 from twoobserve_jax.config import DEFAULT_DTYPE
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.features import make_feature_map
 from twoobserve_jax.gridmap import PAPER_MAPS, load_map
-from twoobserve_jax.learners import LEARNERS, sizes
+from twoobserve_jax.learners import sizes
+from twoobserve_jax.options import PAPER_LEARNERS
 from twoobserve_jax.plots import figure3, gla_distance
 from twoobserve_jax.protocol import (check_outputs, jsonable, protocol, remove_records,
                                      program_workers, run_programs)
@@ -55,12 +56,12 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
               max_steps: int | None = None, maps=PAPER_MAPS,
               command: str | None = None, dtype: str = DEFAULT_DTYPE,
-              workers: int | None = None, pin: bool = False) -> dict:
+              workers: int | None = None, pin: bool = False, evaluation: int | None = None) -> dict:
     """Run the protocol and write the files; returns the machine-readable summary.
     ``workers`` processes (default: one per core) run the programs, each pinned to a core;
     with one worker the programs run in this process, pinned to its core only if ``pin``."""
     out = check_outputs(out, OUTPUT_FILES, force)
-    proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype)
+    proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     start = time.perf_counter()
     configs = [(label, learner, params) for label, learner, params in PROGRAMS]
     jobs = [(map_name, label, learner, params, proto["max_steps"]) for map_name in maps
@@ -76,10 +77,11 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
         for label, learner, params in configs:
             result = outcomes[(map_name, label)]
             metrics = result["metrics"]
-            if label in LEARNERS:
+            if label in PAPER_LEARNERS:
                 curves[map_name][label] = metrics
             row = {"map": map_name, "learner": label,
                    **summarise(metrics, proto["tail"], proto["window"]),
+                   **(greedy_summary(result["evaluation"]) if result.get("evaluation") else {}),
                    "wall_seconds": result["wall_seconds"],
                    "compile_seconds": result["compile_seconds"],
                    "utilisation": result["utilisation"],
@@ -110,8 +112,8 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     return summary
 
 
-# (label, learner, params) of every program per map; the ablation after the four learners.
-PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
+# (label, learner, params) of every program per map; the ablation after the paper's learners.
+PROGRAMS = [(learner, learner, {}) for learner in PAPER_LEARNERS] + [
     (label, "2observe", params) for label, params in ABLATIONS.items()]
 def coordination_by_distance(u: np.ndarray, tables, features: str) -> np.ndarray:
     """[S, n, D] p(coordinate) at each Manhattan distance 1..D_max for parameters u

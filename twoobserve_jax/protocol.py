@@ -21,10 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from twoobserve_jax.config import DEFAULT_DTYPE, check_counts, check_dtype
+from twoobserve_jax.config import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, check_counts,
+                                   check_dtype, check_evaluation)
 from twoobserve_jax.results import OutputExistsError
 
-FULL = {"seeds": 10, "episodes": 10_000, "max_steps": None, "window": 100, "tail": 500}
+FULL = {"seeds": 10, "episodes": 10_000, "max_steps": None, "window": 100, "tail": 500,
+        "evaluation": DEFAULT_EVALUATION_EPISODES}
 # Which programs tend to run longest (trapped lanes): started first so that the workers
 # finish together.
 SLOW_FIRST = ("il", "2observe (danger=imminent)")
@@ -32,11 +34,12 @@ SLOW_FIRST = ("il", "2observe (danger=imminent)")
 
 def protocol(quick_defaults: dict, quick: bool, seeds: int | None = None,
              episodes: int | None = None, max_steps: int | None = None,
-             dtype: str = DEFAULT_DTYPE) -> dict:
+             dtype: str = DEFAULT_DTYPE, evaluation: int | None = None) -> dict:
     """FULL or ``quick_defaults``, with the given overrides (tail and window shrink with a
     short run), its dtype and counts checked before anything compiles."""
     check_dtype(dtype)
-    chosen = dict(quick_defaults if quick else FULL, dtype=dtype)
+    chosen = {"evaluation": FULL["evaluation"], **(quick_defaults if quick else FULL),
+              "dtype": dtype}
     if max_steps is not None:
         chosen["max_steps"] = max_steps
     if seeds is not None:
@@ -45,6 +48,8 @@ def protocol(quick_defaults: dict, quick: bool, seeds: int | None = None,
         chosen["episodes"] = episodes
         chosen["tail"] = min(chosen["tail"], max(1, episodes // 5))
         chosen["window"] = min(chosen["window"], max(1, episodes // 10))
+    if evaluation is not None:
+        chosen["evaluation"] = check_evaluation(evaluation)
     check_counts(range(chosen["seeds"]), chosen["episodes"], chosen["max_steps"])
     return chosen
 
@@ -84,8 +89,10 @@ def run_program(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
     result = run_experiment(map_name, learner, seeds=proto["seeds"], episodes=proto["episodes"],
                             params=params, max_steps=cap, dtype=proto["dtype"],
                             save_tables=learner == "2observe", progress=printer,
-                            checkpoint=checkpoint)
+                            checkpoint=checkpoint, evaluation_episodes=proto["evaluation"])
     outcome = {"metrics": {k: np.array(v[0]) for k, v in result.metrics.items()},
+               "evaluation": (None if result.evaluation is None
+                              else {k: np.array(v[0]) for k, v in result.evaluation.items()}),
                "u": result.final_state["u"][0] if learner == "2observe" else None,
                "wall_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
                "useful_steps": result.useful_steps,

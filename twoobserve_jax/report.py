@@ -23,9 +23,11 @@ import numpy as np
 
 from twoobserve_jax.analysis import (DEFAULT_STATISTIC, STATISTIC_TEXT, aggregate,
                                      check_statistic, curve_aggregate, moving_average,
-                                     point_estimate, settle_episode, settle_text)
+                                     greedy_summary, greedy_text, point_estimate,
+                                     settle_episode, settle_text)
 from twoobserve_jax.config import ConfigError
-from twoobserve_jax.results import load_result
+from twoobserve_jax.options import episode_metrics
+from twoobserve_jax.results import load_evaluation, load_result
 
 REPORTED = ("steps", "collisions", "coordinations")
 DEFAULT_TAIL = 500
@@ -42,6 +44,7 @@ class Sweep:
         if not (directory / "config.json").exists():
             raise ConfigError(f"{directory} is not a result directory (no config.json)")
         self.metrics, self.config = load_result(directory)
+        self.evaluation = load_evaluation(directory)
         if self.config.get("shard") is not None:
             raise ConfigError(f"{directory} is a partial result (shard "
                               f"{'/'.join(map(str, self.config['shard']))}): merge the shards "
@@ -102,6 +105,11 @@ def sweep_table(directory, tail: int = DEFAULT_TAIL, by: str | None = None,
         row["truncated_fraction"] = float(truncated.mean())
         row["useful_steps"] = int(steps.sum(dtype=np.int64))
         row["runs"] = int(steps.shape[0])
+        for name in episode_metrics(sweep.config["learner"]):  # per agent, at the last episode
+            row[f"{name}_end"] = float(sweep.metrics[name][points][:, :, -1].mean())
+        if sweep.evaluation is not None:
+            row.update(greedy_summary({k: v[points].reshape(-1, *v.shape[2:])
+                                       for k, v in sweep.evaluation.items()}))
         rows.append(row)
     if sort is not None:
         if not rows or sort not in rows[0]:
@@ -157,20 +165,33 @@ def markdown(rows: list[dict], statistic: str = DEFAULT_STATISTIC, tail: int | N
     """The table as Markdown: each reported metric as 'estimate [low, high]'."""
     if not rows:
         return ""
-    params = [k for k in rows[0] if k not in _COLUMNS and not k.endswith(("_low", "_high"))
-              and k not in REPORTED]
-    head = params + list(REPORTED) + ["settles", "truncated", "useful steps", "runs"]
+    params = [k for k in rows[0] if k not in _COLUMNS and not k.endswith(("_low", "_high",
+                                                                          "_end"))
+              and k not in REPORTED and not k.startswith("greedy_")]
+    ends = [k for k in rows[0] if k.endswith("_end")]
+    greedy = "greedy_arrived" in rows[0]
+    head = (params + list(REPORTED) + [f"{k[:-4]} per agent (last episode)" for k in ends]
+            + (["greedy own steps (arrived)", "greedy collisions"] if greedy else [])
+            + ["settles", "truncated", "useful steps", "runs"])
     lines = []
     if title:
         lines += [f"# {title}", ""]
     lines += [f"Last {tail} episodes per seed; {STATISTIC_TEXT[statistic]}. 'settles': the "
               f"episode from which the seeds' smoothed steps stay within 10% of their final "
               f"value ('no': never); 'useful steps': the environment steps of every episode "
-              f"(the work the run had to do).", ""] if tail else []
+              f"(the work the run had to do)."
+              + (" Greedy: the evaluation episodes after training (epsilon 0, nothing "
+                 "learns): the mean over agents of their own steps to the goal (the cap for "
+                 "one that never arrives), mean over seeds [95% bootstrap interval], with the "
+                 "share of episodes in which every agent arrived." if greedy else ""), ""] \
+        if tail else []
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [str(r[k]) for k in params]
         cells += [f"{r[m]:.3g} [{r[m + '_low']:.3g}, {r[m + '_high']:.3g}]" for m in REPORTED]
+        cells += [f"{r[k]:.3g}" for k in ends]
+        if greedy:
+            cells += [greedy_text(r), f"{r['greedy_collisions']:.3g}"]
         cells += [settle_text(r["settle_episode"]), f"{100 * r['truncated_fraction']:.2f}%",
                   f"{r['useful_steps']:,}", str(r["runs"])]
         lines.append("| " + " | ".join(cells) + " |")

@@ -1,4 +1,4 @@
-"""Result directories: metrics.npz + config.json (+ tables.npz), written atomically.
+"""Result directories: metrics.npz + config.json (+ tables.npz, evaluation.npz), written atomically.
 
 A result is written to a temporary sibling directory and renamed into place,
 so an interrupted or failed run never leaves a half-written result behind.
@@ -155,6 +155,12 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
         "metrics.npz": lambda p: _savez(p, metrics),
         "config.json": lambda p: p.write_text(json.dumps(result_config(result, command), indent=2)),
     }
+    if result.evaluation is not None:
+        evaluation = result.evaluation
+        if result.shard is not None:
+            evaluation = {name: value[result.lane_mask] for name, value in evaluation.items()}
+            evaluation["lane_index"] = metrics["lane_index"]
+        files["evaluation.npz"] = lambda p: _savez(p, evaluation)
     if result.final_state is not None:
         tables = shards.tables_to_files(result.final_state)
         files["tables.npz"] = lambda p: _savez(p, tables)
@@ -171,12 +177,22 @@ def load_config(directory: str | os.PathLike) -> dict:
     return json.loads((Path(directory) / "config.json").read_text())
 
 
+def _load_arrays(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
 def load_result(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     """(metrics arrays, config) of a result directory."""
     directory = Path(directory)
-    with np.load(directory / "metrics.npz") as data:
-        metrics = {k: data[k] for k in data.files}
-    return metrics, load_config(directory)
+    return _load_arrays(directory / "metrics.npz"), load_config(directory)
+
+
+def load_evaluation(directory: str | os.PathLike) -> dict[str, np.ndarray] | None:
+    """The greedy evaluation of a result directory (``evaluation.npz``: name -> [G, S, V],
+    ``own_steps`` [G, S, V, n]), or None if the run had none."""
+    path = Path(directory) / "evaluation.npz"
+    return _load_arrays(path) if path.exists() else None
 
 
 MERGE_KEYS = ("learner", "map", "seeds", "episodes", "max_steps", "dtype", "grid", "points",
@@ -219,16 +235,11 @@ def merge_results(directories: list, out, force: bool = False) -> Path:
     if missing:
         raise MergeError(f"missing shard(s) {', '.join(f'{i}/{count}' for i in missing)}")
     shape = first["metrics_shape"]  # [G, S, E]
-    lanes = shape[0] * shape[1]
-    merged = {}
-    for _, metrics, _ in parts:
-        for name, value in metrics.items():
-            if name == "lane_index":
-                continue
-            if name not in merged:
-                merged[name] = np.zeros((lanes, *value.shape[1:]), value.dtype)
-            merged[name][metrics["lane_index"]] = value
-    merged = {name: value.reshape(*shape[:2], *value.shape[1:]) for name, value in merged.items()}
+    merged = _merge_lanes([metrics for _, metrics, _ in parts], shape)
+    evaluations = [load_evaluation(d) for d, _, _ in parts]
+    if any(e is not None for e in evaluations) and not all(e is not None for e in evaluations):
+        raise MergeError("some parts have evaluation.npz and some not: run every shard with "
+                         "the same --eval")
     config = dict(first)
     config.update(
         shard=None, merged_from=[d for d, _, _ in sorted(parts, key=lambda p: p[2]["shard"][0])],
@@ -240,6 +251,9 @@ def merge_results(directories: list, out, force: bool = False) -> Path:
     config["utilisation"] = config["useful_steps"] / max(config["executed_lane_steps"], 1)
     files = {"metrics.npz": lambda p: _savez(p, merged),
              "config.json": lambda p: p.write_text(json.dumps(config, indent=2))}
+    if evaluations[0] is not None:
+        evaluation = _merge_lanes(evaluations, shape)
+        files["evaluation.npz"] = lambda p: _savez(p, evaluation)
     with_tables = [(Path(d) / "tables.npz").exists() for d, _, _ in parts]
     if any(with_tables):
         if not all(with_tables):
@@ -255,6 +269,21 @@ def merge_results(directories: list, out, force: bool = False) -> Path:
             raise MergeError(str(error)) from None
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_atomically(out, files, force)
+
+
+def _merge_lanes(parts: list[dict], shape) -> dict[str, np.ndarray]:
+    """Partial results' per-lane arrays ([K, ...] each with its ``lane_index``) as whole-grid
+    arrays [G, S, ...]."""
+    lanes = shape[0] * shape[1]
+    merged = {}
+    for arrays in parts:
+        for name, value in arrays.items():
+            if name == "lane_index":
+                continue
+            if name not in merged:
+                merged[name] = np.zeros((lanes, *value.shape[1:]), value.dtype)
+            merged[name][arrays["lane_index"]] = value
+    return {name: value.reshape(*shape[:2], *value.shape[1:]) for name, value in merged.items()}
 
 
 def _tables(path: Path, n_points: int, n_seeds: int) -> dict:

@@ -29,8 +29,10 @@ import os
 import time
 from pathlib import Path
 
-from twoobserve_jax.analysis import STATISTIC_TEXT, settle_text, summarise, window_text
+from twoobserve_jax.analysis import (STATISTIC_TEXT, greedy_summary, greedy_text, settle_text,
+                                     summarise, window_text)
 from twoobserve_jax.config import DEFAULT_DTYPE, ConfigError
+from twoobserve_jax.options import EVAL_STEP_CAP
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS
@@ -77,10 +79,11 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
               max_steps: int | None = None, caps: dict[str, int] | None = None,
               maps=BUNDLED_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
-              pin: bool = False, command: str | None = None) -> dict:
+              pin: bool = False, command: str | None = None,
+              evaluation: int | None = None) -> dict:
     """Run every program and write the files; returns the machine-readable summary."""
     out = check_outputs(out, OUTPUT_FILES, force)
-    proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype)
+    proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     caps = dict(caps or {})
     unknown = {key.partition(":")[0] for key in caps} - set(maps)
     if unknown:
@@ -107,6 +110,8 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
             rows.append({"map": name, "cells": grid.n_free, "learner": label,
                          "joint_optimum": optima[name], "max_steps": cap,
                          **summarise(metrics, proto["tail"], proto["window"]),
+                         **(greedy_summary(result["evaluation"]) if result.get("evaluation")
+                            else {}),
                          "longest_episode": int(metrics["steps"].max()),
                          "wall_seconds": result["wall_seconds"],
                          "compile_seconds": result["compile_seconds"],
@@ -158,10 +163,17 @@ def markdown(summary: dict) -> str:
                 if summary.get("reused_programs") else "")
              + f"in {summary['wall_seconds']:.0f} s with "
              f"{summary['workers']} worker process(es) (jax {summary['versions']['jax']}, "
-             f"{summary['versions']['backend']}).", "",
+             f"{summary['versions']['backend']})."
+             + (f" Greedy: {proto['evaluation']} evaluation episodes per seed after training "
+                f"(epsilon 0, nothing learns, at most {EVAL_STEP_CAP:,} steps each); 'greedy "
+                f"own steps' is the mean over agents of their own steps to the goal (the cap "
+                f"for an agent that never arrives), mean over seeds [95% bootstrap interval], "
+                f"with the share of episodes in which every agent arrived; 'greedy "
+                f"collisions' per episode." if proto.get("evaluation") else ""), "",
              "| map | cells | learner | cap | steps (optimum) | collisions | coordinations | "
-             "settles | useful steps | longest episode | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "greedy own steps (arrived) | greedy collisions | settles | useful steps | "
+             "longest episode | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary["rows"]:
         def cell(name):
             return (f"{r[name + '_iqm']:.2f} [{r[name + '_iqm_low']:.2f}, "
@@ -169,7 +181,10 @@ def markdown(summary: dict) -> str:
         lines.append(f"| {r['map']} | {r['cells']} | {r['learner']} | "
                      f"{'none' if r['max_steps'] is None else format(r['max_steps'], ',')} | "
                      f"{cell('steps')} ({r['joint_optimum']}) | {cell('collisions')} | "
-                     f"{cell('coordinations')} | {settle_text(r['settle_episode'])} | "
+                     f"{cell('coordinations')} | "
+                     f"{greedy_text(r) if 'greedy_arrived' in r else '-'} | "
+                     f"{format(r['greedy_collisions'], '.2f') if 'greedy_arrived' in r else '-'}"
+                     f" | {settle_text(r['settle_episode'])} | "
                      f"{r['useful_steps']:,} | {r['longest_episode']:,} | "
                      f"{r['wall_seconds']:.1f} |")
     return "\n".join(lines) + "\n"

@@ -52,6 +52,22 @@ def add_at(table: jnp.ndarray, coords: tuple, delta: jnp.ndarray) -> jnp.ndarray
     return jax.lax.fori_loop(0, delta.shape[0], add_one, table)
 
 
+def set_at(table: jnp.ndarray, coords: tuple, values: jnp.ndarray) -> jnp.ndarray:
+    """``table`` (leading axis: B lanes) with the entries at ``coords`` (one [k] int32 array
+    per axis; distinct entries) set to ``values`` [k]: ``add_at``'s two paths, for a set."""
+    if not sequential(table.shape[0]):
+        strides = [int(np.prod(table.shape[d + 1:])) for d in range(table.ndim)]
+        index = sum(coord * stride for coord, stride in zip(coords, strides))
+        return table.reshape(-1).at[index].set(values, unique_indices=True).reshape(table.shape)
+    ones = (1,) * table.ndim
+
+    def set_one(i, table):
+        at = tuple(_index(coord[i]) for coord in coords)
+        return jax.lax.dynamic_update_slice(table, values[i].astype(table.dtype).reshape(ones), at)
+
+    return jax.lax.fori_loop(0, values.shape[0], set_one, table)
+
+
 def set_rows(rows: jnp.ndarray, slot: jnp.ndarray, row: jnp.ndarray) -> jnp.ndarray:
     """``rows`` [B, K, M] with lane b's row ``slot[b]`` (in [0, K)) set to ``row[b]`` [M]."""
     lanes = rows.shape[0]

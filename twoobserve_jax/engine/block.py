@@ -31,8 +31,8 @@ import jax.numpy as jnp
 
 from twoobserve_jax import env as environment
 from twoobserve_jax import rng, writes
-from twoobserve_jax.engine.lanes import (BLOCK_STEPS, COUNTER_DTYPE, METRIC_NAMES, STEPS,
-                                         BlockOutput, LaneState, episode_rows_per_block)
+from twoobserve_jax.engine.lanes import (BLOCK_STEPS, COUNTER_DTYPE, STEPS, BlockOutput,
+                                         LaneState, episode_rows_per_block, n_metrics)
 from twoobserve_jax.learners import Learner
 from twoobserve_jax.learners.base import Decision
 
@@ -58,7 +58,7 @@ def make_blocks(learner: Learner, tables: environment.EnvTables,
     episodes are capped (None: unbounded; the cap's value is an input, ``limits[1]``)."""
     rows_per_block = episode_rows_per_block(tables, max_steps)
     n_agents = tables.n_agents
-    n_metrics = len(METRIC_NAMES) + n_agents
+    n_columns = n_metrics(learner.name, n_agents)
 
     def encode_choice(actions, decision):
         return jnp.concatenate([actions, decision.coordinated.astype(jnp.int32)[:, None]], -1)
@@ -114,8 +114,10 @@ def make_blocks(learner: Learner, tables: environment.EnvTables,
         ended = (result.done | truncated) & live
         learner_state = learner.update(state.learner, tables, state.env, actions, decision,
                                        next_env, result, state.hp, live, ended)
+        counts = ([] if learner.episode_counts is None
+                  else [learner.episode_counts(learner_state).astype(COUNTER_DTYPE)])
         row = jnp.concatenate([counters[:, :4], truncated.astype(COUNTER_DTYPE)[:, None],
-                               counters[:, 4:]], -1)
+                               counters[:, 4:], *counts], -1)
         # Lanes whose episode goes on write the spare row past the call's rows.
         slot = jnp.where(ended, state.episode - first, rows.shape[1] - 1)
         rows = writes.set_rows(rows, slot, row)
@@ -150,7 +152,7 @@ def make_blocks(learner: Learner, tables: environment.EnvTables,
         ``capacity``; none after one that leaves no lane live): (part, rows [B, capacity *
         rows_per_block + 1, M], blocks run, episodes at the start)."""
         first = part.episode
-        rows = jnp.zeros((first.shape[0], capacity * rows_per_block + 1, n_metrics),
+        rows = jnp.zeros((first.shape[0], capacity * rows_per_block + 1, n_columns),
                          COUNTER_DTYPE)
         none = jnp.zeros((), jnp.int32)
         if capacity == 1:
@@ -187,7 +189,7 @@ def make_blocks(learner: Learner, tables: environment.EnvTables,
     def serial(size, per_call):
         def call(state, block_index, limits, blocks):
             first = state.episode
-            rows = jnp.zeros((size, per_call * rows_per_block + 1, n_metrics), COUNTER_DTYPE)
+            rows = jnp.zeros((size, per_call * rows_per_block + 1, n_columns), COUNTER_DTYPE)
             ran = jnp.zeros((size,), jnp.int32)
 
             def run_lane(i, carry):

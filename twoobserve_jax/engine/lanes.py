@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from twoobserve_jax import env as environment
+from twoobserve_jax.options import episode_metrics
 
 # Steps per block. Part of the random stream's definition: block b's words are drawn from
 # fold_in(lane key, b), so changing it changes every result.
@@ -22,6 +23,12 @@ BLOCK_STEPS = 512
 COUNTER_DTYPE = jnp.int64
 METRIC_NAMES = ("steps", "collisions", "wall_bumps", "coordinations", "truncated")
 STEPS = 0  # LaneState.counters' first column
+
+
+def n_metrics(learner: str, n_agents: int) -> int:
+    """An episode's metrics row: METRIC_NAMES, each agent's return, then the learner's
+    per-agent counts (``options.EPISODE_METRICS``)."""
+    return len(METRIC_NAMES) + n_agents * (1 + len(episode_metrics(learner)))
 
 
 class LaneState(NamedTuple):

@@ -26,8 +26,10 @@ import numpy as np
 
 from twoobserve_jax import env as environment
 from twoobserve_jax.engine.block import make_blocks
-from twoobserve_jax.engine.lanes import METRIC_NAMES, check_x64
+from twoobserve_jax.engine.evaluation import make_evaluation
+from twoobserve_jax.engine.lanes import check_x64, n_metrics
 from twoobserve_jax.learners import HParams, Learner
+from twoobserve_jax.options import EVAL_STEP_CAP
 
 CHUNK_SIZES = {"cpu": (32,), "default": (256, 1)}
 # A call costs the host about 0.1 ms whatever its size, so a chunk runs several blocks a
@@ -41,6 +43,9 @@ SERIAL_BYTES_PER_BLOCK = 16 * 1024
 SERIAL_MAX_BLOCKS = 128
 # The initial state runs once: LLVM's optimisations would cost more than they save.
 INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+# Up to this many lane-steps (lanes x episodes x the cap) a greedy evaluation compiles without
+# them too: they cost about 1 s of compile and save about 0.4 us a lane-step.
+EVAL_UNOPTIMISED_STEPS = 2_000_000
 
 
 def chunk_sizes(n_lanes: int, platform: str = "cpu") -> tuple[int, ...]:
@@ -111,7 +116,7 @@ class Program:
 
     @property
     def n_metrics(self) -> int:
-        return len(METRIC_NAMES) + self.tables.n_agents
+        return n_metrics(self.learner.name, self.tables.n_agents)
 
     def state_shape(self):
         """The lane state's shapes and dtypes (``init`` traced once, not run; the trace counts
@@ -190,6 +195,21 @@ class Program:
             self.compile_seconds += time.perf_counter() - start
         return self._compiled[size]
 
+    def evaluate(self, lane_state, seeds: np.ndarray, episodes: int) -> np.ndarray:
+        """[N, episodes, K] int64: the greedy evaluation (``engine.evaluation``) of the trained
+        lanes ``lane_state`` (all N of the program, in lane order) of seeds ``seeds``."""
+        start = time.perf_counter()
+        evaluate = jax.jit(make_evaluation(self.learner, self.tables, episodes))
+        # A small evaluation runs in less time than LLVM's optimisations take.
+        small = self.n_lanes * episodes * EVAL_STEP_CAP <= EVAL_UNOPTIMISED_STEPS
+        with jax.enable_x64(True):
+            compiled = evaluate.lower(lane_state.learner, lane_state.hp,
+                                      np.asarray(seeds, np.uint32)).compile(
+                INIT_COMPILER_OPTIONS if small else None)
+            self.compile_seconds += time.perf_counter() - start
+            return np.asarray(compiled(lane_state.learner, lane_state.hp,
+                                       np.asarray(seeds, np.uint32)))
+
     def initial_state(self):
         """``init()``'s lane state. Seeds and hyperparameters are arguments, so processes with
         equal lane counts share one executable (coordinated by ``claims`` like a block's)."""
@@ -217,18 +237,21 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         raise ValueError(f"chunk sizes {chunks} must be distinct positive sizes, largest first")
     sizes = tuple(chunks) if chunks is not None else chunk_sizes(n_lanes,
                                                                  jax.devices()[0].platform)
-    serial_blocks = serial_blocks_per_call(
-        learner.n_values * jnp.dtype(jax.tree.leaves(hp)[0].dtype).itemsize)
     blocks = make_blocks(learner, tables, max_steps)
+    # Seeds and hyperparameters are arguments, not constants: equal lane counts share it.
+    init = functools.partial(jax.jit(blocks.init), np.asarray(seeds, np.uint32), hp,
+                             init_learner)
+    learner_shape = jax.eval_shape(lambda keys: learner.init(keys, tables, hp),
+                                   jax.ShapeDtypeStruct((n_lanes, 2), jnp.uint32))
+    serial_blocks = serial_blocks_per_call(
+        sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree.leaves(learner_shape))
+        // max(n_lanes, 1))
 
     def call(size):
         body = blocks.serial(size, serial_blocks) if size == sizes[-1] \
             else blocks.wide(size, blocks_per_call(size))
         return jax.jit(body, donate_argnums=0)  # the state is updated in place
 
-    # Seeds and hyperparameters are arguments, not constants: equal lane counts share it.
-    init = functools.partial(jax.jit(blocks.init), np.asarray(seeds, np.uint32), hp,
-                             init_learner)
     return Program(learner=learner, tables=tables, n_lanes=n_lanes, episodes=episodes,
                    max_steps=max_steps, sizes=sizes, rows_per_block=blocks.rows_per_block,
                    init=init, calls={size: call(size) for size in sizes},

@@ -3,7 +3,7 @@
 A learner is three pure functions written for a batch of B lanes (leading
 axis B on every leaf; for B > 1 no control flow on traced values, so nothing turns
 into a select over tables; a one-lane batch may branch past work its state does not
-need, giving the same bits, as 2observe's ``only_where`` does):
+need, giving the same bits, as ``only_where`` lets it):
 
 - ``init(keys [B, 2], tables, hp) -> state``
 - ``act(state, tables, env_state, words, hp) -> (actions [B, n], Decision)``:
@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 # name: (default, description, check, message) -- the defaults of docs/rules.md.
@@ -37,6 +38,7 @@ HPARAM_SPECS = {
     "lam": (0.01, "GLA learning rate (eq. 5's lambda)", lambda v: v > 0.0, "> 0"),
     "K": (1.0, "GLA bound-restoring gain (eq. 5's K)", lambda v: v >= 0.0, ">= 0"),
     "L": (5.0, "GLA parameter bound (eq. 6's L)", lambda v: v > 0.0, "> 0"),
+    "coordinate_cost": (1.0, "loc's cost of the COORDINATE action", lambda v: v >= 0.0, ">= 0"),
 }
 
 
@@ -50,6 +52,7 @@ class HParams(NamedTuple):
     lam: jnp.ndarray
     K: jnp.ndarray
     L: jnp.ndarray
+    coordinate_cost: jnp.ndarray
 
     @classmethod
     def make(cls, dtype=jnp.float32, **values) -> "HParams":
@@ -88,7 +91,27 @@ class Learner:
     sync: Callable = lambda state, tables, env_state: state
     static: dict = dataclasses.field(default_factory=dict)
     value_counts: dict = dataclasses.field(default_factory=dict)
+    # episode_counts(state) -> [B, k * n] int: the per-agent counts (``k`` names in
+    # ``options.EPISODE_METRICS``, agent fastest within a name) that end each episode's
+    # metrics row, read from the state after the episode's last update; None: no counts.
+    episode_counts: Callable | None = None
 
     @property
     def n_values(self) -> int:
         return sum(self.value_counts.values())
+
+
+def only_where(needed, compute, otherwise):
+    """``compute()``, whose value matters only in the lanes where ``needed`` [B]: for one lane
+    a branch that skips it when not needed and gives ``otherwise`` (a pytree like compute's
+    value, or a scalar to fill it with) instead; for a batch, computed everywhere. The caller
+    masks the value where not needed, so both give the same bits. (A trapped lane seldom has
+    both agents in sight: its steps skip the GLA and the coordination.)"""
+    if needed.shape[0] != 1:
+        return compute()
+    if not isinstance(otherwise, tuple) and jnp.ndim(otherwise) == 0:
+        fill = jnp.where(needed[0], otherwise, otherwise)
+        otherwise = jax.tree.map(lambda leaf: jnp.broadcast_to(fill.astype(leaf.dtype),
+                                                               leaf.shape),
+                                 jax.eval_shape(compute))
+    return jax.lax.cond(needed[0], compute, lambda: otherwise)

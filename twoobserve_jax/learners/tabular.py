@@ -12,8 +12,6 @@ Tables are [B, K, S, A] (see ``qlearning``):
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 
 from twoobserve_jax.env import N_ACTIONS

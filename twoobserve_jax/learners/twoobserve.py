@@ -48,7 +48,7 @@ from twoobserve_jax import gla, glanet, rng
 from twoobserve_jax.env import (N_ACTIONS, REWARD_COLLISION, REWARD_GOAL, REWARD_WALL,
                                 pair_collides, would_collide)
 from twoobserve_jax.features import make_feature_map
-from twoobserve_jax.learners.base import Decision, Learner
+from twoobserve_jax.learners.base import Decision, Learner, only_where
 from twoobserve_jax.learners.qlearning import (CachedQ, argmax_random_ties, cache_rows,
                                                 epsilon_greedy)
 from twoobserve_jax.learners.tabular import independent_update
@@ -160,22 +160,6 @@ def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field,
         actions = jnp.where((lanes == keeper[:, None]) & use_second[:, None], second[:, None],
                             actions)
     return actions
-
-
-def only_where(needed, compute, otherwise):
-    """``compute()``, whose value matters only in the lanes where ``needed`` [B]: for one lane
-    a branch that skips it when not needed and gives ``otherwise`` (a pytree like compute's
-    value, or a scalar to fill it with) instead; for a batch, computed everywhere. The caller
-    masks the value where not needed, so both give the same bits. (A trapped lane seldom has
-    both agents in sight: its steps skip the GLA and the coordination.)"""
-    if needed.shape[0] != 1:
-        return compute()
-    if not isinstance(otherwise, tuple) and jnp.ndim(otherwise) == 0:
-        fill = jnp.where(needed[0], otherwise, otherwise)
-        otherwise = jax.tree.map(lambda leaf: jnp.broadcast_to(fill.astype(leaf.dtype),
-                                                               leaf.shape),
-                                 jax.eval_shape(compute))
-    return jax.lax.cond(needed[0], compute, lambda: otherwise)
 
 
 def consulted_at(tables, env_state) -> jnp.ndarray:

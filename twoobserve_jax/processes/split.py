@@ -96,11 +96,14 @@ def run_split(experiment: Experiment, count: int, show_progress: bool,
     finally:
         shutil.rmtree(run_dir, ignore_errors=True)  # a mapping outlives its file
     n_points, n_seeds = len(experiment.points), len(experiment.seeds)
-    final = None
+    final = evaluation = None
     if experiment.save_tables:
         final = shards.merge_tables([(p.final_state, p.lane_mask) for p in parts], n_points)
+    if experiment.evaluation_episodes:
+        evaluation = shards.merge_tables([(p.evaluation, p.lane_mask) for p in parts], n_points)
     return dataclasses.replace(
-        parts[0], metrics=metrics_by_name(flat, n_points, n_seeds), final_state=final,
+        parts[0], metrics=metrics_by_name(flat, n_points, n_seeds, experiment.learner),
+        final_state=final, evaluation=evaluation,
         shard=None, lane_mask=np.ones((n_points, n_seeds), bool),
         wall_seconds=time.perf_counter() - start,
         programs=[p for part in parts for p in part.programs])

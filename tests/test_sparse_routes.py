@@ -1,0 +1,62 @@
+"""cq and loc through every route: workers, a checkpoint and its resume, sweeps, report."""
+
+import numpy as np
+import pytest
+
+from twoobserve_jax.api import Checkpointing, run_experiment
+from twoobserve_jax.cli import main
+from twoobserve_jax.report import sweep_table
+
+RUN = dict(seeds=3, episodes=30000, save_tables=True)
+
+
+def same(a, b):
+    assert a.keys() == b.keys()
+    for name in a:
+        assert np.array_equal(a[name], b[name]), name
+
+
+@pytest.mark.parametrize("learner", ["cq", "loc"])
+def test_workers_and_a_resumed_checkpoint_give_the_one_process_run(tmp_path, learner):
+    reference = run_experiment("tunnel_to_goal", learner, **RUN)
+    split = run_experiment("tunnel_to_goal", learner, workers=2, **RUN)
+    same(reference.metrics, split.metrics)
+    same(reference.evaluation, split.evaluation)
+    same(reference.final_state, split.final_state)
+
+    calls = []
+
+    def interrupt(program, programs, static, progress):
+        calls.append(progress)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    directory = tmp_path / "checkpoint"
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment("tunnel_to_goal", learner, progress=interrupt,
+                       checkpoint=Checkpointing(directory, every_seconds=1e-6), **RUN)
+    assert calls[-1].episodes_done < 3 * RUN["episodes"]  # stopped part-way
+    resumed = run_experiment("tunnel_to_goal", learner,
+                             checkpoint=Checkpointing(directory, resume=True), **RUN)
+    same(reference.metrics, resumed.metrics)
+    same(reference.evaluation, resumed.evaluation)
+    same(reference.final_state, resumed.final_state)
+
+
+def test_a_cq_sweep_and_its_report(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["run", "--map", "isr", "--learner", "cq", "--seeds", "2", "--episodes", "300",
+                 "--grid", "gamma=0.8,0.9", "--grid", "alpha=0.05,0.2", "--quiet", "--out",
+                 str(out)]) == 0
+    rows = sweep_table(out, tail=100)
+    assert [(r["gamma"], r["alpha"]) for r in rows] == [(0.8, 0.05), (0.8, 0.2), (0.9, 0.05),
+                                                        (0.9, 0.2)]
+    for r in rows:
+        assert r["augmented_end"] >= 0 and 0 <= r["greedy_arrived"] <= 1
+    assert main(["report", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "augmented per agent" in text and "greedy own steps" in text
+    # Each gamma is its own program (its prior), the alphas share one.
+    import json
+    config = json.loads((out / "config.json").read_text())
+    assert sorted(p["static"]["gamma"] for p in config["programs"]) == [0.8, 0.9]

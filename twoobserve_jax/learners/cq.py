@@ -1,0 +1,234 @@
+"""CQ-learning (De Hauwere, Vrancx & Nowe, 2010): learn *where* the agents must coordinate.
+
+Each agent k starts from what it learned alone and never forgets it: Q_k, its optimal
+single-agent Q on the map, and R_k, its single-agent reward (``learners.single_agent``).
+Per step (docs/rules.md, "cq"):
+
+1. Acting: if the other agent is active and (own cell, other's cell) is an augmented state,
+   agent k acts epsilon-greedily on that state's own row (a coordination), else on Q_k(s).
+2. Detection, stage one: every step k does a at s adds its reward to a window of the last
+   ``window`` rewards of (s, a), until (s, a) is flagged. Once the window holds at least
+   ``min_samples``, a one-sided one-sample t-test at level ``significance`` asks whether their
+   mean is below R_k(s, a) (a window of equal samples rejects iff they are below R_k); if so,
+   (s, a) is flagged for good.
+3. Stage two: each step k does a flagged a at s while the other agent is active (the flagging
+   sample is the first) adds the reward to a window for (s, a, c), c the other's cell before
+   the step; the same test makes (s, c) augmented, its row a copy of Q_k(s). Once (s, c) is
+   augmented its contexts take no more samples (their tests could change nothing).
+4. Learning: the augmented row acted on moves towards r (at the goal) or r + gamma max
+   Q_k(s'); a row made this step learns from its next use. ``learn_prior="on"``: steps that
+   act on Q_k update it too (off in the reading followed here).
+
+``reward_noise`` adds Gaussian noise of that deviation to every reward cq observes (detection
+and learning alike; R_k stays noise-free).
+
+Memory follows what is flagged, not cells squared times windows: stage-two windows live in a
+pool of ``context_capacity`` windows per agent, found through an index per flagged pair
+(``flag_capacity`` pairs) and other cell; augmented rows in a pool of ``augment_capacity``
+rows, found through an (own cell, other cell) index. A flag, window or row that finds its
+pool full is not made and counts in ``overflow`` (an episode metric; ``report`` warns).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import jax.scipy.special
+import numpy as np
+
+from twoobserve_jax.env import N_ACTIONS
+from twoobserve_jax.learners import lanetables as lt
+from twoobserve_jax.learners.base import Decision, Learner, only_where
+from twoobserve_jax.learners.qlearning import epsilon_greedy, row_max
+from twoobserve_jax.learners.single_agent import critical_values, prior_q, prior_reward
+
+LEARN_PRIOR = ("off", "on")
+INDEX_DTYPE = jnp.int16  # pool indices (capacities and cell counts up to INDEX_LIMIT)
+INDEX_LIMIT = int(np.iinfo(np.int16).max)
+
+
+class CqState(NamedTuple):
+    """Per lane (leading B) and agent (n):
+
+    q: [B, n, F, 4] Q_k, the single-agent prior; augmented: [B, n, A, 4] the augmented rows'
+    Q values; row_of: [B, n, F, F] int16 the row of augmented state (own cell, other's cell),
+    -1 if none; samples: [B, n, F, 4, N] stage one's windows; seen: [B, n, F, 4] int32 the
+    samples each has taken; flag: [B, n, F, 4] int16 the flagged pair's slot, -1 if none;
+    window_of: [B, n, K, F] int16 the stage-two window of (flagged slot, other's cell), -1
+    if none; context_samples: [B, n, M, N] and context_seen: [B, n, M] int32 those windows;
+    n_flagged, n_contexts, n_augmented, overflow: [B, n] int32 how many of each pool are
+    used, and how many flags, windows and rows did not fit."""
+
+    q: jnp.ndarray
+    augmented: jnp.ndarray
+    row_of: jnp.ndarray
+    samples: jnp.ndarray
+    seen: jnp.ndarray
+    flag: jnp.ndarray
+    window_of: jnp.ndarray
+    context_samples: jnp.ndarray
+    context_seen: jnp.ndarray
+    n_flagged: jnp.ndarray
+    n_contexts: jnp.ndarray
+    n_augmented: jnp.ndarray
+    overflow: jnp.ndarray
+
+
+def t_test_rejects(window, fill, mean_bound, critical, min_samples):
+    """[...] bool: the one-sided one-sample t-test on the first ``fill`` samples of ``window``
+    [..., N] rejects "mean >= mean_bound" (``critical`` [N + 1], per fill); a window of equal
+    samples rejects iff they are below the bound; fewer than ``min_samples``: no test."""
+    size = window.shape[-1]
+    valid = jnp.arange(size) < fill[..., None]
+    count = jnp.maximum(fill, 1).astype(window.dtype)
+    mean = jnp.where(valid, window, 0.0).sum(-1) / count
+    deviation = jnp.where(valid, window - mean[..., None], 0.0)
+    sd = jnp.sqrt((deviation * deviation).sum(-1) / jnp.maximum(count - 1.0, 1.0))
+    gap = mean - mean_bound
+    return (fill >= min_samples) & (gap * jnp.sqrt(count) < -critical[fill] * sd) & (gap < 0)
+
+
+def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance: float,
+            reward_noise: float, learn_prior: str, flag_capacity: int, context_capacity: int,
+            augment_capacity: int, dtype) -> Learner:
+    """CQ-learning for two agents (see the module docstring); ``gamma`` fixes the prior (the
+    single-agent value iteration), so each gamma is its own program; the options' defaults
+    live in ``learners.STATIC_OPTIONS``."""
+    if tables.n_agents != 2:
+        raise ValueError(f"cq is written for two agents; this map has {tables.n_agents}")
+    if learn_prior not in LEARN_PRIOR:
+        raise ValueError(f"learn_prior={learn_prior!r}: use one of {', '.join(LEARN_PRIOR)}")
+    n, n_cells, size = 2, tables.n_cells, int(window)
+    if n_cells > INDEX_LIMIT:
+        raise ValueError(f"cq indexes cells in 16 bits: {n_cells} cells is over {INDEX_LIMIT}")
+    prior = jnp.asarray(prior_q(tables, gamma), dtype)
+    bound = jnp.asarray(prior_reward(tables), dtype)
+    critical = jnp.asarray(critical_values(size, significance), dtype)
+    noisy = reward_noise > 0.0
+    words_per_agent = 2 if noisy else 1
+    K, M, A = int(flag_capacity), int(context_capacity), int(augment_capacity)
+
+    def init(keys, tables, hp):
+        batch = keys.shape[0]
+        zeros = lambda *shape, dt=dtype: jnp.zeros((batch, n, *shape), dt)  # noqa: E731
+        minus = lambda *shape: jnp.full((batch, n, *shape), -1, INDEX_DTYPE)  # noqa: E731
+        return CqState(q=jnp.broadcast_to(prior, (batch, *prior.shape)), augmented=zeros(A, 4),
+                       row_of=minus(n_cells, n_cells), samples=zeros(n_cells, 4, size),
+                       seen=zeros(n_cells, 4, dt=jnp.int32), flag=minus(n_cells, 4),
+                       window_of=minus(K, n_cells), context_samples=zeros(M, size),
+                       context_seen=zeros(M, dt=jnp.int32),
+                       **{f: zeros(dt=jnp.int32) for f in ("n_flagged", "n_contexts",
+                                                            "n_augmented", "overflow")})
+
+    def augmented_row_at(state, env_state):
+        """[B, n] the augmented row each agent acts on (-1: its own Q_k)."""
+        pos, active = env_state.pos, env_state.active
+        row = lt.read(state.row_of, pos, pos[:, ::-1]).astype(jnp.int32)
+        return jnp.where(active & active[:, ::-1], row, -1)
+
+    def act(state, tables, env_state, words, hp):
+        words = words.reshape(words.shape[0], n, words_per_agent)
+        row = augmented_row_at(state, env_state)
+        values = jnp.where((row >= 0)[..., None], lt.read(state.augmented, lt.clip_index(row, A)),
+                           lt.read(state.q, env_state.pos))
+        actions = epsilon_greedy(values, hp.epsilon[:, None], words[..., 0])
+        coordinated = ((row >= 0) & env_state.active).any(-1)
+        noise = ()
+        if noisy:  # the step's reward noise, drawn now from the step's words
+            unit = (words[..., 1].astype(dtype) + 0.5) * (1.0 / 4294967296.0)
+            noise = reward_noise * jax.scipy.special.ndtri(unit)
+        return actions, Decision(coordinated=coordinated, extra=(row, noise))
+
+    def windowed(samples, seen, reward, *index):
+        """A window with ``reward`` at its head [B, n, N], its fill and the samples taken with
+        this one [B, n]; ``record`` writes the whole window back (see ``lanetables``)."""
+        taken = lt.read(seen, *index)
+        window = jnp.where(jnp.arange(size) == (taken % size)[..., None], reward[..., None],
+                           lt.read(samples, *index))
+        return window, jnp.minimum(taken + 1, size), taken + 1
+
+    def record(state, mask, window, taken, samples_field, seen_field, *index):
+        """The window and its count written where ``mask``."""
+        samples = lt.masked_write(getattr(state, samples_field), mask, window, *index)
+        seen = lt.masked_write(getattr(state, seen_field), mask, taken, *index)
+        return state._replace(**{samples_field: samples, seen_field: seen})
+
+    def allocate(used, want, capacity):
+        """(slot [B, n], made [B, n], used, lacked [B, n]): a new pool slot where ``want``."""
+        made = want & (used < capacity)
+        return used, made, used + made, want & ~made
+
+    def stage_one(state, acting, cell, action, reward, test_bound):
+        flag = lt.read(state.flag, cell, action).astype(jnp.int32)
+        sampling = acting & (flag < 0)
+        window, fill, taken = windowed(state.samples, state.seen, reward, cell, action)
+        rejects = sampling & t_test_rejects(window, fill, test_bound, critical, min_samples)
+        state = record(state, sampling, window, taken, "samples", "seen", cell, action)
+        slot, made, n_flagged, lacked = allocate(state.n_flagged, rejects, K)
+        state = state._replace(flag=lt.masked_write(state.flag, made, slot, cell, action),
+                               n_flagged=n_flagged, overflow=state.overflow + lacked)
+        return state, jnp.where(made, slot, flag)
+
+    def stage_two(state, sampling, cell, other, flag, reward, test_bound):
+        flag = lt.clip_index(flag, K)
+        window_slot = lt.read(state.window_of, flag, other).astype(jnp.int32)
+        slot, made, n_contexts, lacked = allocate(state.n_contexts, sampling & (window_slot < 0),
+                                                  M)
+        state = state._replace(window_of=lt.masked_write(state.window_of, made, slot, flag, other),
+                               n_contexts=n_contexts, overflow=state.overflow + lacked)
+        window_slot = jnp.where(made, slot, window_slot)
+        sampling = sampling & (window_slot >= 0)
+        window_slot = lt.clip_index(window_slot, M)
+        window, fill, taken = windowed(state.context_samples, state.context_seen, reward,
+                                       window_slot)
+        rejects = sampling & t_test_rejects(window, fill, test_bound, critical, min_samples)
+        state = record(state, sampling, window, taken, "context_samples", "context_seen",
+                       window_slot)
+        # ``sampling`` holds only contexts whose joint state is not augmented yet.
+        row, made, n_augmented, lacked = allocate(state.n_augmented, rejects, A)
+        row = lt.clip_index(row, A)
+        return state._replace(row_of=lt.masked_write(state.row_of, made, row, cell, other),
+                              augmented=lt.masked_write(state.augmented, made,
+                                                        lt.read(state.q, cell), row),
+                              n_augmented=n_augmented,
+                              overflow=state.overflow + lacked)
+
+    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
+               ended=None):
+        row, noise = decision.extra
+        pos, active = env_state.pos, env_state.active
+        acting = active & live[:, None]
+        reward = result.reward.astype(dtype) + (noise if noisy else 0.0)
+        target = reward + jnp.where(result.reached, 0.0, hp.gamma[:, None]
+                                    * row_max(lt.read(state.q, next_env_state.pos)))
+        alpha = hp.alpha[:, None]
+        on_row = acting & (row >= 0)
+        row_c = lt.clip_index(row, A)
+        old = lt.read(state.augmented, row_c, actions)
+        state = state._replace(augmented=lt.masked_write(
+            state.augmented, on_row, old + alpha * (target - old), row_c, actions))
+        if learn_prior == "on":
+            old = lt.read(state.q, pos, actions)
+            state = state._replace(q=lt.masked_write(state.q, acting & (row < 0),
+                                                     old + alpha * (target - old), pos, actions))
+        test_bound = bound[jnp.arange(n)[None, :], pos, actions]
+        state, flag = stage_one(state, acting, pos, actions, reward, test_bound)
+        # A context whose joint state is augmented already takes no more samples: its test
+        # can change nothing.
+        other = pos[:, ::-1]
+        sampling = (acting & (flag >= 0) & active[:, ::-1]
+                    & (lt.read(state.row_of, pos, other) < 0))
+        return only_where(sampling.any(-1), lambda: stage_two(
+            state, sampling, pos, other, flag, reward, test_bound), state)
+
+    def episode_counts(state):
+        return jnp.concatenate([state.n_augmented, state.overflow], -1)
+
+    static = {"gamma": gamma, "window": size, "min_samples": min_samples,
+              "significance": significance, "reward_noise": reward_noise,
+              "learn_prior": learn_prior, "flag_capacity": K, "context_capacity": M,
+              "augment_capacity": A}
+    return Learner(name="cq", n_words=words_per_agent * n, init=init, act=act, update=update,
+                   static=static, episode_counts=episode_counts,
+                   value_counts={"q": n * n_cells * N_ACTIONS, "augmented": n * A * N_ACTIONS})

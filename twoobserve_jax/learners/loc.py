@@ -1,0 +1,94 @@
+"""Learning of coordination (Melo & Veloso, 2009), as reconstructed in docs/rules.md ("loc"):
+coordinating is an action whose value each agent learns.
+
+Each agent k has Q_k over its own cell and five actions (N, E, S, W, COORDINATE) and Q^C_k
+over (own cell, other agent's cell) and the four moves, both 0 at the start. Per step:
+
+1. u = epsilon-greedy over Q_k(s)'s five actions. COORDINATE costs ``coordinate_cost``
+   (its reward, whether or not it perceives) and perceives the other agent if that one is
+   active and in line of sight (2observe's rule). Perceived: the move is epsilon-greedy on
+   Q^C_k(s, c) (a coordination). Not perceived: the best of Q_k(s)'s four moves.
+2. Learning, with r the step's reward plus the cost: y = r at the goal, else r + gamma max
+   of Q_k(s')'s five actions. Q_k(s, u) moves to y by alpha (for COORDINATE only that entry,
+   not the executed move's), and, if perceived, so does Q^C_k(s, c, move).
+
+Random words per agent per step: word 0 for u, word 1 for the move (its epsilon-greedy draw,
+or the tie among the best moves).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from twoobserve_jax.env import N_ACTIONS
+from twoobserve_jax.learners import lanetables as lt
+from twoobserve_jax.learners.base import Decision, Learner
+from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy, row_max
+from twoobserve_jax import rng
+
+COORDINATE = N_ACTIONS  # the fifth action
+
+
+class LocState(NamedTuple):
+    """q: [B, n, F, 5] Q_k; coordinated_q: [B, n, F, F, 4] Q^C_k."""
+
+    q: jnp.ndarray
+    coordinated_q: jnp.ndarray
+
+
+class LocChoice(NamedTuple):
+    """What ``act`` chose per agent ([B, n]): the action u (0..4) and whether it perceived."""
+
+    choice: jnp.ndarray
+    perceived: jnp.ndarray
+
+
+def make_loc(tables, *, dtype) -> Learner:
+    """Learning of coordination for two agents (see the module docstring)."""
+    if tables.n_agents != 2:
+        raise ValueError(f"loc is written for two agents; this map has {tables.n_agents}")
+    n, n_cells = 2, tables.n_cells
+
+    def init(keys, tables, hp):
+        batch = keys.shape[0]
+        return LocState(q=jnp.zeros((batch, n, n_cells, N_ACTIONS + 1), dtype),
+                        coordinated_q=jnp.zeros((batch, n, n_cells, n_cells, N_ACTIONS), dtype))
+
+    def act(state, tables, env_state, words, hp):
+        words = words.reshape(words.shape[0], n, 2)
+        pos, active = env_state.pos, env_state.active
+        other = pos[:, ::-1]
+        rows = lt.read(state.q, pos)
+        choice = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
+        in_sight = tables.sight[pos[:, 0], pos[:, 1]][:, None]
+        perceived = (choice == COORDINATE) & active & active[:, ::-1] & in_sight
+        coordinated_move = epsilon_greedy(lt.read(state.coordinated_q, pos, other),
+                                          hp.epsilon[:, None], words[..., 1])
+        best_move = argmax_random_ties(rows[..., :N_ACTIONS], rng.high16(words[..., 1]))
+        move = jnp.where(choice == COORDINATE, jnp.where(perceived, coordinated_move, best_move),
+                         choice)
+        return move, Decision(coordinated=perceived.any(-1),
+                              extra=LocChoice(choice=choice, perceived=perceived))
+
+    def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
+               ended=None):
+        choice, perceived = decision.extra
+        pos, other = env_state.pos, env_state.pos[:, ::-1]
+        acting = env_state.active & live[:, None]
+        reward = result.reward.astype(dtype) - jnp.where(choice == COORDINATE,
+                                                         hp.coordinate_cost[:, None], 0.0)
+        target = reward + jnp.where(result.reached, 0.0, hp.gamma[:, None]
+                                    * row_max(lt.read(state.q, next_env_state.pos)))
+        alpha = hp.alpha[:, None]
+        old = lt.read(state.q, pos, choice)
+        q = lt.masked_write(state.q, acting, old + alpha * (target - old), pos, choice)
+        old = lt.read(state.coordinated_q, pos, other, actions)
+        coordinated_q = lt.masked_write(state.coordinated_q, acting & perceived,
+                                        old + alpha * (target - old), pos, other, actions)
+        return LocState(q=q, coordinated_q=coordinated_q)
+
+    return Learner(name="loc", n_words=2 * n, init=init, act=act, update=update,
+                   value_counts={"q": n * n_cells * (N_ACTIONS + 1),
+                                 "coordinated_q": n * n_cells * n_cells * N_ACTIONS})
