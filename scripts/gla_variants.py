@@ -3,7 +3,7 @@
 paper's suggested delayed feedback (``gla_feedback=return``, with or without a baseline), and,
 as extensions, a network of GLA units and an Adam learning rule.
 
-    python scripts/gla_variants.py [--seeds 10] [--episodes 10000] [--max-steps 10000]
+    python scripts/gla_variants.py [--seeds 10] [--episodes 10000] [--max-steps N]
                                    [--variants danger,return,baseline,return_lam2,network,adam]
                                    [--out results]
 
@@ -55,7 +55,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--episodes", type=int, default=10_000)
-    parser.add_argument("--max-steps", type=int, default=10_000)
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="a per-episode step cap (default: none, episodes are unbounded as "
+                             "in the paper)")
+    parser.add_argument("--workers", default="auto",
+                        help="worker processes per run (default: one per core for long runs)")
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--out", default="results")
     args = parser.parse_args()
@@ -75,7 +79,8 @@ def main() -> int:
         for variant in chosen:
             options, _ = VARIANTS[variant]
             result = run_experiment(name, "2observe", seeds=args.seeds, episodes=args.episodes,
-                                    max_steps=args.max_steps, params=options, save_tables=True)
+                                    max_steps=args.max_steps, params=options, save_tables=True,
+                                    workers=args.workers)
             metrics = {k: v[0] for k, v in result.metrics.items()}
             panels[name][variant] = metrics
             row = {"map": name, "variant": variant, **summarise(metrics, tail, args.window),
@@ -122,8 +127,10 @@ def learned_p_coordinate(result, options) -> list[float]:
 
 
 def table(rows, chosen, optima, args, tail) -> str:
+    cap = ("unbounded episodes" if args.max_steps is None
+           else f"{args.max_steps}-step cap")
     lines = [f"# 2observe's GLA variants: {args.seeds} seeds x {args.episodes} episodes, "
-             f"{args.max_steps}-step cap",
+             f"{cap}, float64",
              "",
              f"Means over the last {tail} episodes and over seeds (min-max over seeds in "
              "brackets). settle: the first episode from which the moving average of steps "

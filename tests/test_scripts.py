@@ -40,3 +40,15 @@ def test_gla_variants_refuses_an_unknown_variant(tmp_path):
     done = script("gla_variants.py", "--variants", "danger,psychic", "--out", str(tmp_path))
     assert done.returncode == 2 and "psychic" in done.stderr
     assert not (tmp_path / "gla_variants.json").exists()
+
+
+def test_the_table1_scripts_exact_search_gives_the_maps_best_mean_own_steps():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        from cq_table1 import best_mean_own_steps
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    from twoobserve_jax.gridmap import load_map
+    # TunnelToGoal: one agent waits a step at the tunnel's mouth; CIT: the rules' 11.5.
+    assert best_mean_own_steps(load_map("tunnel_to_goal")) == 10.5
+    assert best_mean_own_steps(load_map("cit")) == 11.5

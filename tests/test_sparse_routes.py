@@ -60,3 +60,20 @@ def test_a_cq_sweep_and_its_report(tmp_path, capsys):
     import json
     config = json.loads((out / "config.json").read_text())
     assert sorted(p["static"]["gamma"] for p in config["programs"]) == [0.8, 0.9]
+
+
+@pytest.mark.parametrize("learner", ["cq", "loc"])
+def test_wide_chunks_give_the_serial_chunks_results(learner, monkeypatch):
+    """A GPU's wide chunks (gathers and one scatter a table) against the CPU's serial ones
+    (one-lane slices and updates), forced on the CPU: bit for bit."""
+    from twoobserve_jax.engine import program
+
+    kwargs = dict(seeds=20, episodes=150, save_tables=True)
+    serial = run_experiment("isr", learner, **kwargs)
+    # 17 lanes: past writes.SEQUENTIAL_MAX_LANES, the gather and scatter path a GPU takes
+    monkeypatch.setattr(program, "CHUNK_SIZES", {"cpu": (17, 1)})
+    wide = run_experiment("isr", learner, **kwargs)
+    assert wide.programs[0].executed_lane_steps != serial.programs[0].executed_lane_steps
+    same(serial.metrics, wide.metrics)
+    same(serial.evaluation, wide.evaluation)
+    same(serial.final_state, wide.final_state)
