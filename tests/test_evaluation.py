@@ -57,7 +57,8 @@ def test_the_cap_holds_on_a_policy_that_loops():
     assert (evaluation["arrived"] == 0).all()
 
 
-@pytest.mark.parametrize("learner", ["2observe", "cq", "loc"])
+# 2observe's GLA samples, cq's detection (loc's evaluation: tests/test_sparse_routes.py)
+@pytest.mark.parametrize("learner", ["2observe", "cq"])
 def test_evaluation_changes_no_table_and_no_training_metric(learner):
     kwargs = dict(seeds=3, episodes=60, save_tables=True)
     with_evaluation = run_experiment("tunnel_to_goal", learner, evaluation_episodes=6, **kwargs)

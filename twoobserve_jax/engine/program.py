@@ -46,6 +46,10 @@ INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 # Up to this many lane-steps (lanes x episodes x the cap) a greedy evaluation compiles without
 # them too: they cost about 1 s of compile and save about 0.4 us a lane-step.
 EVAL_UNOPTIMISED_STEPS = 2_000_000
+# This process's compiled evaluations, by what defines one (``Program._evaluation_key``), the
+# most recently used last: runs that repeat a configuration share one.
+_EVALUATIONS: dict = {}
+EVALUATIONS_KEPT = 16
 
 
 def chunk_sizes(n_lanes: int, platform: str = "cpu") -> tuple[int, ...]:
@@ -199,16 +203,37 @@ class Program:
         """[N, episodes, K] int64: the greedy evaluation (``engine.evaluation``) of the trained
         lanes ``lane_state`` (all N of the program, in lane order) of seeds ``seeds``."""
         start = time.perf_counter()
-        evaluate = jax.jit(make_evaluation(self.learner, self.tables, episodes))
+        args = (lane_state.learner, lane_state.hp, np.asarray(seeds, np.uint32))
         # A small evaluation runs in less time than LLVM's optimisations take.
         small = self.n_lanes * episodes * EVAL_STEP_CAP <= EVAL_UNOPTIMISED_STEPS
+        key = self._evaluation_key(args, episodes, small)
         with jax.enable_x64(True):
-            compiled = evaluate.lower(lane_state.learner, lane_state.hp,
-                                      np.asarray(seeds, np.uint32)).compile(
-                INIT_COMPILER_OPTIONS if small else None)
+            compiled = _EVALUATIONS.pop(key, None)
+            if compiled is None:
+                compiled = jax.jit(make_evaluation(self.learner, self.tables, episodes)).lower(
+                    *args).compile(INIT_COMPILER_OPTIONS if small else None)
+            if key is not None:
+                _EVALUATIONS[key] = compiled
+                while len(_EVALUATIONS) > EVALUATIONS_KEPT:
+                    _EVALUATIONS.pop(next(iter(_EVALUATIONS)))
             self.compile_seconds += time.perf_counter() - start
-            return np.asarray(compiled(lane_state.learner, lane_state.hp,
-                                       np.asarray(seeds, np.uint32)))
+            return np.asarray(compiled(*args))
+
+    def _evaluation_key(self, args, episodes: int, small: bool):
+        """What defines a compiled evaluation: the learner, its static options, the map's
+        tables, the episodes and the arguments' shapes; None where an option is an object
+        (a user's feature map or optax rule) that its description may not tell apart."""
+        if not all(isinstance(v, (str, int, float, bool)) for v in self.learner.static.values()):
+            return None
+        import hashlib
+
+        digest = hashlib.sha256()
+        for leaf in self.tables:
+            digest.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+        return (self.learner.name, repr(sorted(self.learner.static.items())), digest.hexdigest(),
+                episodes, small, str(jax.tree.structure(args)),
+                tuple((np.shape(leaf), str(np.asarray(leaf).dtype) if not hasattr(leaf, "dtype")
+                       else str(leaf.dtype)) for leaf in jax.tree.leaves(args)))
 
     def initial_state(self):
         """``init()``'s lane state. Seeds and hyperparameters are arguments, so processes with
