@@ -5,7 +5,7 @@ import pytest
 
 from twoobserve_jax.api import Checkpointing, run_experiment
 from twoobserve_jax.cli import main
-from twoobserve_jax.report import sweep_table
+from twoobserve_jax.report import sweep_curves, sweep_table
 
 RUN = dict(seeds=3, episodes=30000, save_tables=True)
 
@@ -56,6 +56,11 @@ def test_a_cq_sweep_and_its_report(tmp_path, capsys):
     assert main(["report", str(out)]) == 0
     text = capsys.readouterr().out
     assert "augmented per agent" in text and "greedy own steps" in text
+    # A per-agent metric's curves run over the episodes (the mean over agents).
+    lines, _ = sweep_curves(out, metric="augmented", window=10)
+    assert len(lines) == 4 and all(line[1][0].shape == (300,) for line in lines)
+    assert main(["plot", str(out), "--metric", "augmented", "--out",
+                 str(tmp_path / "augmented.png")]) == 0
     # Each gamma is its own program (its prior), the alphas share one.
     import json
     config = json.loads((out / "config.json").read_text())

@@ -29,7 +29,8 @@ from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, 
 from twoobserve_jax.processes.pool import WorkerFailed
 from twoobserve_jax.results import MergeError, OutputExistsError
 
-METRICS = "steps, collisions, wall_bumps, coordinations or truncated"
+METRICS = ("steps, collisions, wall_bumps, coordinations, truncated, returns (mean over agents) "
+           "or, for cq, augmented and overflow (per agent, mean over agents)")
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):

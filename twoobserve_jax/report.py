@@ -66,11 +66,15 @@ class Sweep:
         return [({by: v}, [g for g, p in enumerate(self.points) if p[by] == v]) for v in values]
 
     def runs(self, name: str, points: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        """([R, E] the metric of every seed of these points, [R] the point of each row)."""
+        """([R, E] the metric of every seed of these points, [R] the point of each row); a
+        per-agent metric ([G, S, E, n]: returns, cq's augmented states) as the mean over
+        agents."""
         if name not in self.metrics:
             raise ConfigError(f"unknown metric {name!r}; this result has "
-                              f"{', '.join(sorted(k for k in self.metrics if k != 'returns'))}")
+                              f"{', '.join(sorted(self.metrics))}")
         values = self.metrics[name][points]
+        if values.ndim == 4:
+            values = values.mean(-1)
         return (values.reshape(-1, values.shape[-1]),
                 np.repeat(np.asarray(points), values.shape[1]))
 
