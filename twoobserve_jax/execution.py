@@ -166,12 +166,13 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
             checkpoint=checkpoint and checkpoint.program(number),
             handoff=handoff and handoff.program(name))
         if experiment.evaluation_episodes:
-            begin = program.compile_seconds
+            begin = time.perf_counter()
             rows = program.evaluate(state, [experiment.seeds[k] for _, k in lanes],
                                     experiment.evaluation_episodes)
+            # The program's time includes its evaluation: the compile and the run.
             stats = dataclasses.replace(stats, compile_seconds=program.compile_seconds,
                                         wall_seconds=stats.wall_seconds
-                                        + program.compile_seconds - begin)
+                                        + time.perf_counter() - begin)
             gather_evaluation(evaluation, rows, lanes, n_points, n_seeds)
         programs.append(dataclasses.replace(stats, static=static))
         if experiment.save_tables:

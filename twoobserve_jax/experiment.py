@@ -17,6 +17,7 @@ import numpy as np
 from twoobserve_jax import config as cfg
 from twoobserve_jax.engine import BLOCK_STEPS, n_metrics
 from twoobserve_jax.gridmap import GridMap, load_map
+from twoobserve_jax.options import TWO_AGENT_LEARNERS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,7 +121,7 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
     points = cfg.resolve_points(learner, params, grid)
     cfg.check_episodes_end(points, max_steps)
     axes = {name: list(dict.fromkeys(p[name] for p in points)) for name in (grid or {})}
-    if learner in ("2observe", "cq", "loc") and grid_map.n_agents != 2:
+    if learner in TWO_AGENT_LEARNERS and grid_map.n_agents != 2:
         raise cfg.ConfigError(f"--learner {learner} needs two agents; {grid_map.name} has "
                               f"{grid_map.n_agents}")
     return Experiment(map=grid_map, learner=learner, seeds=tuple(int(s) for s in seed_list),

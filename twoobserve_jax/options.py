@@ -6,6 +6,8 @@ modules that use them import them from here."""
 LEARNER_NAMES = ("il", "js", "mmdp", "2observe", "cq", "loc")
 # The paper's own four (its Figure 3); cq and loc came after it.
 PAPER_LEARNERS = LEARNER_NAMES[:4]
+# The learners written for two agents (a map of other agent counts is refused before compiling).
+TWO_AGENT_LEARNERS = ("2observe", "cq", "loc")
 # Per-agent counts a learner adds to each episode's metrics row, after the returns.
 EPISODE_METRICS = {"cq": ("augmented", "overflow")}
 # The arithmetic of Q tables, GLA parameters and hyperparameters. float64 is the default: the

@@ -67,6 +67,7 @@ def make_evaluation(learner, tables, episodes: int, cap: int = EVAL_STEP_CAP):
     def evaluate(learner_state, hp, seeds):
         keys = evaluation_keys(seeds)
         greedy = hp._replace(epsilon=jnp.zeros_like(hp.epsilon))
+
         def body(e, out):
             row = one_episode(learner_state, greedy, keys, e.astype(jnp.uint32))
             return jax.lax.dynamic_update_slice_in_dim(out, row[:, None], e, 1)

@@ -232,8 +232,7 @@ class Program:
             digest.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
         return (self.learner.name, repr(sorted(self.learner.static.items())), digest.hexdigest(),
                 episodes, small, str(jax.tree.structure(args)),
-                tuple((np.shape(leaf), str(np.asarray(leaf).dtype) if not hasattr(leaf, "dtype")
-                       else str(leaf.dtype)) for leaf in jax.tree.leaves(args)))
+                tuple((np.shape(leaf), str(leaf.dtype)) for leaf in jax.tree.leaves(args)))
 
     def initial_state(self):
         """``init()``'s lane state. Seeds and hyperparameters are arguments, so processes with
