@@ -28,7 +28,8 @@ from twoobserve_jax.gridmap import PAPER_MAPS, load_map
 from twoobserve_jax.paper import QUICK
 from twoobserve_jax.protocol import protocol
 from twoobserve_jax.plots import comparison_figure
-from twoobserve_jax.results import replace_files, versions
+from twoobserve_jax.outputs import replace_files
+from twoobserve_jax.results import versions
 
 # name: (2observe options, what it is)
 VARIANTS = {

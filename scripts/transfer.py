@@ -21,7 +21,7 @@ from twoobserve_jax.api import run_experiment
 from twoobserve_jax.cache import enable_compilation_cache
 from twoobserve_jax.gridmap import BUNDLED_MAPS, PAPER_MAPS
 from twoobserve_jax.plots import transfer_figure
-from twoobserve_jax.results import replace_files
+from twoobserve_jax.outputs import replace_files
 
 
 def main() -> int:

@@ -129,7 +129,8 @@ def main() -> int:
     record = {"command": "python scripts/traps.py " + " ".join(sys.argv[1:]),
               "settings": {**vars(args), "caps": caps, "dtypes": dtypes},
               "rows": rows, "wall_seconds": time.perf_counter() - start}
-    from twoobserve_jax.results import replace_files, versions
+    from twoobserve_jax.outputs import replace_files
+    from twoobserve_jax.results import versions
     record["versions"] = versions()
 
     def write(tmp: Path) -> None:

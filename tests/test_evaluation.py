@@ -80,5 +80,5 @@ def test_evaluation_changes_no_table_and_no_training_metric(learner):
 
 def test_bad_evaluation_counts_are_refused():
     for bad in (-1, 2.5, 10 ** 6):
-        with pytest.raises(ConfigError, match="--eval"):
+        with pytest.raises(ConfigError, match="evaluation_episodes="):
             run_experiment("tunnel_to_goal", "il", seeds=1, episodes=1, evaluation_episodes=bad)

@@ -21,6 +21,7 @@ from twoobserve_jax.checkpoint import Checkpointing, RunCheckpoint
 from twoobserve_jax.execution import ExperimentResult, run_lanes
 from twoobserve_jax.experiment import Experiment, prepare
 from twoobserve_jax.host import Progress
+from twoobserve_jax.reading import read_arrays
 
 __all__ = ["Checkpointing", "ExperimentResult", "Experiment", "Progress", "load_gla",
            "prepare", "resolve_workers", "run_experiment"]
@@ -125,9 +126,9 @@ def resolve_workers(workers, experiment: Experiment, shard=None) -> int:
         try:
             count = int(workers)
         except (TypeError, ValueError):
-            raise cfg.ConfigError(f"--workers {workers!r}: use 'auto' or a count >= 1") from None
+            raise cfg.ConfigError(f"workers={workers!r}: use 'auto' or a count >= 1") from None
         if count < 1:
-            raise cfg.ConfigError(f"--workers {count}: use 'auto' or a count >= 1")
+            raise cfg.ConfigError(f"workers={count}: use 'auto' or a count >= 1")
     if shard is not None or count == 1 or not experiment.picklable():
         return 1
     return max(1, min(count, experiment.n_lanes))
@@ -160,21 +161,21 @@ def load_gla(path):
     if not path.exists():
         raise cfg.ConfigError(f"--init-gla {path}: no saved GLA parameters there (run with "
                               f"--save-tables)")
-    with np.load(path) as data:
-        # u or u[layer], stacked over grid points, or per point with the suffix _point
-        found = {}
-        for name in data.files:
-            match = re.fullmatch(r"u(?:\[(\d+)\])?(?:_(\d+))?", name)
-            if match:
-                layer, point = match.groups()
-                key = -1 if point is None else int(point)
-                found.setdefault(key, {})[None if layer is None else int(layer)] = name
-        if not found:
-            raise cfg.ConfigError(f"--init-gla {path}: it holds no GLA parameters 'u' (a "
-                                  f"2observe run's tables)")
-        point = min(found)
-        names = found[point]
-        take = (lambda name: data[name][0]) if point == -1 else (lambda name: data[name])
-        if None in names:
-            return take(names[None])
-        return tuple(take(names[layer]) for layer in sorted(names))
+    data = read_arrays(path)
+    # u or u[layer], stacked over grid points, or per point with the suffix _point
+    found = {}
+    for name in data:
+        match = re.fullmatch(r"u(?:\[(\d+)\])?(?:_(\d+))?", name)
+        if match:
+            layer, point = match.groups()
+            key = -1 if point is None else int(point)
+            found.setdefault(key, {})[None if layer is None else int(layer)] = name
+    if not found:
+        raise cfg.ConfigError(f"--init-gla {path}: it holds no GLA parameters 'u' (a "
+                              f"2observe run's tables)")
+    point = min(found)
+    names = found[point]
+    take = (lambda name: data[name][0]) if point == -1 else (lambda name: data[name])
+    if None in names:
+        return take(names[None])
+    return tuple(take(names[layer]) for layer in sorted(names))

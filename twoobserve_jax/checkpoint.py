@@ -31,6 +31,7 @@ import numpy as np
 
 from twoobserve_jax.config import ConfigError
 from twoobserve_jax.host import Position
+from twoobserve_jax.reading import read_arrays, read_json
 
 # The layout's version; a checkpoint of another is refused. Version 3's lane state holds every
 # HParams field, loc's coordinate_cost included.
@@ -57,7 +58,7 @@ def read_identity(directory) -> dict:
     path = Path(directory) / "identity.json"
     if not path.exists():
         raise CheckpointError(f"--resume {directory}: it holds no checkpoint (no identity.json)")
-    identity = json.loads(path.read_text())
+    identity = read_json(path)
     found = identity.get("format", 1)
     if found != FORMAT:
         raise CheckpointError(f"--resume {directory}: a checkpoint of format {found}, written "
@@ -165,9 +166,10 @@ class ProgramCheckpoint:
         if not self.path.exists():
             return None
         current = jax.tree.leaves(like)
-        with np.load(self.path) as data:
-            leaves = [data[f"leaf_{i}"] for i in range(len(current))]
-            counters, elapsed = data["counters"], float(data["elapsed"])
+        data = read_arrays(self.path, [*(f"leaf_{i}" for i in range(len(current))),
+                                       "counters", "elapsed"])
+        leaves = [data[f"leaf_{i}"] for i in range(len(current))]
+        counters, elapsed = data["counters"], float(data["elapsed"])
         for saved, now in zip(leaves, current):
             if saved.shape != now.shape or saved.dtype != now.dtype:
                 raise CheckpointError(f"{self.path} holds a state of another shape: "

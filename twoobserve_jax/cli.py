@@ -25,9 +25,11 @@ from twoobserve_jax.analysis import DEFAULT_STATISTIC, STATISTICS
 from twoobserve_jax.commands import UsageError
 from twoobserve_jax.gridmap import BUNDLED_MAPS, MapError
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, DTYPES,
-                                    EVAL_STEP_CAP, LEARNER_NAMES, ConfigError)
+                                    EVAL_STEP_CAP, LEARNER_NAMES, ConfigError, as_flags)
 from twoobserve_jax.processes.pool import WorkerFailed
-from twoobserve_jax.results import MergeError, OutputExistsError
+from twoobserve_jax.outputs import OutputExistsError
+from twoobserve_jax.reading import DamagedFile
+from twoobserve_jax.results import MergeError
 
 METRICS = ("steps, collisions, wall_bumps, coordinations, truncated, returns (mean over agents) "
            "or, for cq, augmented and overflow (per agent, mean over agents)")
@@ -240,9 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args)
-    except (ConfigError, MapError, UsageError, OutputExistsError, MergeError,
+    except (ConfigError, MapError, UsageError, OutputExistsError, MergeError, DamagedFile,
             FileNotFoundError) as error:
-        print(f"twoobserve: error: {error}", file=sys.stderr)
+        print(f"twoobserve: error: {as_flags(str(error))}", file=sys.stderr)
         return 2
     except WorkerFailed as error:
         print(f"twoobserve: error: {error}", file=sys.stderr)

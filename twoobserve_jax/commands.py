@@ -11,7 +11,10 @@ import os
 import sys
 
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-from twoobserve_jax.results import OutputExistsError, check_output_dir
+from twoobserve_jax.options import SEED_LIMIT, ConfigError
+from twoobserve_jax.shards import check_shard
+from twoobserve_jax.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir, is_figure,
+                                    write_file)
 
 # A run whose lower bound on steps needs longer than this at STEP_SECONDS a step is announced.
 LONG_RUN_SECONDS = 600.0
@@ -115,21 +118,28 @@ def cmd_run(args) -> int:
         index, sep, count = args.shard.partition("/")
         if not sep:
             raise UsageError(f"--shard {args.shard!r}: expected I/N, e.g. 0/4")
-        from twoobserve_jax.shards import check_shard
-        shard = check_shard((index, count))
+        try:
+            shard = check_shard((index, count))
+        except ConfigError:
+            raise UsageError(f"--shard {args.shard}: I/N with integers N >= 1 and "
+                             f"0 <= I < N, e.g. 0/4") from None
     init_state = None
     if args.init_gla is not None:
         if args.learner != "2observe":
             raise UsageError(f"--init-gla needs --learner 2observe, not {args.learner}")
         init_state = {"u": load_gla(args.init_gla)}
     # Validate everything before compiling anything; seeds are a range, checked by its ends.
+    replaced = check_result_dir(args.out, args.force, "--out")
     if args.seeds < 1:
         raise UsageError(f"--seeds {args.seeds}: the number of seeds must be >= 1")
+    if args.first_seed < 0 or args.first_seed + args.seeds > SEED_LIMIT:
+        raise UsageError(f"--first-seed {args.first_seed} --seeds {args.seeds}: seeds "
+                         f"{args.first_seed}..{args.first_seed + args.seeds - 1} must lie in "
+                         f"[0, 2**32)")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     experiment = prepare(args.map, args.learner, seeds, args.episodes, fixed, grid,
                          args.max_steps, args.dtype, args.save_tables, init_state, args.eval)
     workers = resolve_workers(args.workers, experiment, shard)
-    check_output_dir(args.out, args.force)
     checkpoint = _checkpointing(args)
     if checkpoint is not None and checkpoint.resume:
         from twoobserve_jax.checkpoint import read_identity
@@ -138,13 +148,14 @@ def cmd_run(args) -> int:
         if args.workers == "auto" and shard is None and not (checkpoint and checkpoint.resume):
             print(f"twoobserve: workers auto: {auto_workers(experiment)[1]}", file=sys.stderr)
         _announce(experiment, workers, checkpoint)
+        _say_replaced(args.out, replaced)
     _cache(args)
     if workers == 1 and args.pin:
         from twoobserve_jax.processes import cores
         cores.pin()  # a free-moving process steps a small batch 2-3x slower
     printer = None if args.quiet else ProgressPrinter(f"{args.learner} on {args.map}")
     result = run_prepared(experiment, workers, shard, printer, checkpoint)
-    path = save_result(result, args.out, force=args.force, command=sys.argv)
+    path = save_result(result, args.out, force=args.force, command=sys.argv, option="--out")
     if checkpoint is not None:  # the result is saved: the checkpoint has served
         import shutil
         shutil.rmtree(checkpoint.directory, ignore_errors=True)
@@ -153,6 +164,12 @@ def cmd_run(args) -> int:
               f"(compile {result.compile_seconds:.1f}s, utilisation {result.utilisation:.2f})",
               file=sys.stderr)
     return 0
+
+
+def _say_replaced(out, replaced: str | None) -> None:
+    if replaced is not None:
+        print(f"twoobserve: --force: {out} holds {replaced}; it is replaced when the new "
+              f"result is complete", file=sys.stderr)
 
 
 def _announce(experiment, workers: int, checkpoint) -> None:
@@ -207,26 +224,27 @@ def _checkpointing(args):
 def cmd_merge(args) -> int:
     from twoobserve_jax.results import merge_results
 
-    path = merge_results(args.parts, args.out, force=args.force)
+    _say_replaced(args.out, check_result_dir(args.out, args.force, "--out"))
+    path = merge_results(args.parts, args.out, force=args.force, option="--out")
     print(f"merged {len(args.parts)} parts into {path}", file=sys.stderr)
     return 0
 
 
 def cmd_report(args) -> int:
     from twoobserve_jax import report
-    from twoobserve_jax.results import load_config, write_file
+    from twoobserve_jax.results import load_config
 
+    for option, path in (("--csv", args.csv), ("--json", args.json)):  # before reading
+        if path is not None:
+            check_file(path, args.force, option)
     rows = report.sweep_table(args.run, tail=args.tail, by=args.by, statistic=args.statistic,
                               sort=args.sort, descending=args.descending)
-    for path in (args.csv, args.json):  # refuse before writing either
-        if path is not None and os.path.exists(path) and not args.force:
-            raise OutputExistsError(f"{path} exists (use --force to replace it)")
     if args.csv:
-        write_file(args.csv, lambda p: p.write_text(report.to_csv(rows)), args.force)
+        write_file(args.csv, lambda p: p.write_text(report.to_csv(rows)), args.force, "--csv")
     if args.json:
         write_file(args.json, lambda p: p.write_text(report.to_json(
             rows, run=str(args.run), tail=args.tail, by=args.by, statistic=args.statistic)),
-            args.force)
+            args.force, "--json")
     episodes = int(load_config(args.run)["episodes"])
     print(report.markdown(rows, args.statistic, min(args.tail, episodes)), end="")
     return 0
@@ -236,10 +254,14 @@ def cmd_plot(args) -> int:
     from twoobserve_jax import report
     from twoobserve_jax.analysis import STATISTIC_TEXT, window_text
     from twoobserve_jax.plots import heatmap_figure, sweep_figure
-    from twoobserve_jax.results import write_file
 
-    if os.path.exists(args.out) and not args.force:
-        raise OutputExistsError(f"{args.out} exists (use --force to replace it)")
+    suffix = os.path.splitext(args.out)[1].lower()
+    if suffix not in FIGURE_SIGNATURES and not os.path.isdir(args.out):
+        raise UsageError(f"--out {args.out}: a figure's file name ends in "
+                         f"{', '.join(FIGURE_SIGNATURES)} (the format is read from it)")
+    figure = {"force": args.force, "option": "--out", "replaceable": is_figure,
+              "what": "a figure"}
+    check_file(args.out, **figure)
     if args.heatmap:
         axes = tuple(a.strip() for a in args.heatmap.split(","))
         if len(axes) != 2:
@@ -251,13 +273,13 @@ def cmd_plot(args) -> int:
                  f"{args.statistic} over seeds")
         write_file(args.out, lambda p: heatmap_figure(values, axes[0], values_a, axes[1],
                                                       values_b, args.metric, title, p),
-                   args.force)
+                   **figure)
     else:
         lines, config = report.sweep_curves(args.run, args.metric, args.window, args.by,
                                             args.statistic)
         title = (f"{config['learner']} on {config['map']['name']}: {args.metric}, "
                  f"{window_text(args.window)}; {STATISTIC_TEXT[args.statistic]}")
-        write_file(args.out, lambda p: sweep_figure(lines, args.metric, title, p), args.force)
+        write_file(args.out, lambda p: sweep_figure(lines, args.metric, title, p), **figure)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
@@ -265,7 +287,6 @@ def cmd_plot(args) -> int:
 def cmd_paper(args) -> int:
     from twoobserve_jax.paper import run_paper
 
-    check_output_dir(args.out, True)  # a file there is refused; existing outputs: run_paper
     _cache(args)
     run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
               seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
@@ -279,7 +300,6 @@ def cmd_suite(args) -> int:
     from twoobserve_jax.suite import parse_caps, run_suite
 
     caps = parse_caps(args.cap)
-    check_output_dir(args.out, True)  # a file there is refused; existing outputs: run_suite
     _cache(args)
     run_suite(args.out, quick=args.quick, force=args.force, quiet=args.quiet, seeds=args.seeds,
               episodes=args.episodes, max_steps=args.max_steps, caps=caps, dtype=args.dtype,

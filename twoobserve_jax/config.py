@@ -16,18 +16,19 @@ import itertools
 import math
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 from twoobserve_jax.learners import (HPARAM_SPECS, HYPERPARAMETERS, LEARNERS, STATIC_OPTIONS,
                                      TABLE_HYPERPARAMETERS, static_defaults)
 
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES,  # noqa: F401
-                                    DTYPES, MAX_EVALUATION_EPISODES, ConfigError, describe)
-
-SEED_LIMIT = 2 ** 32
+                                    DTYPES, MAX_EVALUATION_EPISODES, SEED_LIMIT, ConfigError,
+                                    describe)
 
 
 def check_learner(learner: str) -> None:
     if learner not in LEARNERS:
-        raise ConfigError(f"--learner {learner!r}: use one of {', '.join(LEARNERS)}")
+        raise ConfigError(f"learner={learner!r}: use one of {', '.join(LEARNERS)}")
 
 
 def known_names(learner: str) -> list[str]:
@@ -72,10 +73,27 @@ def coerce(learner: str, name: str, value: Any) -> Any:
                       f"(`twoobserve params {learner}`)")
 
 
+def is_integer(value) -> bool:
+    """An int or a NumPy integer, not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def check_mappings(params, grid) -> None:
+    """``params`` a mapping of name -> value, ``grid`` of name -> a sequence of values."""
+    for option, value in (("params", params), ("grid", grid)):
+        if value is not None and not isinstance(value, Mapping):
+            raise ConfigError(f"{option}={value!r}: a dict of parameter name -> "
+                              f"{'value' if option == 'params' else 'list of values'}")
+    for name, values in (grid or {}).items():
+        if isinstance(values, (str, bytes)) or not isinstance(values, (Sequence, np.ndarray)):
+            raise ConfigError(f"grid={{{name!r}: {values!r}}}: an axis is a list of values, "
+                              f"e.g. {{{name!r}: [{values!r}]}}")
+
+
 def _grid_values(name: str, values) -> list:
     values = [values] if isinstance(values, str) else list(values)
     if not values:
-        raise ConfigError(f"--grid {name}: the grid is empty")
+        raise ConfigError(f"grid={name}: the grid is empty")
     return values
 
 
@@ -106,7 +124,7 @@ def resolve_points(learner: str, fixed: Mapping[str, Any] | None = None,
         for value in grid[name]:
             key = describe(value)
             if key in seen:
-                raise ConfigError(f"--grid {name}: the value {key} is given twice; each grid "
+                raise ConfigError(f"grid={name}: the value {key} is given twice; each grid "
                                   f"value must be distinct")
             seen.add(key)
     names = list(grid)
@@ -128,7 +146,7 @@ def static_key(learner: str, point: Mapping[str, Any]) -> tuple:
 
 def check_dtype(dtype) -> None:
     if str(dtype) not in DTYPES:
-        raise ConfigError(f"--dtype {dtype}: use one of {', '.join(DTYPES)}")
+        raise ConfigError(f"dtype={dtype!r}: use one of {', '.join(DTYPES)}")
 
 
 def check_episodes_end(points: Sequence[Mapping[str, Any]], max_steps: int | None) -> None:
@@ -146,10 +164,15 @@ def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> 
     """The counts and the seeds: a ``range`` of seeds is checked by its ends (nothing in
     proportion to it), seeds given one by one each (integers in [0, 2**32), distinct)."""
     if len(seeds) < 1:
-        raise ConfigError(f"--seeds {len(seeds)}: the number of seeds must be >= 1")
+        raise ConfigError(f"seeds={len(seeds)}: the number of seeds must be >= 1")
+    if not is_integer(episodes):
+        raise ConfigError(f"episodes={episodes!r}: the episodes per seed are an integer >= 1")
+    if max_steps is not None and not is_integer(max_steps):
+        raise ConfigError(f"max_steps={max_steps!r}: the step cap is an integer >= 1, or None "
+                          f"for unbounded episodes")
     if isinstance(seeds, range):
         if seeds.start < 0 or seeds[-1] >= SEED_LIMIT:
-            raise ConfigError(f"--first-seed {seeds.start} --seeds {len(seeds)}: seeds "
+            raise ConfigError(f"seeds=range({seeds.start}, {seeds.stop}): seeds "
                               f"{seeds.start}..{seeds[-1]} must lie in [0, 2**32)")
     else:
         bad = [s for s in seeds if not 0 <= int(s) < SEED_LIMIT]
@@ -158,9 +181,9 @@ def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> 
         if len(set(int(s) for s in seeds)) != len(seeds):
             raise ConfigError("seeds: each seed must be given once")
     if int(episodes) < 1:
-        raise ConfigError(f"--episodes {episodes}: must be >= 1")
+        raise ConfigError(f"episodes={episodes}: must be >= 1")
     if max_steps is not None and int(max_steps) < 1:
-        raise ConfigError(f"--max-steps {max_steps}: must be >= 1 (or absent: unbounded "
+        raise ConfigError(f"max_steps={max_steps}: must be >= 1 (or None: unbounded "
                           f"episodes)")
 
 
@@ -171,6 +194,6 @@ def check_evaluation(episodes) -> int:
     except (TypeError, ValueError):
         count = -1
     if count != episodes or not 0 <= count <= MAX_EVALUATION_EPISODES:
-        raise ConfigError(f"--eval {episodes}: the greedy evaluation's episodes per seed must be "
+        raise ConfigError(f"evaluation_episodes={episodes!r}: the greedy evaluation's episodes per seed must be "
                           f"an integer in [0, {MAX_EVALUATION_EPISODES:,}] (0: no evaluation)")
     return count

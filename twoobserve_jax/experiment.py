@@ -87,11 +87,22 @@ class Experiment:
 
 
 def seed_range(seeds: int | Sequence[int]) -> Sequence[int]:
-    """A count (seeds 0..S-1, as a range: nothing in proportion to it is built) or the seeds."""
-    if isinstance(seeds, (int, np.integer)):
+    """A count (seeds 0..S-1, as a range: nothing in proportion to it is built) or the seeds
+    themselves, a sequence of integers (their range is checked by ``config.check_counts``)."""
+    if cfg.is_integer(seeds):
         if int(seeds) < 1:
             raise cfg.ConfigError(f"seeds={seeds}: the number of seeds must be >= 1")
         return range(int(seeds))
+    if isinstance(seeds, range):
+        return seeds
+    if isinstance(seeds, np.ndarray):
+        integers = seeds.ndim == 1 and seeds.dtype.kind in "iu"
+    else:
+        integers = (isinstance(seeds, Sequence) and not isinstance(seeds, (str, bytes))
+                    and all(cfg.is_integer(s) for s in seeds))
+    if not integers:
+        raise cfg.ConfigError(f"seeds={seeds!r}: give a count (an integer >= 1) or the seeds "
+                              f"themselves (a sequence of integers)")
     return seeds
 
 
@@ -107,6 +118,7 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
     built."""
     cfg.check_learner(learner)
     cfg.check_dtype(dtype)
+    cfg.check_mappings(params, grid)
     seed_list = seed_range(seeds)
     n_points = cfg.count_points(learner, grid)
     cfg.check_counts(seed_list, episodes, max_steps)
@@ -115,14 +127,14 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
     from twoobserve_jax import memory
     columns = n_metrics(learner, grid_map.n_agents)
     memory.check_metrics(n_points * len(seed_list) * int(episodes) * columns * 8,
-                         what=f" ({n_points} grid point(s) x --seeds {len(seed_list):,} x "
-                              f"--episodes {int(episodes):,}, 8 bytes for each of "
+                         what=f" ({n_points} grid point(s) x seeds={len(seed_list):,} x "
+                              f"episodes={int(episodes):,}, 8 bytes for each of "
                               f"{columns} metrics)")
     points = cfg.resolve_points(learner, params, grid)
     cfg.check_episodes_end(points, max_steps)
     axes = {name: list(dict.fromkeys(p[name] for p in points)) for name in (grid or {})}
     if learner in TWO_AGENT_LEARNERS and grid_map.n_agents != 2:
-        raise cfg.ConfigError(f"--learner {learner} needs two agents; {grid_map.name} has "
+        raise cfg.ConfigError(f"learner={learner!r} needs two agents; {grid_map.name} has "
                               f"{grid_map.n_agents}")
     return Experiment(map=grid_map, learner=learner, seeds=tuple(int(s) for s in seed_list),
                       episodes=int(episodes), points=tuple(points), grid=axes,

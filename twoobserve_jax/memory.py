@@ -129,13 +129,16 @@ def check(need: MemoryEstimate, device, disk_path: str | os.PathLike | None = No
     device_limit = device_limit_bytes(device)
     host_need = need.host_bytes + (need.device_bytes if device_limit is None else 0)
     if device_limit is not None and need.device_bytes > device_limit:
-        raise InsufficientMemory(f"this run needs an estimated {human(need.device_bytes)} of device "
-                           f"memory ({need.describe()}); {device} has "
-                           f"{human(device_limit)} free. Run fewer lanes per program (--shard)")
+        raise InsufficientMemory(f"this run needs an estimated {human(need.device_bytes)} of "
+                                 f"device memory ({need.describe()}); {device} has "
+                                 f"{human(device_limit)} free. Run fewer lanes per program "
+                                 f"(--shard I/N, or the API's shard argument)")
     if host_need > host_available:
         raise InsufficientMemory(f"this run needs an estimated {human(host_need)} of memory "
-                           f"({need.describe()}); this machine has {human(host_available)} "
-                           f"available. Run fewer lanes or episodes, or split it with --shard")
+                                 f"({need.describe()}); this machine has "
+                                 f"{human(host_available)} available. Run fewer lanes or "
+                                 f"episodes, or split it into shards (--shard I/N, or the API's "
+                                 f"shard argument)")
     if need.disk_bytes:
         path = disk_path or tempfile.gettempdir()
         free = shutil.disk_usage(_existing(path)).free if disk_free is None else disk_free
@@ -166,7 +169,7 @@ def check_metrics(metrics_bytes: int, host_available: int | None = None,
             f"this run's metrics{what} need an estimated {human(metrics_bytes)}: more than "
             f"{HOST_SHARE:.0%} of the {human(host_available)} of memory available, and more "
             f"than the {human(free)} free on {path} for a memory map. Run fewer lanes or "
-            f"episodes, or split it with --shard")
+            f"episodes, or split it into shards (--shard I/N, or the API's shard argument)")
 
 
 

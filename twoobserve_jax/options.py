@@ -2,6 +2,8 @@
 learners' names, the arithmetic, and the error type of bad input. Their one home; the
 modules that use them import them from here."""
 
+import re
+
 # The learners behind the one interface (``learners.LEARNERS`` maps each to its maker).
 LEARNER_NAMES = ("il", "js", "mmdp", "2observe", "cq", "loc")
 # The paper's own four (its Figure 3); cq and loc came after it.
@@ -15,6 +17,8 @@ EPISODE_METRICS = {"cq": ("augmented", "overflow")}
 # can make il's traps much longer (docs/speed.md).
 DTYPES = ("float64", "float32")
 DEFAULT_DTYPE = "float64"
+# Seeds are 32-bit: each lies in [0, SEED_LIMIT).
+SEED_LIMIT = 2 ** 32
 # Greedy evaluation episodes per lane after training (0: none), and the most allowed.
 DEFAULT_EVALUATION_EPISODES = 10
 MAX_EVALUATION_EPISODES = 10_000
@@ -30,7 +34,20 @@ def episode_metrics(learner: str) -> tuple[str, ...]:
 
 
 class ConfigError(ValueError):
-    """Bad experiment input, found before any compute starts."""
+    """Bad experiment input, found before any compute starts. Its text names an option as the
+    Python API does (``seeds=0``); the command line shows it as its flag (``as_flags``)."""
+
+
+# The options of a run as the Python API names them and as the command line's flags.
+API_FLAGS = {"seeds": "--seeds", "episodes": "--episodes", "max_steps": "--max-steps",
+             "dtype": "--dtype", "learner": "--learner", "evaluation_episodes": "--eval",
+             "workers": "--workers", "shard": "--shard", "grid": "--grid", "params": "--set"}
+_API_NAME = re.compile(r"(?<![\w.-])(" + "|".join(API_FLAGS) + r")=")
+
+
+def as_flags(message: str) -> str:
+    """An error's text with each option named as its flag: ``seeds=0`` -> ``--seeds 0``."""
+    return _API_NAME.sub(lambda match: API_FLAGS[match.group(1)] + " ", message)
 
 
 def describe(value):

@@ -41,9 +41,10 @@ from twoobserve_jax.gridmap import PAPER_MAPS, load_map
 from twoobserve_jax.learners import sizes
 from twoobserve_jax.options import PAPER_LEARNERS
 from twoobserve_jax.plots import figure3, gla_distance
-from twoobserve_jax.protocol import (check_outputs, jsonable, protocol, remove_records,
+from twoobserve_jax.protocol import (jsonable, protocol, remove_records,
                                      program_workers, run_programs)
-from twoobserve_jax.results import replace_files, versions
+from twoobserve_jax.outputs import check_protocol_dir, replace_files
+from twoobserve_jax.results import versions
 
 OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
                 "gla_distance.png", "paper.json")
@@ -60,7 +61,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     """Run the protocol and write the files; returns the machine-readable summary.
     ``workers`` processes (default: one per core) run the programs, each pinned to a core;
     with one worker the programs run in this process, pinned to its core only if ``pin``."""
-    out = check_outputs(out, OUTPUT_FILES, force)
+    out = check_protocol_dir(out, OUTPUT_FILES, force)
     proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     start = time.perf_counter()
     configs = [(label, learner, params) for label, learner, params in PROGRAMS]

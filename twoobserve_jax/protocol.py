@@ -23,7 +23,6 @@ import numpy as np
 
 from twoobserve_jax.config import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, check_counts,
                                    check_dtype, check_evaluation)
-from twoobserve_jax.results import OutputExistsError
 
 FULL = {"seeds": 10, "episodes": 10_000, "max_steps": None, "window": 100, "tail": 500,
         "evaluation": DEFAULT_EVALUATION_EPISODES}
@@ -52,15 +51,6 @@ def protocol(quick_defaults: dict, quick: bool, seeds: int | None = None,
         chosen["evaluation"] = check_evaluation(evaluation)
     check_counts(range(chosen["seeds"]), chosen["episodes"], chosen["max_steps"])
     return chosen
-
-
-def check_outputs(out, names, force: bool) -> Path:
-    """``out`` as a Path; refuse it if it already holds any of ``names`` and not ``force``."""
-    out = Path(out)
-    existing = [name for name in names if (out / name).exists()]
-    if existing and not force:
-        raise OutputExistsError(f"{out} already holds {', '.join(existing)} (use --force)")
-    return out
 
 
 def program_workers(workers: int | None) -> int:

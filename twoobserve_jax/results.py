@@ -9,9 +9,7 @@ from __future__ import annotations
 import json
 import os
 import platform
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -19,87 +17,8 @@ import numpy as np
 import twoobserve_jax
 from twoobserve_jax import shards
 from twoobserve_jax.options import describe
-
-
-class OutputExistsError(FileExistsError):
-    pass
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def follow_umask(path: Path, directory: bool) -> None:
-    """Give ``path`` the mode a plain ``mkdir`` or ``open`` would have (mkdtemp and mkstemp
-    make theirs private), so that outputs follow the user's umask."""
-    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
-
-
-def check_output_dir(out: str | os.PathLike, force: bool) -> Path:
-    """Refuse an existing, non-empty output directory unless ``force``; refuse a file."""
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise OutputExistsError(f"output path {path} exists and is not a directory")
-    if path.is_dir() and any(path.iterdir()) and not force:
-        raise OutputExistsError(f"output directory {path} is not empty (use --force to replace it)")
-    return path
-
-
-def write_atomically(out: str | os.PathLike, files: dict[str, callable], force: bool) -> Path:
-    """Write each ``name -> writer(path)`` into a temporary sibling of ``out``, then rename."""
-    path = check_output_dir(out, force)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    follow_umask(tmp, directory=True)
-    try:
-        for name, writer in files.items():
-            writer(tmp / name)
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return path
-
-
-def write_file(path: str | os.PathLike, write, force: bool = False) -> Path:
-    """Write one file through ``write(tmp_path)`` to a temporary sibling, then rename it into
-    place; an existing file is refused unless ``force``."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path} exists (use --force to replace it)")
-    if path.is_dir():
-        raise OutputExistsError(f"{path} is a directory")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(handle)
-    try:
-        write(Path(tmp))
-        follow_umask(Path(tmp), directory=False)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def replace_files(out: str | os.PathLike, names, write) -> Path:
-    """Call ``write(tmp)`` to write the files ``names`` into a temporary directory inside
-    ``out`` (which may hold other files, like results/), then move each into place: a reader
-    never sees a half-written file, and an error leaves the old files as they were."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".writing.", dir=out))
-    try:
-        write(tmp)
-        for name in names:
-            os.replace(tmp / name, out / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return out
+from twoobserve_jax.outputs import RESULT_KEYS, check_result_dir, write_directory
+from twoobserve_jax.reading import read_arrays, read_json
 
 
 def versions() -> dict:
@@ -144,8 +63,11 @@ def result_config(result, command: list[str] | None = None) -> dict:
 
 
 def save_result(result, out: str | os.PathLike, force: bool = False,
-                command: list[str] | None = None) -> Path:
-    """Write ``metrics.npz``, ``config.json`` and, if the result kept them, ``tables.npz``."""
+                command: list[str] | None = None, option: str = "out") -> Path:
+    """Write ``metrics.npz``, ``config.json`` and, if the result kept them, ``tables.npz``
+    and ``evaluation.npz`` into the new directory ``out``; with ``force`` an earlier result
+    there is replaced, never anything else (``outputs.check_result_dir``). ``option``: how
+    errors name ``out``."""
     metrics = result.metrics
     if result.shard is not None:  # a partial result keeps only its own lanes, [K, E, ...]
         mask = result.lane_mask
@@ -164,7 +86,7 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
     if result.final_state is not None:
         tables = shards.tables_to_files(result.final_state)
         files["tables.npz"] = lambda p: _savez(p, tables)
-    return write_atomically(out, files, force)
+    return write_directory(out, files, force, option)
 
 
 def _savez(path: Path, arrays: dict) -> None:
@@ -173,26 +95,21 @@ def _savez(path: Path, arrays: dict) -> None:
 
 
 def load_config(directory: str | os.PathLike) -> dict:
-    """The config.json of a result directory."""
-    return json.loads((Path(directory) / "config.json").read_text())
-
-
-def _load_arrays(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
+    """The config.json of a result directory (``DamagedFile`` if it is not a result's)."""
+    return read_json(Path(directory) / "config.json", (*RESULT_KEYS, "grid"))
 
 
 def load_result(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     """(metrics arrays, config) of a result directory."""
     directory = Path(directory)
-    return _load_arrays(directory / "metrics.npz"), load_config(directory)
+    return read_arrays(directory / "metrics.npz", ("steps",)), load_config(directory)
 
 
 def load_evaluation(directory: str | os.PathLike) -> dict[str, np.ndarray] | None:
     """The greedy evaluation of a result directory (``evaluation.npz``: name -> [G, S, V],
     ``own_steps`` [G, S, V, n]), or None if the run had none."""
     path = Path(directory) / "evaluation.npz"
-    return _load_arrays(path) if path.exists() else None
+    return read_arrays(path, ("steps", "own_steps")) if path.exists() else None
 
 
 MERGE_KEYS = ("learner", "map", "seeds", "episodes", "max_steps", "dtype", "grid", "points",
@@ -203,10 +120,10 @@ class MergeError(ValueError):
     pass
 
 
-def merge_results(directories: list, out, force: bool = False) -> Path:
+def merge_results(directories: list, out, force: bool = False, option: str = "out") -> Path:
     """Join the partial results of ``run --shard I/N`` (I = 0..N-1, each once) into one result
-    equal to the unsharded run."""
-    check_output_dir(out, force)
+    equal to the unsharded run, written to ``out`` as ``save_result`` writes one."""
+    check_result_dir(out, force, option)
     if not directories:
         raise MergeError("merge needs at least one partial result")
     parts = []
@@ -268,7 +185,7 @@ def merge_results(directories: list, out, force: bool = False) -> Path:
         except shards.ConfigError as error:
             raise MergeError(str(error)) from None
         files["tables.npz"] = lambda p: _savez(p, tables)
-    return write_atomically(out, files, force)
+    return write_directory(out, files, force, option)
 
 
 def _merge_lanes(parts: list[dict], shape) -> dict[str, np.ndarray]:
@@ -287,8 +204,7 @@ def _merge_lanes(parts: list[dict], shape) -> dict[str, np.ndarray]:
 
 
 def _tables(path: Path, n_points: int, n_seeds: int) -> dict:
-    with np.load(path) as data:
-        arrays = {name: data[name] for name in data.files}
+    arrays = read_arrays(path)
     try:
         return shards.tables_from_files(arrays, n_points, n_seeds)
     except shards.ConfigError as error:

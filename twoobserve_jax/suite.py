@@ -36,10 +36,11 @@ from twoobserve_jax.options import EVAL_STEP_CAP
 from twoobserve_jax.env import build_tables, joint_optimum
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.learners import LEARNERS
-from twoobserve_jax.protocol import (check_outputs, jsonable, protocol, remove_records,
+from twoobserve_jax.protocol import (jsonable, protocol, remove_records,
                                      program_workers, run_programs)
 from twoobserve_jax.plots import LEARNER_STYLE, comparison_figure
-from twoobserve_jax.results import replace_files, versions
+from twoobserve_jax.outputs import check_protocol_dir, replace_files
+from twoobserve_jax.results import versions
 
 OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite.png")
 ONEHOT = "2observe (features=onehot)"
@@ -82,7 +83,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
               pin: bool = False, command: str | None = None,
               evaluation: int | None = None) -> dict:
     """Run every program and write the files; returns the machine-readable summary."""
-    out = check_outputs(out, OUTPUT_FILES, force)
+    out = check_protocol_dir(out, OUTPUT_FILES, force)
     proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     caps = dict(caps or {})
     unknown = {key.partition(":")[0] for key in caps} - set(maps)
