@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from twoobserve_jax import BUNDLED_MAPS, load_map
-from twoobserve_jax.env import EnvState, build_tables, joint_optimum, line_of_sight, step
+from twoobserve_jax.env import EnvState, build_tables, joint_optimum, step
 
 MAPS = list(BUNDLED_MAPS)
 OFFSETS = [(-1, 0), (0, 1), (1, 0), (0, -1)]
@@ -108,6 +108,11 @@ def test_breadth_first_optima(name, optimum, shortest):
 def test_line_of_sight_is_symmetric(name):
     sight = build_tables(load_map(name)).sight
     assert (sight == sight.T).all() and sight.diagonal().all()
+
+
+def line_of_sight(grid, a, b):
+    """The map's sight table between two cells given as (row, column)."""
+    return bool(build_tables(grid).sight[grid.cell_number(a), grid.cell_number(b)])
 
 
 def test_thin_walls_block_sight_in_the_tunnel():

@@ -120,6 +120,10 @@ def test_a_long_run_and_large_metrics_are_announced_before_they_start(capsys):
     assert "56.0 GB" in err
     small = prepare("tunnel_to_goal", "il", seeds=4, episodes=100)
     _announce(small, 1, None)
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "episodes are unbounded" in err[0] and "--max-steps N" in err[0]
+    capped = prepare("tunnel_to_goal", "il", seeds=4, episodes=100, max_steps=50)
+    _announce(capped, 1, None)
     assert capsys.readouterr().err == ""
 
 

@@ -115,8 +115,12 @@ def test_existing_output_is_refused_unless_forced(tmp_path, capsys):
     (out / "keep.txt").write_text("x")
     argv = ["run", "--map", "tunnel_to_goal", "--learner", "il", "--seeds", "1", "--episodes", "2",
             "--quiet", "--no-cache", "--out", str(out)]
-    assert main(argv) == 2 and "not empty" in capsys.readouterr().err
-    assert (out / "keep.txt").exists()
+    for force in ([], ["--force"]):  # a user's file is never replaced
+        assert main(argv + force) == 2 and "keep.txt" in capsys.readouterr().err
+        assert (out / "keep.txt").exists()
+    (out / "keep.txt").unlink()
+    assert main(argv) == 0  # an empty directory takes the result
+    assert main(argv) == 2 and "an earlier result" in capsys.readouterr().err
     assert main(argv + ["--force"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "evaluation.npz",
                                                      "metrics.npz"]

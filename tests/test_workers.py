@@ -36,7 +36,9 @@ def test_worker_count_rules():
         return prepare("isr", "2observe", seeds=seeds, episodes=5, params=params)
 
     assert resolve_workers(1, experiment(1000)) == 1
-    assert resolve_workers(4, experiment(3)) == 3  # at most one per lane
+    from twoobserve_jax.processes import cores
+    assert resolve_workers(4, experiment(3)) == min(3, cores.count())  # one per lane and core
+    assert resolve_workers(999, experiment(100)) == cores.count()
     assert resolve_workers(2, experiment(100), shard=(0, 2)) == 1
     assert resolve_workers("auto", experiment(10)) == 1  # too few lanes to pay for a process
     near = FeatureMap("near", lambda t, a, b: None, 2)

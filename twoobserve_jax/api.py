@@ -119,7 +119,9 @@ AUTO_MIN_STEPS = 2_000_000
 def resolve_workers(workers, experiment: Experiment, shard=None) -> int:
     """How many worker processes a run uses: 1 for a shard (a job of its own) or options
     that cannot be sent to another process (a user's FeatureMap or optax rule built from a
-    closure); else ``workers`` (a count, or 'auto': ``auto_workers``), at most one per lane."""
+    closure); else ``workers`` (a count, or 'auto': ``auto_workers``), at most one per lane
+    and one per core (each worker is pinned to a core of its own: more would share them and
+    run slower, for the same results)."""
     if workers == "auto":
         count = auto_workers(experiment)[0]
     else:
@@ -131,7 +133,8 @@ def resolve_workers(workers, experiment: Experiment, shard=None) -> int:
             raise cfg.ConfigError(f"workers={count}: use 'auto' or a count >= 1")
     if shard is not None or count == 1 or not experiment.picklable():
         return 1
-    return max(1, min(count, experiment.n_lanes))
+    from twoobserve_jax.processes import cores
+    return max(1, min(count, experiment.n_lanes, cores.count()))
 
 
 def auto_workers(experiment: Experiment) -> tuple[int, str]:

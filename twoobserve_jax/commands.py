@@ -11,7 +11,7 @@ import os
 import sys
 
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
-from twoobserve_jax.options import SEED_LIMIT, ConfigError
+from twoobserve_jax.options import PAIR_TABLE_LEARNERS, SEED_LIMIT, ConfigError
 from twoobserve_jax.shards import check_shard
 from twoobserve_jax.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir, is_figure,
                                     write_file)
@@ -20,6 +20,10 @@ from twoobserve_jax.outputs import (FIGURE_SIGNATURES, check_file, check_result_
 LONG_RUN_SECONDS = 600.0
 STEP_SECONDS = 1e-7  # about one step of il or 2observe on one core (docs/speed.md)
 LARGE_METRICS_BYTES = 10 * 1000 ** 3
+# Building a sight table costs about this per pair of cells and step of the line between them
+# (env.sight_table); a build estimated longer than LONG_TABLES_SECONDS is announced.
+PAIR_STEP_SECONDS = 1e-7
+LONG_TABLES_SECONDS = 10.0
 
 
 class UsageError(Exception):
@@ -60,8 +64,9 @@ def cmd_maps(args) -> int:
         return 0
     print(f"{'name':16} {'cells':>5} {'agents':>6} {'shortest':>9} {'joint':>5}  description")
     for r in rows:
+        joint = "?" if r["joint_optimum"] is None else r["joint_optimum"]
         print(f"{r['name']:16} {r['free_cells']:5d} {r['agents']:6d} "
-              f"{','.join(map(str, r['shortest_paths'])):>9} {r['joint_optimum']:5d}  "
+              f"{','.join(map(str, r['shortest_paths'])):>9} {joint:>5}  "
               f"{r['description'][:60]}")
     return 0
 
@@ -140,6 +145,9 @@ def cmd_run(args) -> int:
     experiment = prepare(args.map, args.learner, seeds, args.episodes, fixed, grid,
                          args.max_steps, args.dtype, args.save_tables, init_state, args.eval)
     workers = resolve_workers(args.workers, experiment, shard)
+    if args.workers != "auto" and int(args.workers) > workers and not args.quiet:
+        print(f"twoobserve: --workers {args.workers}: runs {workers}, at most one per lane "
+              f"and one per core of this machine", file=sys.stderr)
     checkpoint = _checkpointing(args)
     if checkpoint is not None and checkpoint.resume:
         from twoobserve_jax.checkpoint import read_identity
@@ -180,6 +188,9 @@ def _announce(experiment, workers: int, checkpoint) -> None:
 
     from twoobserve_jax import memory
 
+    if experiment.max_steps is None:
+        print("twoobserve: episodes are unbounded, as in the paper: a trapped lane can take "
+              "10^8 steps or more; --max-steps N caps them", file=sys.stderr)
     fewest = experiment.fewest_steps
     seconds = fewest * STEP_SECONDS / workers
     if seconds > LONG_RUN_SECONDS:
@@ -187,6 +198,13 @@ def _announce(experiment, workers: int, checkpoint) -> None:
               f"episodes x joint optimum); at about {STEP_SECONDS * 1e6:.1f} us a step on "
               f"{workers} worker(s) that is at least {seconds / 3600:.1f} hours, and the first "
               f"episodes are much longer than the optimum", file=sys.stderr)
+    if experiment.learner in PAIR_TABLE_LEARNERS:
+        grid = experiment.map
+        seconds = grid.n_free ** 2 / 2 * (grid.height + grid.width) / 3 * PAIR_STEP_SECONDS
+        if seconds > LONG_TABLES_SECONDS:
+            print(f"twoobserve: note: {experiment.learner} reads the map's sight table "
+                  f"({grid.n_free:,} x {grid.n_free:,} cells); building it takes about "
+                  f"{seconds:.0f} s", file=sys.stderr)
     metrics = int(np.prod(experiment.metrics_shape, dtype=np.int64)) * 8
     mapped = not memory.fits_in_memory(metrics) or workers > 1 or checkpoint is not None
     if metrics > LARGE_METRICS_BYTES or (mapped and metrics > LARGE_METRICS_BYTES / 10):

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from twoobserve_jax.gridmap import GridMap
+from twoobserve_jax.gridmap import ACTION_OFFSETS, GridMap
 
 N_ACTIONS = 4
 
@@ -41,26 +41,33 @@ class Motion(NamedTuple):
 
 
 def motion(grid: GridMap) -> Motion:
-    """The move tables of one map: next cell and wall bump per (cell, action), goals, starts."""
-    cells = grid.free_cells
-    index = {cell: i for i, cell in enumerate(cells)}
-    n_cells = len(cells)
-    next_cell = np.zeros((n_cells, N_ACTIONS), np.int32)
-    bump = np.zeros((n_cells, N_ACTIONS), bool)
-    for i, cell in enumerate(cells):
-        for action in range(N_ACTIONS):
-            nxt, bumped = grid.move(cell, action)
-            next_cell[i, action], bump[i, action] = index[nxt], bumped
-    is_goal = np.zeros(n_cells, bool)
-    goal = np.array([index[g] for g in grid.goals], np.int32)
+    """The move tables of one map: next cell and wall bump per (cell, action), goals, starts
+    (array operations over all cells at once)."""
+    rows, cols = (np.asarray(axis) for axis in np.nonzero(~grid.blocked))
+    offsets = np.asarray(ACTION_OFFSETS)
+    walled = grid.walls[rows, cols]  # [F, 4]
+    target_r = np.clip(rows[:, None] + offsets[:, 0], 0, grid.height - 1)
+    target_c = np.clip(cols[:, None] + offsets[:, 1], 0, grid.width - 1)
+    bump = walled | grid.blocked[target_r, target_c]
+    own = np.arange(len(rows), dtype=np.int32)[:, None]
+    next_cell = np.where(bump, own, grid.numbers[target_r, target_c]).astype(np.int32)
+    is_goal = np.zeros(len(rows), bool)
+    goal = np.array([grid.cell_number(g) for g in grid.goals], np.int32)
     is_goal[goal] = True
-    start = np.array([index[s] for s in grid.starts], np.int32)
+    start = np.array([grid.cell_number(s) for s in grid.starts], np.int32)
     return Motion(next_cell, bump, is_goal, start, goal)
 
 
-def joint_optimum(tables, max_depth: int = 10_000) -> int:
+# The joint optimum's search stops after visiting this many joint states: on large maps it is
+# unknown (None), and the single-agent lower bound stands in for it.
+JOINT_SEARCH_STATES = 250_000
+
+
+def joint_optimum(tables, max_depth: int = 10_000,
+                  max_states: int = JOINT_SEARCH_STATES) -> int | None:
     """Fewest joint steps until every agent is at its goal (-1 if never), from a map's
-    ``EnvTables`` or its ``Motion``.
+    ``EnvTables`` or its ``Motion``; None where the search would visit more than
+    ``max_states`` joint states (its time and memory grow with them).
 
     A breadth-first search over joint states in NumPy, layer by layer over all 4**n joint
     actions, with ``step``'s rules: proposed cells, ``pair_collides`` (colliding agents
@@ -78,6 +85,8 @@ def joint_optimum(tables, max_depth: int = 10_000) -> int:
     active = np.ones((1, n), bool)
     seen = encode(pos, active)
     for depth in range(1, max_depth + 1):
+        if len(seen) + pos.shape[0] * len(joint) > max_states:
+            return None
         here, alive = np.repeat(pos, len(joint), 0), np.repeat(active, len(joint), 0)
         actions = np.tile(joint, (pos.shape[0], 1))
         prop = np.where(alive, next_cell[here, actions], here)

@@ -25,13 +25,12 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from twoobserve_jax.dynamics import (N_ACTIONS, Motion, goal_flags_collide,  # noqa: F401
                                      joint_optimum, motion, pair_collides)
-from twoobserve_jax.gridmap import ACTION_OFFSETS, GridMap
+from twoobserve_jax.gridmap import GridMap
 
 REWARD_GOAL = 20
 REWARD_COLLISION = -10
@@ -183,79 +182,98 @@ def would_collide(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> j
 # --- building the tables (NumPy, once per map) ---------------------------------------
 
 
-def line_of_sight(grid: GridMap, a: tuple[int, int], b: tuple[int, int]) -> bool:
-    """The rules' line of sight between two free cells.
-
-    A Bresenham line, drawn from the cell with the lower number to the
-    higher so the relation is symmetric, that passes no blocked cell and
-    crosses no wall edge. A diagonal step of the line is blocked only if both
-    two-edge paths around it are blocked.
-    """
-    if grid.cell_number(a) > grid.cell_number(b):
-        a, b = b, a
-    cells = bresenham(a, b)
-    for (r0, c0), (r1, c1) in zip(cells, cells[1:]):
-        if grid.blocked[r1, c1]:
-            return False
-        if r0 == r1 or c0 == c1:
-            if _edge_blocked(grid, (r0, c0), (r1, c1)):
-                return False
-        else:
-            via_row = _path_blocked(grid, (r0, c0), (r1, c0), (r1, c1))
-            via_col = _path_blocked(grid, (r0, c0), (r0, c1), (r1, c1))
-            if via_row and via_col:
-                return False
-    return True
+# Pairs of cells a sight or danger computation handles at once (bounds its working memory).
+PAIR_CHUNK = 1 << 20
 
 
-def bresenham(a: tuple[int, int], b: tuple[int, int]) -> list[tuple[int, int]]:
-    """The 8-connected Bresenham line of (row, column) cells from a to b, both included."""
-    (r0, c0), (r1, c1) = a, b
-    dc, dr = abs(c1 - c0), -abs(r1 - r0)
-    sc, sr = (1 if c0 < c1 else -1), (1 if r0 < r1 else -1)
-    err, cells = dc + dr, []
-    while True:
-        cells.append((r0, c0))
-        if (r0, c0) == (r1, c1):
-            return cells
-        e2 = 2 * err
-        if e2 >= dr:
-            err += dr
-            c0 += sc
-        if e2 <= dc:
-            err += dc
-            r0 += sr
+def _row_chunks(n_cells: int, columns: int):
+    """Ranges of rows [begin, end) of an [F, columns] pair table, each of about PAIR_CHUNK."""
+    rows = max(1, PAIR_CHUNK // max(columns, 1))
+    return [(begin, min(begin + rows, n_cells)) for begin in range(0, n_cells, rows)]
 
 
-def _edge_blocked(grid: GridMap, a: tuple[int, int], b: tuple[int, int]) -> bool:
-    action = ACTION_OFFSETS.index((b[0] - a[0], b[1] - a[1]))
-    return grid.is_wall(a, action)
+def sight_table(grid: GridMap) -> np.ndarray:
+    """[F, F] bool: the rules' line of sight between every two free cells.
+
+    A Bresenham line, drawn from the cell with the lower number to the higher so the
+    relation is symmetric, that passes no blocked cell and crosses no wall edge; a diagonal
+    step of the line is blocked only if both two-edge paths around it are blocked. All pairs
+    are drawn at once, step by step, each pair dropped when it ends or is blocked."""
+    coords = np.asarray(grid.free_cells, np.int64).reshape(-1, 2)
+    n_cells = len(coords)
+    sight = np.eye(n_cells, dtype=bool)
+    for begin, end in _row_chunks(n_cells, n_cells):
+        a, b = np.nonzero(np.arange(begin, end)[:, None] < np.arange(n_cells)[None, :])
+        a = a + begin
+        visible = _lines_clear(grid, coords[a], coords[b])
+        sight[a[visible], b[visible]] = True
+    sight |= sight.T
+    return sight
 
 
-def _path_blocked(grid: GridMap, a, mid, b) -> bool:
-    return grid.blocked[mid] or _edge_blocked(grid, a, mid) or _edge_blocked(grid, mid, b)
+def _lines_clear(grid: GridMap, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """[P] bool: the Bresenham lines from start [P, 2] to end [P, 2] are clear."""
+    walls, blocked = grid.walls, grid.blocked
+    (r1, c1), (r, c) = end.T, start.T.copy()
+    dc, dr = np.abs(c1 - c), -np.abs(r1 - r)
+    sc, sr = np.where(c < c1, 1, -1), np.where(r < r1, 1, -1)
+    vertical, horizontal = np.where(sr > 0, 2, 0), np.where(sc > 0, 1, 3)  # S/N, E/W
+    err = dc + dr
+    clear = np.ones(len(start), bool)
+    live = np.flatnonzero((r != r1) | (c != c1))
+    while live.size:
+        e2 = 2 * err[live]
+        step_c, step_r = e2 >= dr[live], e2 <= dc[live]
+        r0, c0 = r[live], c[live]
+        nr, nc = r0 + sr[live] * step_r, c0 + sc[live] * step_c
+        err[live] += dr[live] * step_c + dc[live] * step_r
+        v, h = vertical[live], horizontal[live]
+        straight_wall = np.where(step_r, walls[r0, c0, v], walls[r0, c0, h])
+        via_row = blocked[nr, c0] | walls[r0, c0, v] | walls[nr, c0, h]
+        via_col = blocked[r0, nc] | walls[r0, c0, h] | walls[r0, nc, v]
+        diagonal = step_r & step_c
+        fail = blocked[nr, nc] | np.where(diagonal, via_row & via_col, straight_wall)
+        clear[live[fail]] = False
+        r[live], c[live] = nr, nc
+        live = live[~fail & ((nr != r1[live]) | (nc != c1[live]))]
+    return clear
 
 
-def build_tables(grid: GridMap) -> EnvTables:
-    """The static tables of one map, as NumPy arrays (a pytree that jit takes as it is)."""
-    cells = grid.free_cells
-    n_cells = len(cells)
-    if n_cells > MOVE_CELL_MASK:
-        raise ValueError(f"{grid.name}: {n_cells} free cells; at most {MOVE_CELL_MASK} fit the "
-                         f"move table's cell field")
+def danger_table(next_cell: np.ndarray, is_goal: np.ndarray) -> np.ndarray:
+    """[F, F] bool: two active agents on these cells collide under some joint action."""
+    n_cells = len(next_cell)
+    cells = np.arange(n_cells)
+    possible = np.zeros((n_cells, n_cells), bool)
+    for begin, end in _row_chunks(n_cells, n_cells):
+        own = cells[begin:end, None]
+        for a1 in range(N_ACTIONS):
+            for a2 in range(N_ACTIONS):
+                possible[begin:end] |= pair_collides(is_goal, own, cells[None, :],
+                                                     next_cell[begin:end, a1][:, None],
+                                                     next_cell[None, :, a2], True, True)
+    return possible
+
+
+def pair_table_bytes(n_cells: int) -> int:
+    """What the [F, F] tables (distance int32, sight and danger bool) take."""
+    return 6 * n_cells * n_cells
+
+
+def build_tables(grid: GridMap, pairs: bool = True) -> EnvTables:
+    """The static tables of one map, as NumPy arrays (a pytree that jit takes as it is).
+
+    pairs: build the [F, F] tables (distance, sight, collision_possible) that 2observe and
+      loc read; without them those fields are empty [0, 0] arrays, so learners that never
+      read them start at once on any map (``options.PAIR_TABLE_LEARNERS``)."""
     next_cell, bump, is_goal, start, goal = motion(grid)
-    coords = np.array(cells, np.int32)
-    distance = np.abs(coords[:, None, :] - coords[None, :, :]).sum(-1).astype(np.int32)
-    sight = np.array([[line_of_sight(grid, a, b) for b in cells] for a in cells], bool)
-
-    # Two active agents on (c1, c2): does any of the 16 joint actions collide?
-    c1, c2, a1, a2 = np.meshgrid(np.arange(n_cells), np.arange(n_cells), np.arange(4), np.arange(4),
-                                 indexing="ij")
-    pos = np.stack([c1, c2], -1)
-    prop = next_cell[pos, np.stack([a1, a2], -1)]
-    collides = pair_collides(is_goal, pos[..., 0], pos[..., 1], prop[..., 0], prop[..., 1],
-                             True, True)
-    collision_possible = np.asarray(collides).any((-1, -2))
+    coords = np.array(grid.free_cells, np.int32).reshape(-1, 2)
+    if pairs:
+        distance = (np.abs(coords[:, None, 0] - coords[None, :, 0])
+                    + np.abs(coords[:, None, 1] - coords[None, :, 1])).astype(np.int32)
+        sight, collision_possible = sight_table(grid), danger_table(next_cell, is_goal)
+    else:
+        distance = np.zeros((0, 0), np.int32)
+        sight = collision_possible = np.zeros((0, 0), bool)
     move = (next_cell | bump * MOVE_BUMP | is_goal[next_cell] * MOVE_GOAL_NEXT
             | is_goal[:, None] * MOVE_GOAL_OWN).astype(np.int32)
     return EnvTables(next_cell=next_cell, bump=bump, distance=distance, sight=sight,

@@ -26,7 +26,7 @@ from twoobserve_jax.gridmap import GridMap
 from twoobserve_jax.host import ProgramStats, execute
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
 from twoobserve_jax.learners.qlearning import CACHE_FIELDS
-from twoobserve_jax.options import episode_metrics
+from twoobserve_jax.options import PAIR_TABLE_LEARNERS, episode_metrics
 
 
 @dataclasses.dataclass
@@ -98,7 +98,7 @@ def program_name(static: dict) -> str:
 def plan_programs(experiment: Experiment, mask: np.ndarray):
     """[(static options, Program, lanes [(point, seed)])] for the lanes ``mask`` [G, S]
     selects, one program per static options; nothing is compiled."""
-    tables = build_tables(experiment.map)
+    tables = build_tables(experiment.map, pairs=experiment.learner in PAIR_TABLE_LEARNERS)
     float_dtype = jnp.dtype(experiment.dtype)
     n_seeds = len(experiment.seeds)
     groups: dict[tuple, list[int]] = {}

@@ -49,11 +49,15 @@ class Experiment:
     @functools.cached_property
     def fewest_steps(self) -> int:
         """A lower bound on the steps the run must take: lanes x episodes x the joint optimum
-        (or the cap, if shorter), searched once. Real runs take several times it
+        (or the cap, if shorter), searched once; where the map is too large for that search,
+        the longest single-agent shortest path. Real runs take several times it
         (exploration, the first episodes' search), trapped lanes far more."""
         from twoobserve_jax.dynamics import joint_optimum, motion
 
-        shortest = max(1, joint_optimum(motion(self.map)))
+        optimum = joint_optimum(motion(self.map))
+        if optimum is None:
+            optimum = max(self.map.shortest_path(k) for k in range(self.map.n_agents))
+        shortest = max(1, optimum)
         if self.max_steps is not None:
             shortest = min(shortest, self.max_steps)
         return self.n_lanes * self.episodes * shortest
@@ -125,6 +129,7 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
     evaluation_episodes = cfg.check_evaluation(evaluation_episodes)
     grid_map = load_map(map_or_path)
     from twoobserve_jax import memory
+    memory.check_map_tables(grid_map.n_free, learner)
     columns = n_metrics(learner, grid_map.n_agents)
     memory.check_metrics(n_points * len(seed_list) * int(episodes) * columns * 8,
                          what=f" ({n_points} grid point(s) x seeds={len(seed_list):,} x "

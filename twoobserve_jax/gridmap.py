@@ -19,6 +19,7 @@ file, the 1-based line and the 1-based column.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib.resources
 import os
 from collections import deque
@@ -31,8 +32,10 @@ SUITE_MAPS = ("mit", "pentagon", "cit", "suny", "cmu")
 BUNDLED_MAPS = PAPER_MAPS + SUITE_MAPS
 
 # Actions N, E, S, W as (row, column) offsets.
-ACTION_NAMES = ("N", "E", "S", "W")
 ACTION_OFFSETS = ((-1, 0), (0, 1), (1, 0), (0, -1))
+# Cell numbers are 16-bit in the step's packed move table: a map has at most this many free
+# cells. Agents are the start digits 1-9.
+MAX_FREE_CELLS = 0xFFFF
 
 
 class MapError(ValueError):
@@ -83,32 +86,44 @@ class GridMap:
     def n_agents(self) -> int:
         return len(self.starts)
 
-    @property
-    def free_cells(self) -> list[tuple[int, int]]:
+    @functools.cached_property
+    def free_cells(self) -> tuple[tuple[int, int], ...]:
         """Free cells in row-major order: index i is cell number i."""
-        return [(r, c) for r in range(self.height) for c in range(self.width) if not self.blocked[r, c]]
+        rows, cols = np.nonzero(~self.blocked)
+        return tuple(zip(rows.tolist(), cols.tolist()))
+
+    @functools.cached_property
+    def numbers(self) -> np.ndarray:
+        """[H, W] int32: each free cell's number, -1 for a blocked cell."""
+        numbers = np.full(self.blocked.shape, -1, np.int32)
+        numbers[~self.blocked] = np.arange(self.n_free, dtype=np.int32)
+        return _frozen(numbers)
 
     @property
     def n_free(self) -> int:
         return int((~self.blocked).sum())
 
     def cell_number(self, cell: tuple[int, int]) -> int:
-        return self.free_cells.index(tuple(cell))
+        number = int(self.numbers[tuple(cell)])
+        if number < 0:
+            raise ValueError(f"{cell} is a blocked cell of {self.name}")
+        return number
+
+    @functools.cached_property
+    def walls(self) -> np.ndarray:
+        """[H, W, 4] bool: moving from the cell with the action crosses a wall edge or leaves
+        the grid (actions N, E, S, W)."""
+        height, width = self.blocked.shape
+        walls = np.ones((height, width, 4), bool)
+        walls[1:, :, 0] = self.wall_south[:-1, :]
+        walls[:, :-1, 1] = self.wall_east[:, :-1]
+        walls[:-1, :, 2] = self.wall_south[:-1, :]
+        walls[:, 1:, 3] = self.wall_east[:, :-1]
+        return _frozen(walls)
 
     def is_wall(self, cell: tuple[int, int], action: int) -> bool:
         """True when moving from ``cell`` with ``action`` crosses a wall edge or leaves the grid."""
-        r, c = cell
-        dr, dc = ACTION_OFFSETS[action]
-        nr, nc = r + dr, c + dc
-        if not (0 <= nr < self.height and 0 <= nc < self.width):
-            return True
-        if dr == 1:
-            return bool(self.wall_south[r, c])
-        if dr == -1:
-            return bool(self.wall_south[nr, nc])
-        if dc == 1:
-            return bool(self.wall_east[r, c])
-        return bool(self.wall_east[nr, nc])
+        return bool(self.walls[cell[0], cell[1], action])
 
     def move(self, cell: tuple[int, int], action: int) -> tuple[tuple[int, int], bool]:
         """The cell reached by one single-agent move and whether it bumped (blocked or wall)."""
@@ -125,26 +140,30 @@ class GridMap:
 
     def render(self, numbering: bool = True) -> str:
         """The map as box art; with ``numbering`` each free cell shows its cell number
-        instead of its start and goal marks."""
+        instead of its start and goal marks, the cells widened to fit the largest number."""
+        width = max(3, len(str(self.n_free - 1))) if numbering else 3
+        marks = {}
+        for k, cell in enumerate(self.starts):
+            marks[cell] = marks.get(cell, "") + str(k + 1)
+        for k, cell in enumerate(self.goals):
+            marks[cell] = marks.get(cell, "") + chr(ord("a") + k)
         lines = []
         for r in range(self.height):
             top = "+"
             for c in range(self.width):
                 wall = r == 0 or self.wall_south[r - 1, c]
-                top += ("---" if wall else "   ") + "+"
+                top += ("-" if wall else " ") * width + "+"
             lines.append(top)
             row = "|"
             for c in range(self.width):
                 if self.blocked[r, c]:
-                    label = "###"
+                    label = "#" * width
                 else:
-                    tags = "".join(str(k + 1) for k, s in enumerate(self.starts) if s == (r, c))
-                    tags += "".join(chr(ord("a") + k) for k, g in enumerate(self.goals) if g == (r, c))
-                    label = str(self.cell_number((r, c))) if numbering else (tags or ".")
-                    label = label[:3].center(3)
+                    label = (str(self.numbers[r, c]) if numbering
+                             else marks.get((r, c), ".")[:3]).center(width)
                 row += label + ("|" if self.wall_east[r, c] else " ")
             lines.append(row)
-        lines.append("+" + "---+" * self.width)
+        lines.append("+" + ("-" * width + "+") * self.width)
         return "\n".join(lines)
 
 
@@ -174,7 +193,7 @@ def parse_map(text: str, name: str = "map", source: str | None = None) -> GridMa
         missing corner '+', no start or goal for an agent, two starts for one
         agent, a start or goal in a blocked cell, an unreachable goal.
     """
-    return _Parser(text, name, source or name).grid()
+    return _Parser(text.removeprefix("\ufeff"), name, source or name).grid()
 
 
 class _Parser:
@@ -226,6 +245,11 @@ class _Parser:
                 self.edge_line(r2, line_no, line, height, width)
             else:
                 self.cell_line(r2 // 2, line_no, line, width)
+        free = int((~self.blocked).sum())
+        if free > MAX_FREE_CELLS:
+            self.fail(self.lines[0][0], 1, f"{free:,} free cells; a map has at most "
+                                           f"{MAX_FREE_CELLS:,} (cell numbers are 16-bit in "
+                                           f"the step's tables)")
         n_agents = self.agents()
         grid = GridMap(name=self.name, text=self.text, blocked=_frozen(self.blocked),
                        wall_east=_frozen(self.wall_east), wall_south=_frozen(self.wall_south),
@@ -315,14 +339,16 @@ class _Parser:
         if len(self.shared_goals) > 1:
             self.fail(*self.shared_goals[1][1], "a second shared goal 'G'")
         for agent in range(n_agents):
+            if agent not in self.starts:
+                where = self.goal_where.get(agent, (first_cell_line, 1))
+                mark = chr(ord("a") + agent)
+                self.fail(*where, f"agent {agent + 1} has no start (digit {agent + 1})" + (
+                    f", but its goal '{mark}' is here" if agent in self.goals else ""))
             if self.shared_goals:
                 if agent in self.goals:
                     self.fail(*self.goal_where[agent], f"agent {agent + 1} has both its own goal "
                                                        f"and the shared goal 'G'")
                 self.goals[agent], self.goal_where[agent] = self.shared_goals[0]
-            if agent not in self.starts:
-                where = self.goal_where.get(agent, (first_cell_line, 1))
-                self.fail(*where, f"agent {agent + 1} has no start (digit {agent + 1})")
             if agent not in self.goals:
                 self.fail(*self.start_where[agent], f"agent {agent + 1} has no goal "
                                                     f"('{chr(ord('a') + agent)}' or 'G')")

@@ -173,6 +173,24 @@ def check_metrics(metrics_bytes: int, host_available: int | None = None,
 
 
 
+def check_map_tables(n_cells: int, learner: str, host_available: int | None = None) -> None:
+    """Refuse, before they are built, the [F, F] tables (distance, sight, danger) of a map too
+    large for them, for a learner that reads them (``options.PAIR_TABLE_LEARNERS``)."""
+    from twoobserve_jax.env import pair_table_bytes
+    from twoobserve_jax.options import PAIR_TABLE_LEARNERS
+
+    if learner not in PAIR_TABLE_LEARNERS:
+        return
+    need = pair_table_bytes(n_cells)
+    host_available = available_host_bytes() if host_available is None else host_available
+    if need > HOST_SHARE * host_available:
+        raise InsufficientMemory(
+            f"learner={learner!r} reads the map's distance, sight and danger tables of "
+            f"{n_cells:,} x {n_cells:,} cells: an estimated {human(need)}, more than "
+            f"{HOST_SHARE:.0%} of the {human(host_available)} of memory available. Use a "
+            f"smaller map, or a learner that needs no pair tables (il, js, mmdp, cq)")
+
+
 def temporary_memmap(shape) -> np.ndarray:
     """A zeroed int64 memory map in the temporary directory, its file already unlinked (the
     mapping lives on; the disk space is freed with the arrays)."""

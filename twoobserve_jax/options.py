@@ -10,6 +10,9 @@ LEARNER_NAMES = ("il", "js", "mmdp", "2observe", "cq", "loc")
 PAPER_LEARNERS = LEARNER_NAMES[:4]
 # The learners written for two agents (a map of other agent counts is refused before compiling).
 TWO_AGENT_LEARNERS = ("2observe", "cq", "loc")
+# The learners that read the map's [F, F] tables (distance, sight, danger); the others run
+# without them, so their start does not grow with the square of the map.
+PAIR_TABLE_LEARNERS = ("2observe", "loc")
 # Per-agent counts a learner adds to each episode's metrics row, after the returns.
 EPISODE_METRICS = {"cq": ("augmented", "overflow")}
 # The arithmetic of Q tables, GLA parameters and hyperparameters. float64 is the default: the

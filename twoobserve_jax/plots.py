@@ -153,8 +153,10 @@ LEGEND_LINES = 12
 
 
 def _spans_decades(values: np.ndarray) -> bool:
-    positive = values[np.isfinite(values) & (values > 0)]
-    return positive.size > 0 and positive.max() / positive.min() >= 30
+    """A log axis pays: every value is positive (a zero would vanish from it, and a curve at
+    zero is often the best one) and they span more than a decade and a half."""
+    finite = values[np.isfinite(values)]
+    return finite.size > 0 and finite.min() > 0 and finite.max() / finite.min() >= 30
 
 
 def _line_label(params: dict) -> str:

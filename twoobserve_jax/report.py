@@ -115,11 +115,20 @@ def sweep_table(directory, tail: int = DEFAULT_TAIL, by: str | None = None,
             row.update(greedy_summary({k: v[points].reshape(-1, *v.shape[2:])
                                        for k, v in sweep.evaluation.items()}))
         rows.append(row)
-    if sort is not None:
-        if not rows or sort not in rows[0]:
-            raise ConfigError(f"--sort {sort}: not a column ({', '.join(rows[0]) if rows else ''})")
-        rows.sort(key=lambda r: r[sort], reverse=descending)
+    if sort is not None and rows:
+        key = SORT_NAMES.get(sort, sort.replace(" ", "_"))
+        if key not in rows[0]:
+            names = [k for k in rows[0] if not k.endswith(("_low", "_high"))]
+            raise ConfigError(f"--sort {sort}: not a column; use a column's header "
+                              f"({', '.join(SORT_NAMES)}) or one of {', '.join(names)}")
+        rows.sort(key=lambda r: r[key], reverse=descending)
     return rows
+
+
+# The Markdown table's headers that name a row field of another name (``--sort`` takes both).
+SORT_NAMES = {"settles": "settle_episode", "truncated": "truncated_fraction",
+              "useful steps": "useful_steps", "greedy own steps": "greedy_own_steps",
+              "greedy collisions": "greedy_collisions"}
 
 
 def sweep_curves(directory, metric: str = "steps", window: int = DEFAULT_WINDOW,

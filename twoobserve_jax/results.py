@@ -18,7 +18,7 @@ import twoobserve_jax
 from twoobserve_jax import shards
 from twoobserve_jax.options import describe
 from twoobserve_jax.outputs import RESULT_KEYS, check_result_dir, write_directory
-from twoobserve_jax.reading import read_arrays, read_json
+from twoobserve_jax.reading import DamagedFile, read_arrays, read_json
 
 
 def versions() -> dict:
@@ -109,7 +109,13 @@ def load_evaluation(directory: str | os.PathLike) -> dict[str, np.ndarray] | Non
     """The greedy evaluation of a result directory (``evaluation.npz``: name -> [G, S, V],
     ``own_steps`` [G, S, V, n]), or None if the run had none."""
     path = Path(directory) / "evaluation.npz"
-    return read_arrays(path, ("steps", "own_steps")) if path.exists() else None
+    if not path.exists():
+        return None
+    arrays = read_arrays(path)
+    missing = [name for name in ("steps", "own_steps") if name not in arrays]
+    if missing and "lane_index" not in arrays:  # a shard without lanes has no arrays
+        raise DamagedFile(path, f"it has no array {', '.join(map(repr, missing))}")
+    return arrays
 
 
 MERGE_KEYS = ("learner", "map", "seeds", "episodes", "max_steps", "dtype", "grid", "points",
