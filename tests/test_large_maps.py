@@ -154,3 +154,22 @@ def test_show_aligns_numbers_of_any_width(tmp_path):
     numbered = done.stdout.split("cell numbers:\n")[1].splitlines()[:81]
     assert numbered[-2].endswith(" 1598 1599|") and numbered[1].startswith("| 0    1    2  ")
     assert len({len(line) for line in numbered}) == 1  # every line equally long
+
+
+def test_a_byte_order_mark_is_ignored_and_a_goal_without_its_start_is_named(tmp_path):
+    path = tmp_path / "bom.txt"
+    path.write_text("\ufeff" + open_map(3, 3), encoding="utf-8")
+    assert load_map(str(path)).n_free == 9
+    text = open_map(3, 3).replace(" 2 ", " . ", 1)  # agent 2's goal 'b' stays, its start goes
+    with pytest.raises(MapError, match=r"agent 2 has no start \(digit 2\), but its goal 'b' is "
+                                       r"here"):
+        parse_map(text, "nostart")
+
+
+def test_report_sorts_by_a_columns_header_and_plots_zero_curves_linearly():
+    from twoobserve_jax.plots import _spans_decades
+    from twoobserve_jax.report import SORT_NAMES
+
+    assert SORT_NAMES["settles"] == "settle_episode"
+    assert not _spans_decades(np.array([0.0, 0.5, 40.0]))  # a zero curve would vanish on log
+    assert _spans_decades(np.array([1.0, 40.0]))
