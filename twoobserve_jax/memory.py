@@ -181,13 +181,13 @@ def check_map_tables(n_cells: int, learner: str, host_available: int | None = No
 
     if learner not in PAIR_TABLE_LEARNERS:
         return
-    need = pair_table_bytes(n_cells)
+    need = STATE_COPIES * pair_table_bytes(n_cells)  # the host's tables and the device's
     host_available = available_host_bytes() if host_available is None else host_available
-    if need > HOST_SHARE * host_available:
+    if need > host_available:
         raise InsufficientMemory(
             f"learner={learner!r} reads the map's distance, sight and danger tables of "
-            f"{n_cells:,} x {n_cells:,} cells: an estimated {human(need)}, more than "
-            f"{HOST_SHARE:.0%} of the {human(host_available)} of memory available. Use a "
+            f"{n_cells:,} x {n_cells:,} cells: an estimated {human(need)} (a host and a "
+            f"device copy), more than the {human(host_available)} of memory available. Use a "
             f"smaller map, or a learner that needs no pair tables (il, js, mmdp, cq)")
 
 

@@ -24,8 +24,8 @@ def eta_text(progress) -> str:
     if progress.live_lanes == 0:
         return f"done in {progress.elapsed:.1f}s"
     if progress.longest_episode >= ETA_TRUSTED_EPISODE:
-        return (f"ETA unknown (a lane is in an episode of over {ETA_TRUSTED_EPISODE:,} steps, "
-                f"a heavy tail; --max-steps N caps episodes)")
+        return (f"ETA unknown (a lane is in a long episode, over {ETA_TRUSTED_EPISODE:,} "
+                f"steps: a heavy tail; --max-steps N caps episodes)")
     if fraction <= 0:
         return "ETA unknown"
     return f"ETA ~{progress.elapsed * (1 - fraction) / fraction:.0f}s"
