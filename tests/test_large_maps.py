@@ -85,7 +85,8 @@ def test_the_tables_equal_the_rules_cell_by_cell(name):
                            for a1 in range(N_ACTIONS) for a2 in range(N_ACTIONS))
             assert tables.collision_possible[c1, c2] == expected
     rows, cols = np.array(cells).T
-    assert np.array_equal(tables.distance, np.abs(rows[:, None] - rows) + np.abs(cols[:, None] - cols))
+    manhattan = np.abs(rows[:, None] - rows) + np.abs(cols[:, None] - cols)
+    assert np.array_equal(tables.distance, manhattan)
     for i, cell in enumerate(cells):
         for action in range(N_ACTIONS):
             nxt, bumped = grid.move(cell, action)

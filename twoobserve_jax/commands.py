@@ -12,17 +12,15 @@ import sys
 
 from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.options import PAIR_TABLE_LEARNERS, SEED_LIMIT, ConfigError
-from twoobserve_jax.shards import check_shard
 from twoobserve_jax.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir, is_figure,
                                     write_file)
+from twoobserve_jax.shards import check_shard
 
 # A run whose lower bound on steps needs longer than this at STEP_SECONDS a step is announced.
 LONG_RUN_SECONDS = 600.0
 STEP_SECONDS = 1e-7  # about one step of il or 2observe on one core (docs/speed.md)
 LARGE_METRICS_BYTES = 10 * 1000 ** 3
-# Building a sight table costs about this per pair of cells and step of the line between them
-# (env.sight_table); a build estimated longer than LONG_TABLES_SECONDS is announced.
-PAIR_STEP_SECONDS = 1e-7
+# A sight table whose build is estimated longer than this (env.sight_table_seconds) is announced.
 LONG_TABLES_SECONDS = 10.0
 
 
@@ -199,12 +197,13 @@ def _announce(experiment, workers: int, checkpoint) -> None:
               f"{workers} worker(s) that is at least {seconds / 3600:.1f} hours, and the first "
               f"episodes are much longer than the optimum", file=sys.stderr)
     if experiment.learner in PAIR_TABLE_LEARNERS:
-        grid = experiment.map
-        seconds = grid.n_free ** 2 / 2 * (grid.height + grid.width) / 3 * PAIR_STEP_SECONDS
+        from twoobserve_jax.env import sight_table_seconds
+
+        cells, seconds = experiment.map.n_free, sight_table_seconds(experiment.map)
         if seconds > LONG_TABLES_SECONDS:
             print(f"twoobserve: note: {experiment.learner} reads the map's sight table "
-                  f"({grid.n_free:,} x {grid.n_free:,} cells); building it takes about "
-                  f"{seconds:.0f} s", file=sys.stderr)
+                  f"({cells:,} x {cells:,} cells); building it takes about {seconds:.0f} s",
+                  file=sys.stderr)
     metrics = int(np.prod(experiment.metrics_shape, dtype=np.int64)) * 8
     mapped = not memory.fits_in_memory(metrics) or workers > 1 or checkpoint is not None
     if metrics > LARGE_METRICS_BYTES or (mapped and metrics > LARGE_METRICS_BYTES / 10):

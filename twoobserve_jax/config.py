@@ -194,6 +194,7 @@ def check_evaluation(episodes) -> int:
     except (TypeError, ValueError):
         count = -1
     if count != episodes or not 0 <= count <= MAX_EVALUATION_EPISODES:
-        raise ConfigError(f"evaluation_episodes={episodes!r}: the greedy evaluation's episodes per seed must be "
-                          f"an integer in [0, {MAX_EVALUATION_EPISODES:,}] (0: no evaluation)")
+        raise ConfigError(f"evaluation_episodes={episodes!r}: the greedy evaluation's episodes "
+                          f"per seed must be an integer in [0, {MAX_EVALUATION_EPISODES:,}] "
+                          f"(0: no evaluation)")
     return count

@@ -30,14 +30,14 @@ import numpy as np
 
 from twoobserve_jax.dynamics import (N_ACTIONS, Motion, goal_flags_collide,  # noqa: F401
                                      joint_optimum, motion, pair_collides)
-from twoobserve_jax.gridmap import GridMap
+from twoobserve_jax.gridmap import MAX_FREE_CELLS, GridMap
 
 REWARD_GOAL = 20
 REWARD_COLLISION = -10
 REWARD_WALL = -1
 
-# Bit fields of EnvTables.move (cell numbers fit in 16 bits).
-MOVE_CELL_MASK = 0xFFFF
+# Bit fields of EnvTables.move: the cell number's field holds every cell of a map.
+MOVE_CELL_MASK = MAX_FREE_CELLS
 MOVE_BUMP, MOVE_GOAL_NEXT, MOVE_GOAL_OWN = 1 << 16, 1 << 17, 1 << 18
 
 
@@ -186,9 +186,9 @@ def would_collide(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> j
 PAIR_CHUNK = 1 << 20
 
 
-def _row_chunks(n_cells: int, columns: int):
-    """Ranges of rows [begin, end) of an [F, columns] pair table, each of about PAIR_CHUNK."""
-    rows = max(1, PAIR_CHUNK // max(columns, 1))
+def _row_chunks(n_cells: int):
+    """Ranges of rows [begin, end) of an [F, F] pair table, each of about PAIR_CHUNK pairs."""
+    rows = max(1, PAIR_CHUNK // max(n_cells, 1))
     return [(begin, min(begin + rows, n_cells)) for begin in range(0, n_cells, rows)]
 
 
@@ -202,7 +202,7 @@ def sight_table(grid: GridMap) -> np.ndarray:
     coords = np.asarray(grid.free_cells, np.int64).reshape(-1, 2)
     n_cells = len(coords)
     sight = np.eye(n_cells, dtype=bool)
-    for begin, end in _row_chunks(n_cells, n_cells):
+    for begin, end in _row_chunks(n_cells):
         a, b = np.nonzero(np.arange(begin, end)[:, None] < np.arange(n_cells)[None, :])
         a = a + begin
         visible = _lines_clear(grid, coords[a], coords[b])
@@ -244,7 +244,7 @@ def danger_table(next_cell: np.ndarray, is_goal: np.ndarray) -> np.ndarray:
     n_cells = len(next_cell)
     cells = np.arange(n_cells)
     possible = np.zeros((n_cells, n_cells), bool)
-    for begin, end in _row_chunks(n_cells, n_cells):
+    for begin, end in _row_chunks(n_cells):
         own = cells[begin:end, None]
         for a1 in range(N_ACTIONS):
             for a2 in range(N_ACTIONS):
@@ -257,6 +257,16 @@ def danger_table(next_cell: np.ndarray, is_goal: np.ndarray) -> np.ndarray:
 def pair_table_bytes(n_cells: int) -> int:
     """What the [F, F] tables (distance int32, sight and danger bool) take."""
     return 6 * n_cells * n_cells
+
+
+# ``sight_table`` costs about this per pair of cells and step of the line between them.
+SIGHT_STEP_SECONDS = 1e-7
+
+
+def sight_table_seconds(grid: GridMap) -> float:
+    """About how long ``sight_table`` takes on ``grid``: its pairs times their mean line
+    length (about a third of the map's height plus width)."""
+    return grid.n_free ** 2 / 2 * (grid.height + grid.width) / 3 * SIGHT_STEP_SECONDS
 
 
 def build_tables(grid: GridMap, pairs: bool = True) -> EnvTables:

@@ -21,7 +21,8 @@ def check_shard(shard) -> tuple[int, int]:
     try:
         index, count = (int(x) for x in shard)
     except (TypeError, ValueError):
-        raise ConfigError(f"shard={shard!r}: a shard is (I, N) with integers, e.g. (0, 4)") from None
+        raise ConfigError(f"shard={shard!r}: a shard is (I, N) with integers, e.g. "
+                          f"(0, 4)") from None
     if count < 1 or not 0 <= index < count:
         raise ConfigError(f"shard=({index}, {count}): need N >= 1 and 0 <= I < N")
     return index, count
