@@ -55,8 +55,8 @@ def default_program(learner: str, tables, lanes: int, episodes: int, chunk: int 
     import jax.numpy as jnp
     import numpy as np
 
-    from twoobserve_jax.learners import HParams, make_learner
     from twoobserve_jax.engine import make_program
+    from twoobserve_jax.learners import HParams, make_learner
 
     hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
     chunks = None if chunk is None else tuple(sorted({chunk, 1}, reverse=True))
@@ -67,8 +67,8 @@ def default_program(learner: str, tables, lanes: int, episodes: int, chunk: int 
 def thunk_step_kernels(learner: str, tables, lanes: int = 16) -> dict:
     """The kernels a step of a ``lanes``-lane chunk launches with its scatters kept (the thunk
     runtime; a chunk of at most 16 lanes otherwise runs as one kernel)."""
-    from twoobserve_jax import writes
     from twoobserve_jax.engine.kernels import step_kernels
+    from twoobserve_jax.primitives import writes
 
     kept, writes.SEQUENTIAL_MAX_LANES = writes.SEQUENTIAL_MAX_LANES, 0
     try:
@@ -86,13 +86,13 @@ def chunk_of(state, lanes: int):
 def measure_kernels() -> dict:
     import jax
 
-    from twoobserve_jax import env
-    from twoobserve_jax.gridmap import load_map
     from twoobserve_jax.engine.kernels import block_in_one_kernel
+    from twoobserve_jax.world import tables as world_tables
+    from twoobserve_jax.world.gridmap import load_map
 
     out = {}
     with jax.enable_x64(True):
-        tables = env.build_tables(load_map("tunnel_to_goal"))
+        tables = world_tables.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
             out[learner] = {"step_kernels_16": thunk_step_kernels(learner, tables),
                             **{f"one_kernel_{lanes}": block_in_one_kernel(
@@ -105,9 +105,9 @@ def measure_kernels() -> dict:
 
 
 def measure_latency() -> dict:
-    from twoobserve_jax.processes import cores
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.cache import enable_compilation_cache
+    from twoobserve_jax.engine.cache import enable_compilation_cache
+    from twoobserve_jax.processes import cores
 
     enable_compilation_cache()
     cores.pin()
@@ -129,7 +129,7 @@ def measure_latency() -> dict:
 
 def measure_grid(seeds: int, episodes: int, max_steps: int | None) -> dict:
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.cache import enable_compilation_cache
+    from twoobserve_jax.engine.cache import enable_compilation_cache
 
     enable_compilation_cache()
     start = time.perf_counter()
@@ -156,7 +156,7 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     import numpy as np
 
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.cache import enable_compilation_cache
+    from twoobserve_jax.engine.cache import enable_compilation_cache
 
     alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]
     epsilons = [round(float(e), 4) for e in np.linspace(0.02, 0.2, 10)]
@@ -220,16 +220,17 @@ def measure_maps(blocks: int = 8) -> dict:
     default; ``blocks`` calls after two of warm-up, unbounded episodes, pinned), float64."""
     import jax
 
-    from twoobserve_jax import env, memory
-    from twoobserve_jax.processes import cores
-    from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
     from twoobserve_jax.engine.kernels import block_in_one_kernel
+    from twoobserve_jax.processes import cores
+    from twoobserve_jax.run import memory
+    from twoobserve_jax.world import tables as world_tables
+    from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
 
     cores.pin()
     out = {}
     with jax.enable_x64(True):
         for name in BUNDLED_MAPS:
-            tables = env.build_tables(load_map(name))
+            tables = world_tables.build_tables(load_map(name))
             for learner in LEARNERS:
                 row = {}
                 for lanes in (1, 16, 256, "serial_32"):
@@ -258,15 +259,15 @@ def measure_sparse(warmup: int = 40, blocks: int = 8) -> dict:
     steady-state step in microseconds (see the module docstring, part 7)."""
     import jax
 
-    from twoobserve_jax import env
-    from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
     from twoobserve_jax.processes import cores
+    from twoobserve_jax.world import tables as world_tables
+    from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
 
     cores.pin()
     out = {}
     with jax.enable_x64(True):
         for name in BUNDLED_MAPS:
-            tables = env.build_tables(load_map(name))
+            tables = world_tables.build_tables(load_map(name))
             for learner in SPARSE_LEARNERS:
                 program = default_program(learner, tables, 1, 10**6)
                 out[f"{name} {learner}"] = {
@@ -282,7 +283,7 @@ def measure_cq_sweep(episodes: int = 20) -> dict:
     import numpy as np
 
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.cache import enable_compilation_cache
+    from twoobserve_jax.engine.cache import enable_compilation_cache
 
     enable_compilation_cache()
     alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]
@@ -314,15 +315,15 @@ def measure_profile(lanes: int = 256, top: int = 8) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from twoobserve_jax import env
-    from twoobserve_jax.processes import cores
-    from twoobserve_jax.gridmap import load_map
     from twoobserve_jax.engine import BLOCK_STEPS
+    from twoobserve_jax.processes import cores
+    from twoobserve_jax.world import tables as world_tables
+    from twoobserve_jax.world.gridmap import load_map
 
     cores.pin()
     out = {}
     with jax.enable_x64(True), tempfile.TemporaryDirectory() as trace_dir:
-        tables = env.build_tables(load_map("tunnel_to_goal"))
+        tables = world_tables.build_tables(load_map("tunnel_to_goal"))
         for learner in LEARNERS:
             program = default_program(learner, tables, lanes, 10**6, chunk=lanes)
             block = program.executable(program.sizes[0])

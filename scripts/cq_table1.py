@@ -13,7 +13,7 @@ cause of a difference (cq with reward noise, another window or another discount)
     python scripts/cq_table1.py [--out results] [--cap cit:il=10000 ...] [--workers N]
 
 Programs keep records in OUT/.cq_table1_programs until the files are written, so the same
-command run again goes on where it stopped (``twoobserve_jax.protocol``).
+command run again goes on where it stopped (``twoobserve_jax.protocols.common``).
 """
 
 from __future__ import annotations
@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from twoobserve_jax.analysis import aggregate, greedy_summary
-from twoobserve_jax.cache import enable_compilation_cache
-from twoobserve_jax.gridmap import load_map
-from twoobserve_jax.protocol import FULL, jsonable, protocol, remove_records, run_programs
-from twoobserve_jax.outputs import replace_files
+from twoobserve_jax.analysis.statistics import aggregate, greedy_summary
+from twoobserve_jax.engine.cache import enable_compilation_cache
+from twoobserve_jax.files.outputs import replace_files
+from twoobserve_jax.protocols.common import FULL, jsonable, protocol, remove_records, run_programs
+from twoobserve_jax.world.gridmap import load_map
 
 # The CQ paper's Table 1 (greedy steps, the mean over agents; cq's states per agent).
 PAPER = {"tunnel_to_goal": {"il": 11.0, "js": 13.3, "cq": 10.6, "states": 27},
@@ -54,7 +54,7 @@ def best_mean_own_steps(grid) -> float:
     import heapq
     import itertools
 
-    from twoobserve_jax.dynamics import motion, pair_collides
+    from twoobserve_jax.world.dynamics import motion, pair_collides
 
     tables = motion(grid)
     n = len(tables.goal)

@@ -19,17 +19,18 @@ import sys
 import time
 from pathlib import Path
 
-from twoobserve_jax import glanet
-from twoobserve_jax.analysis import settle_text, summarise, window_text
+from twoobserve_jax.analysis.plots import comparison_figure
+from twoobserve_jax.analysis.statistics import settle_text, summarise, window_text
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.cache import enable_compilation_cache
-from twoobserve_jax.env import build_tables, joint_optimum
-from twoobserve_jax.gridmap import PAPER_MAPS, load_map
-from twoobserve_jax.paper import QUICK
-from twoobserve_jax.protocol import protocol
-from twoobserve_jax.plots import comparison_figure
-from twoobserve_jax.outputs import replace_files
-from twoobserve_jax.results import versions
+from twoobserve_jax.engine.cache import enable_compilation_cache
+from twoobserve_jax.files.outputs import replace_files
+from twoobserve_jax.files.results import versions
+from twoobserve_jax.learners import glanet
+from twoobserve_jax.protocols.common import protocol
+from twoobserve_jax.protocols.paper import QUICK
+from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
+from twoobserve_jax.world.search import joint_optimum
+from twoobserve_jax.world.tables import build_tables
 
 # name: (2observe options, what it is)
 VARIANTS = {

@@ -17,11 +17,11 @@ import argparse
 import json
 from pathlib import Path
 
+from twoobserve_jax.analysis.plots import transfer_figure
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.cache import enable_compilation_cache
-from twoobserve_jax.gridmap import BUNDLED_MAPS, PAPER_MAPS
-from twoobserve_jax.plots import transfer_figure
-from twoobserve_jax.outputs import replace_files
+from twoobserve_jax.engine.cache import enable_compilation_cache
+from twoobserve_jax.files.outputs import replace_files
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS, PAPER_MAPS
 
 
 def main() -> int:

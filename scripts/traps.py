@@ -45,7 +45,7 @@ def parse_caps(text: str) -> list[int | None]:
 
 def run_config(map_name, learner, seeds, episodes, cap, dtype) -> dict:
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.progress import ProgressPrinter
+    from twoobserve_jax.run.progress import ProgressPrinter
 
     label = f"cap={cap or 'none'} {dtype}"
     result = run_experiment(map_name, learner, seeds=seeds, episodes=episodes, max_steps=cap,
@@ -120,7 +120,7 @@ def main() -> int:
         return 2
     configs = [(cap, dtype) for cap in caps for dtype in dtypes]
     start = time.perf_counter()
-    from twoobserve_jax.cache import enable_compilation_cache
+    from twoobserve_jax.engine.cache import enable_compilation_cache
     from twoobserve_jax.processes.pool import WorkerPool
 
     enable_compilation_cache()
@@ -129,8 +129,8 @@ def main() -> int:
     record = {"command": "python scripts/traps.py " + " ".join(sys.argv[1:]),
               "settings": {**vars(args), "caps": caps, "dtypes": dtypes},
               "rows": rows, "wall_seconds": time.perf_counter() - start}
-    from twoobserve_jax.outputs import replace_files
-    from twoobserve_jax.results import versions
+    from twoobserve_jax.files.outputs import replace_files
+    from twoobserve_jax.files.results import versions
     record["versions"] = versions()
 
     def write(tmp: Path) -> None:

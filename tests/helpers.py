@@ -4,8 +4,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from twoobserve_jax import load_map
-from twoobserve_jax.env import EnvState, EnvTables, build_tables, step
 from twoobserve_jax.learners import HParams
+from twoobserve_jax.world.env import EnvState, step
+from twoobserve_jax.world.tables import EnvTables, build_tables
 
 ALPHA, GAMMA = 0.05, 0.9
 
@@ -41,8 +42,8 @@ def td(q, r, q_next_max, terminal):
 def small_program(name, map_name, lanes, episodes=10, chunks=None):
     """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on the rules' defaults, in chunks
     of ``chunks`` (default: the runner's). Call it inside ``jax.enable_x64(True)``."""
-    from twoobserve_jax.learners import make_learner
     from twoobserve_jax.engine import make_program
+    from twoobserve_jax.learners import make_learner
 
     tables = build_tables(load_map(map_name))
     learner = make_learner(name, tables, dtype="float64")

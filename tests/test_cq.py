@@ -9,11 +9,12 @@ import pytest
 from scipy import stats
 
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.env import EnvState, EnvTables, build_tables, step
-from twoobserve_jax.gridmap import load_map, parse_map
 from twoobserve_jax.learners import make_learner
 from twoobserve_jax.learners.cq import t_test_rejects
 from twoobserve_jax.learners.single_agent import critical_values, prior_q, prior_reward
+from twoobserve_jax.world.env import EnvState, step
+from twoobserve_jax.world.gridmap import load_map, parse_map
+from twoobserve_jax.world.tables import EnvTables, build_tables
 
 from helpers import hparams
 

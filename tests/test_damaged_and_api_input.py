@@ -7,7 +7,7 @@ import shutil
 import pytest
 
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.cli import main
+from twoobserve_jax.cli.parser import main
 from twoobserve_jax.options import ConfigError
 
 

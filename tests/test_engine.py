@@ -49,8 +49,8 @@ def test_chunk_plans_cover_the_live_lanes_and_shrink():
 @pytest.mark.parametrize("menu,first", [((16, 1), (16, 16) + (1,) * 8),
                                         ((16, 4), (16, 16, 4, 4)), (None, (32, 32))])
 def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(menu, first, monkeypatch):
-    from twoobserve_jax import host
     from twoobserve_jax.engine import program
+    from twoobserve_jax.run import host
 
     deals = []
     deal = host.LaneSet._deal
@@ -92,8 +92,8 @@ STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 58}
 def test_step_kernel_count_does_not_grow(name, map_name, monkeypatch):
     import jax
 
-    from twoobserve_jax import writes
     from twoobserve_jax.engine.kernels import step_kernels
+    from twoobserve_jax.primitives import writes
 
     monkeypatch.setattr(writes, "SEQUENTIAL_MAX_LANES", 0)  # the 16-lane chunk's thunk runtime
     with jax.enable_x64(True):
@@ -106,8 +106,9 @@ def test_step_kernel_count_does_not_grow(name, map_name, monkeypatch):
 def test_small_chunks_run_their_block_as_one_kernel(name):
     import jax
 
-    from twoobserve_jax import backend, writes
     from twoobserve_jax.engine.kernels import block_in_one_kernel, step_kernels
+    from twoobserve_jax.primitives import backend
+    from twoobserve_jax.primitives import writes
 
     if not backend.small_loops_enabled():
         pytest.skip("XLA_FLAGS set by the user: small loops stay on the thunk runtime")
@@ -127,7 +128,7 @@ def test_small_chunks_run_their_block_as_one_kernel(name):
 @pytest.mark.parametrize("name,params", [("il", {}), ("js", {}), ("mmdp", {}),
                                          ("2observe", {}), ("2observe", {"danger": "imminent"})])
 def test_one_kernel_blocks_give_the_thunk_runtimes_results_bit_for_bit(name, params, monkeypatch):
-    from twoobserve_jax import writes
+    from twoobserve_jax.primitives import writes
 
     # (a run where a fused multiply-add once made mmdp's table one ulp off)
     kwargs = dict(seeds=4, episodes=150, max_steps=3_000, params=params, save_tables=True)

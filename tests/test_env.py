@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 
 from twoobserve_jax import BUNDLED_MAPS, load_map
-from twoobserve_jax.env import EnvState, build_tables, joint_optimum, step
+from twoobserve_jax.world.dynamics import motion
+from twoobserve_jax.world.env import EnvState, step
+from twoobserve_jax.world.search import joint_optimum, shortest_paths
+from twoobserve_jax.world.tables import build_tables
 
 MAPS = list(BUNDLED_MAPS)
 OFFSETS = [(-1, 0), (0, 1), (1, 0), (0, -1)]
@@ -101,7 +104,7 @@ def test_step_matches_reference_exhaustively(name):
 def test_breadth_first_optima(name, optimum, shortest):
     grid = load_map(name)
     assert joint_optimum(build_tables(grid)) == optimum
-    assert [grid.shortest_path(k) for k in range(2)] == shortest
+    assert shortest_paths(motion(grid)) == shortest
 
 
 @pytest.mark.parametrize("name", MAPS)

@@ -6,14 +6,13 @@ import numpy as np
 import pytest
 
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.config import ConfigError
 from twoobserve_jax.engine.evaluation import EVALUATION_NAMES, make_evaluation
-from twoobserve_jax.env import EnvTables, build_tables
-from twoobserve_jax.gridmap import parse_map
 from twoobserve_jax.learners import make_learner
 from twoobserve_jax.learners.qlearning import CachedQ
 from twoobserve_jax.learners.single_agent import prior_q
-from twoobserve_jax.options import EVAL_STEP_CAP
+from twoobserve_jax.options import EVAL_STEP_CAP, ConfigError
+from twoobserve_jax.world.gridmap import parse_map
+from twoobserve_jax.world.tables import EnvTables, build_tables
 
 from helpers import hparams
 

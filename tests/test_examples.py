@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from twoobserve_jax.cli import build_parser, main
+from twoobserve_jax.cli.parser import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twoobserve_jax.results import load_result
+from twoobserve_jax.files.results import load_result
 
 ROOT = Path(__file__).resolve().parents[1]
 LONG = ["run", "--map", "tunnel_to_goal", "--learner", "il", "--seeds", "4", "--episodes",

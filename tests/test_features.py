@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.features import FeatureMap
-from twoobserve_jax.results import save_result
+from twoobserve_jax.files.results import save_result
+from twoobserve_jax.learners.features import FeatureMap
 
 
 def near(tables, own, other):
@@ -28,7 +28,7 @@ def test_a_user_feature_map_runs_and_learns(tmp_path):
     config = json.loads((path / "config.json").read_text())
     assert config["points"][0]["features"] == "near"
     # The GLA learned to coordinate when near and not when far.
-    from twoobserve_jax import gla
+    from twoobserve_jax.learners import gla
     u = result.final_state["u"][0]
     p_near = np.mean([float(gla.probabilities(jnp.asarray(u[s, a]), jnp.asarray([1.0, 1.0]))[1])
                       for s in range(3) for a in range(2)])

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from twoobserve_jax import gla
-from twoobserve_jax.features import make_feature_map
+from twoobserve_jax.learners import gla
+from twoobserve_jax.learners.features import make_feature_map
 from helpers import tables_of
 
 jax.config.update("jax_enable_x64", False)

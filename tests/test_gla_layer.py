@@ -11,15 +11,16 @@ import optax
 import pytest
 
 from helpers import GAMMA, hparams, one_lane_state, tables_of, transition
-from twoobserve_jax import gla, glanet, rng
 from twoobserve_jax.api import load_gla, run_experiment
-from twoobserve_jax.cli import main
-from twoobserve_jax.config import ConfigError, resolve_points
-from twoobserve_jax.features import make_feature_map
-from twoobserve_jax.learners import make_learner
+from twoobserve_jax.cli.parser import main
+from twoobserve_jax.files.results import result_config
+from twoobserve_jax.learners import gla, glanet, make_learner
 from twoobserve_jax.learners.base import Decision
+from twoobserve_jax.learners.features import make_feature_map
 from twoobserve_jax.learners.twoobserve import MAX_STEP_REWARD, GlaStep
-from twoobserve_jax.results import result_config
+from twoobserve_jax.options import ConfigError
+from twoobserve_jax.primitives import rng
+from twoobserve_jax.run.config import resolve_points
 
 LIVE = jnp.ones(1, bool)
 
@@ -299,7 +300,7 @@ def test_return_feedback_with_a_baseline():
 
 
 def test_a_grid_over_networks_keeps_each_points_parameters(tmp_path):
-    from twoobserve_jax.results import save_result
+    from twoobserve_jax.files.results import save_result
 
     result = run_experiment("isr", "2observe", seeds=2, episodes=20,
                             grid={"gla_network": ["2-1", "single"]}, save_tables=True)

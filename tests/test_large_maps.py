@@ -9,9 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from twoobserve_jax.dynamics import N_ACTIONS, joint_optimum, motion, pair_collides
-from twoobserve_jax.env import build_tables
-from twoobserve_jax.gridmap import ACTION_OFFSETS, BUNDLED_MAPS, MapError, load_map, parse_map
+from twoobserve_jax.world.dynamics import N_ACTIONS, motion, pair_collides
+from twoobserve_jax.world.gridmap import ACTION_OFFSETS, BUNDLED_MAPS, MapError, load_map, parse_map
+from twoobserve_jax.world.search import joint_optimum
+from twoobserve_jax.world.tables import build_tables
 
 
 def reference_line_of_sight(grid, a, b):
@@ -139,7 +140,7 @@ def test_a_100x100_map_starts_il_at_once_and_refuses_js_at_once(tmp_path):
 
 
 def test_pair_tables_too_large_are_refused_before_they_are_built():
-    from twoobserve_jax import memory
+    from twoobserve_jax.run import memory
 
     memory.check_map_tables(60_000, "il", host_available=10 ** 9)  # il reads none
     with pytest.raises(memory.InsufficientMemory, match=r"learner='2observe' reads the map's "
@@ -168,8 +169,8 @@ def test_a_byte_order_mark_is_ignored_and_a_goal_without_its_start_is_named(tmp_
 
 
 def test_report_sorts_by_a_columns_header_and_plots_zero_curves_linearly():
-    from twoobserve_jax.plots import _spans_decades
-    from twoobserve_jax.report import SORT_NAMES
+    from twoobserve_jax.analysis.plots import _spans_decades
+    from twoobserve_jax.analysis.report import SORT_NAMES
 
     assert SORT_NAMES["settles"] == "settle_episode"
     assert not _spans_decades(np.array([0.0, 0.5, 40.0]))  # a zero curve would vanish on log

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from helpers import hparams, one_lane_state, tables_of, td, transition
-from twoobserve_jax.env import would_collide, EnvState
 from twoobserve_jax.learners import make_learner, sizes
 from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy
 from twoobserve_jax.learners.tabular import QState, joint_index, no_coordination
 from twoobserve_jax.learners.twoobserve import coordinate
+from twoobserve_jax.world.env import EnvState, would_collide
 
 N, E, S, W = range(4)
 LIVE = jnp.ones(1, bool)
@@ -251,9 +251,9 @@ def test_sizes_equal_the_papers():
 def test_cached_q_rows_stay_exact(name):
     """The rows a learner caches (current and start state) equal its tables' rows after every
     step of a run with collisions, goals and resets, so reading the cache is reading Q."""
-    from twoobserve_jax import env as environment
     from twoobserve_jax.learners.qlearning import q_rows
     from twoobserve_jax.learners.tabular import joint_index
+    from twoobserve_jax.world import env as environment
 
     grid, tables = tables_of("isr")
     learner = make_learner(name, tables)

@@ -3,7 +3,7 @@
 import pytest
 
 from twoobserve_jax import BUNDLED_MAPS, MapError, load_map, parse_map
-from twoobserve_jax.gridmap import bundled_map_path
+from twoobserve_jax.world.gridmap import bundled_map_path
 
 N, E, S, W = range(4)
 
@@ -130,7 +130,7 @@ SPEC_MAPS = {"tunnel_to_goal": (25, 10, 11), "two_robot": (36, 10, 10), "isr": (
 def test_maps_command_lists_every_map_with_specs_figures(capsys):
     import json
 
-    from twoobserve_jax.cli import main
+    from twoobserve_jax.cli.parser import main
 
     assert main(["maps", "--format", "json"]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from twoobserve_jax.cli import build_parser, main
+from twoobserve_jax.cli.parser import build_parser, main
 
 
 def test_a_huge_seed_count_is_refused_at_once_and_writes_nothing(tmp_path):
@@ -34,7 +34,7 @@ def test_seeds_out_of_range_name_their_flags(tmp_path, capsys):
 
 
 def test_listing_the_maps_compiles_nothing():
-    code = ("import sys; from twoobserve_jax.cli import main; main(['maps']); "
+    code = ("import sys; from twoobserve_jax.cli.parser import main; main(['maps']); "
             "print('jax' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60)
@@ -109,8 +109,8 @@ def test_params_lists_a_learners_parameters_and_only_those(capsys):
 
 
 def test_a_long_run_and_large_metrics_are_announced_before_they_start(capsys):
-    from twoobserve_jax.commands import _announce
-    from twoobserve_jax.experiment import prepare
+    from twoobserve_jax.cli.commands import _announce
+    from twoobserve_jax.run.experiment import prepare
 
     experiment = prepare("tunnel_to_goal", "il", seeds=10, episodes=100_000_000)
     _announce(experiment, 1, None)
@@ -132,8 +132,8 @@ def test_a_terminals_progress_line_fits_its_width(monkeypatch):
     import os as _os
     import shutil
 
-    from twoobserve_jax.host import Progress
-    from twoobserve_jax.progress import ProgressPrinter
+    from twoobserve_jax.run.host import Progress
+    from twoobserve_jax.run.progress import ProgressPrinter
 
     monkeypatch.setattr(shutil, "get_terminal_size", lambda fallback=None: _os.terminal_size((80, 24)))
     stream = io.StringIO()

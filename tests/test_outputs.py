@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from twoobserve_jax.cli import main
+from twoobserve_jax.cli.parser import main
 
 RUN = ["run", "--map", "isr", "--learner", "il", "--seeds", "1", "--episodes", "3", "--quiet",
        "--eval", "0"]

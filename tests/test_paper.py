@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from twoobserve_jax.analysis import aggregate, moving_average, settle_episode
-from twoobserve_jax.cli import main
-from twoobserve_jax.paper import OUTPUT_FILES
+from twoobserve_jax.analysis.statistics import aggregate, moving_average, settle_episode
+from twoobserve_jax.cli.parser import main
+from twoobserve_jax.protocols.paper import OUTPUT_FILES
 
 
 @pytest.fixture(scope="module")

@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 
 from twoobserve_jax import load_map
-from twoobserve_jax.gridmap import ACTION_OFFSETS
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.cli import main
-from twoobserve_jax.env import build_tables
+from twoobserve_jax.cli.parser import main
+from twoobserve_jax.files.results import load_result
 from twoobserve_jax.learners import make_learner
-from twoobserve_jax.progress import ETA_TRUSTED_EPISODE, eta_text
-from twoobserve_jax.results import load_result
-from twoobserve_jax.host import Progress
+from twoobserve_jax.run.host import Progress
+from twoobserve_jax.run.progress import ETA_TRUSTED_EPISODE, eta_text
+from twoobserve_jax.world.dynamics import motion
+from twoobserve_jax.world.gridmap import ACTION_OFFSETS
+from twoobserve_jax.world.search import shortest_paths
+from twoobserve_jax.world.tables import build_tables
 
 S = 2  # action South
 TRAP = -1e-30  # a doorway value that float arithmetic never brings back to an exact tie with 0
@@ -47,7 +49,7 @@ def test_trapped_agent_escapes_in_one_unbounded_episode():
     assert unbounded.metrics["truncated"][0, 0, 0] == 0
     # Agent 1 reached its goal (the +20) in this one episode, after a long trap.
     assert unbounded.metrics["returns"][0, 0, 0, 0] >= 20 - steps
-    assert steps > 5 * grid.shortest_path(0)
+    assert steps > 5 * shortest_paths(motion(grid))[0]
     # A cap below that length sends it back to its start instead: truncated, no goal.
     capped = run_experiment(grid, "il", seeds=1, episodes=1, init_state={"q": q},
                             max_steps=steps // 2)

@@ -7,9 +7,10 @@ import chex
 import numpy as np
 import pytest
 
-from twoobserve_jax import analysis, report
-from twoobserve_jax.cli import main
-from twoobserve_jax.results import load_result
+from twoobserve_jax.analysis import report
+from twoobserve_jax.analysis import statistics as analysis
+from twoobserve_jax.cli.parser import main
+from twoobserve_jax.files.results import load_result
 
 ALPHAS, EPSILONS = (0.05, 0.3), (0.05, 0.1, 0.3)
 RUN = ["run", "--map", "tunnel_to_goal", "--learner", "il", "--seeds", "4", "--episodes", "40",

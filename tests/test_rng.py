@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from twoobserve_jax import rng
+from twoobserve_jax.primitives import rng
 
 
 def reference_words(keys, block, steps, words):

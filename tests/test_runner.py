@@ -11,9 +11,9 @@ import pytest
 from helpers import td
 from twoobserve_jax import load_map
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.cli import main
-from twoobserve_jax.results import load_result
+from twoobserve_jax.cli.parser import main
 from twoobserve_jax.engine import METRIC_NAMES
+from twoobserve_jax.files.results import load_result
 
 E = 1  # action East
 

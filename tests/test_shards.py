@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from twoobserve_jax.cli import main
-from twoobserve_jax.results import load_result
+from twoobserve_jax.cli.parser import main
+from twoobserve_jax.files.results import load_result
 
 RUN = ["run", "--map", "tunnel_to_goal", "--learner", "2observe", "--seeds", "3", "--episodes",
        "30", "--grid", "alpha=0.05,0.2", "--quiet", "--no-cache"]

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from twoobserve_jax.analysis.report import sweep_curves, sweep_table
 from twoobserve_jax.api import Checkpointing, run_experiment
-from twoobserve_jax.cli import main
-from twoobserve_jax.report import sweep_curves, sweep_table
+from twoobserve_jax.cli.parser import main
 
 RUN = dict(seeds=3, episodes=30000, save_tables=True)
 

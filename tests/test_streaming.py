@@ -10,14 +10,14 @@ import time
 import numpy as np
 import pytest
 
-from twoobserve_jax import memory
 from twoobserve_jax.api import Checkpointing, run_experiment
-from twoobserve_jax.checkpoint import CheckpointError, RunCheckpoint
-from twoobserve_jax.cli import main
-from twoobserve_jax.results import load_result
+from twoobserve_jax.cli.parser import main
 from twoobserve_jax.engine import BLOCK_STEPS, episode_rows_per_block
-from twoobserve_jax.env import build_tables
-from twoobserve_jax.gridmap import load_map
+from twoobserve_jax.files.checkpoint import CheckpointError, RunCheckpoint
+from twoobserve_jax.files.results import load_result
+from twoobserve_jax.run import memory
+from twoobserve_jax.world.gridmap import load_map
+from twoobserve_jax.world.tables import build_tables
 
 
 def equal(a, b):

@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from twoobserve_jax.cli import main
-from twoobserve_jax.gridmap import BUNDLED_MAPS
-from twoobserve_jax.suite import OUTPUT_FILES, PROGRAMS, parse_caps
-from twoobserve_jax.config import ConfigError
+from twoobserve_jax.cli.parser import main
+from twoobserve_jax.options import ConfigError
+from twoobserve_jax.protocols.suite import OUTPUT_FILES, PROGRAMS, parse_caps
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from twoobserve_jax.api import load_gla, run_experiment
-from twoobserve_jax.cli import main
-from twoobserve_jax.config import ConfigError
+from twoobserve_jax.cli.parser import main
+from twoobserve_jax.options import ConfigError
 
 
 @pytest.fixture(scope="module")

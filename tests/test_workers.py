@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from twoobserve_jax.api import prepare, resolve_workers, run_experiment
-from twoobserve_jax.cli import main
-from twoobserve_jax.features import FeatureMap
-from twoobserve_jax.results import load_result
+from twoobserve_jax.cli.parser import main
+from twoobserve_jax.files.results import load_result
+from twoobserve_jax.learners.features import FeatureMap
 
 
 def test_workers_give_the_one_process_result():
@@ -73,7 +73,7 @@ def fresh_persistent_cache(tmp_path):
     import jax
 
     before = (jax.config.jax_enable_compilation_cache, jax.config.jax_compilation_cache_dir)
-    from twoobserve_jax.cache import enable_compilation_cache
+    from twoobserve_jax.engine.cache import enable_compilation_cache
     enable_compilation_cache(tmp_path / "cache")
     jax.config.update("jax_enable_compilation_cache", True)
     yield

@@ -16,12 +16,12 @@ from typing import Any, Callable, Mapping, Sequence
 import jax
 import numpy as np
 
-from twoobserve_jax import config as cfg
-from twoobserve_jax.checkpoint import Checkpointing, RunCheckpoint
-from twoobserve_jax.execution import ExperimentResult, run_lanes
-from twoobserve_jax.experiment import Experiment, prepare
-from twoobserve_jax.host import Progress
-from twoobserve_jax.reading import read_arrays
+from twoobserve_jax.files.checkpoint import Checkpointing, RunCheckpoint
+from twoobserve_jax.files.reading import read_arrays
+from twoobserve_jax.options import ConfigError, DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES
+from twoobserve_jax.run.execution import ExperimentResult, run_lanes
+from twoobserve_jax.run.experiment import Experiment, prepare
+from twoobserve_jax.run.host import Progress
 
 __all__ = ["Checkpointing", "ExperimentResult", "Experiment", "Progress", "load_gla",
            "prepare", "resolve_workers", "run_experiment"]
@@ -34,10 +34,10 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
                    progress: Callable[[int, int, dict, Progress], None] | None = None,
                    init_state: Mapping[str, np.ndarray] | None = None,
                    shard: tuple[int, int] | None = None,
-                   dtype: str = cfg.DEFAULT_DTYPE,
+                   dtype: str = DEFAULT_DTYPE,
                    workers: int | str = 1,
                    checkpoint: Checkpointing | None = None,
-                   evaluation_episodes: int = cfg.DEFAULT_EVALUATION_EPISODES
+                   evaluation_episodes: int = DEFAULT_EVALUATION_EPISODES
                    ) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
@@ -128,9 +128,9 @@ def resolve_workers(workers, experiment: Experiment, shard=None) -> int:
         try:
             count = int(workers)
         except (TypeError, ValueError):
-            raise cfg.ConfigError(f"workers={workers!r}: use 'auto' or a count >= 1") from None
+            raise ConfigError(f"workers={workers!r}: use 'auto' or a count >= 1") from None
         if count < 1:
-            raise cfg.ConfigError(f"workers={count}: use 'auto' or a count >= 1")
+            raise ConfigError(f"workers={count}: use 'auto' or a count >= 1")
     if shard is not None or count == 1 or not experiment.picklable():
         return 1
     from twoobserve_jax.processes import cores
@@ -162,7 +162,7 @@ def load_gla(path):
     if path.is_dir():
         path = path / "tables.npz"
     if not path.exists():
-        raise cfg.ConfigError(f"--init-gla {path}: no saved GLA parameters there (run with "
+        raise ConfigError(f"--init-gla {path}: no saved GLA parameters there (run with "
                               f"--save-tables)")
     data = read_arrays(path)
     # u or u[layer], stacked over grid points, or per point with the suffix _point
@@ -174,7 +174,7 @@ def load_gla(path):
             key = -1 if point is None else int(point)
             found.setdefault(key, {})[None if layer is None else int(layer)] = name
     if not found:
-        raise cfg.ConfigError(f"--init-gla {path}: it holds no GLA parameters 'u' (a "
+        raise ConfigError(f"--init-gla {path}: it holds no GLA parameters 'u' (a "
                               f"2observe run's tables)")
     point = min(found)
     names = found[point]

@@ -29,8 +29,6 @@ MAX_EVALUATION_EPISODES = 10_000
 EVAL_STEP_CAP = 1_000
 
 
-
-
 def episode_metrics(learner: str) -> tuple[str, ...]:
     """The per-agent episode counts of ``learner`` (``EPISODE_METRICS``), none for most."""
     return EPISODE_METRICS.get(learner, ())
@@ -55,10 +53,10 @@ def as_flags(message: str) -> str:
 
 def describe(value):
     """An option as JSON: numbers and strings as they are, an object (a user's FeatureMap) by
-    its name, an optax transformation by its update function, else its repr."""
+    its name, an optax transformation as 'optax:' and its update function (no addresses, so
+    config files stay comparable), else its repr."""
     if isinstance(value, (int, float, str, bool)) or value is None:
         return value
     if callable(getattr(value, "init", None)) and callable(getattr(value, "update", None)):
-        from twoobserve_jax.gla import describe_optimizer
-        return describe_optimizer(value)
+        return "optax:" + getattr(value.update, "__qualname__", type(value).__name__)
     return getattr(value, "name", None) or repr(value)

@@ -29,12 +29,12 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from twoobserve_jax import env as environment
-from twoobserve_jax import rng, writes
 from twoobserve_jax.engine.lanes import (BLOCK_STEPS, COUNTER_DTYPE, STEPS, BlockOutput,
                                          LaneState, episode_rows_per_block, n_metrics)
 from twoobserve_jax.learners import Learner
 from twoobserve_jax.learners.base import Decision
+from twoobserve_jax.primitives import rng, writes
+from twoobserve_jax.world import env as environment
 
 
 class Blocks(NamedTuple):

@@ -18,10 +18,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from twoobserve_jax import env as environment
-from twoobserve_jax import rng
 from twoobserve_jax.engine.lanes import COUNTER_DTYPE
 from twoobserve_jax.options import EVAL_STEP_CAP
+from twoobserve_jax.primitives import rng
+from twoobserve_jax.world import env as environment
 
 EVALUATION_NAMES = ("steps", "collisions", "coordinations", "arrived")
 # Folded into a lane's raw key to give its evaluation stream (training uses the key's split).

@@ -3,7 +3,7 @@ and the benchmark, where a time is not.
 
 On XLA:CPU's thunk runtime every kernel of a step costs about 0.1 us to launch whatever the
 batch, so at small batches their count is the step's cost; a block compiled into one
-function (a "small call", ``twoobserve_jax.backend``) launches none per step.
+function (a "small call", ``twoobserve_jax.primitives.backend``) launches none per step.
 """
 
 from __future__ import annotations

@@ -12,8 +12,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from twoobserve_jax import env as environment
 from twoobserve_jax.options import episode_metrics
+from twoobserve_jax.world import env as environment
+from twoobserve_jax.world import search
 
 # Steps per block. Part of the random stream's definition: block b's words are drawn from
 # fold_in(lane key, b), so changing it changes every result.
@@ -90,9 +91,9 @@ class BlockOutput(NamedTuple):
 
 def episode_rows_per_block(tables: environment.EnvTables, max_steps: int | None) -> int:
     """How many episodes one lane can end in one block: the one under way when the block
-    starts, then at most one per shortest possible episode (``environment.fewest_steps``, or
+    starts, then at most one per shortest possible episode (``search.fewest_steps``, or
     the cap if shorter)."""
-    shortest = max(1, environment.fewest_steps(tables))
+    shortest = max(1, search.fewest_steps(tables))
     if max_steps is not None:
         shortest = min(shortest, max_steps)
     return 1 + (BLOCK_STEPS - 1) // shortest
@@ -104,3 +105,13 @@ def check_x64() -> None:
         raise RuntimeError("the engine needs 64-bit JAX types: build and execute programs "
                            "inside `with jax.enable_x64(True):` (api.run_experiment does this "
                            "itself, and restores the setting afterwards)")
+
+
+class Position(NamedTuple):
+    """Where a run stands between calls: enough, with the lane state, to go on from there
+    (block b's random words depend on the lane keys and b alone)."""
+
+    block_index: int = 0
+    executed_lane_steps: int = 0
+    useful_steps: int = 0
+    elapsed: float = 0.0

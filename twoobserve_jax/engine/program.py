@@ -4,7 +4,7 @@
 pure functions of ``engine.block`` jitted, lowered and compiled on first use, one executable
 per chunk size. A chunk's executable depends on its size alone, never on the run's lane
 count, so runs of other sizes or grids on the same map, learner and static options share it
-through the persistent compilation cache. The host loop (``twoobserve_jax.host``) keeps the
+through the persistent compilation cache. The host loop (``twoobserve_jax.run.host``) keeps the
 live lanes in chunks of these sizes (``plan_chunks``).
 
 Chunk sizes, by the device's platform: the last size is a serial chunk's (its lanes one
@@ -24,12 +24,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from twoobserve_jax import env as environment
 from twoobserve_jax.engine.block import make_blocks
 from twoobserve_jax.engine.evaluation import make_evaluation
 from twoobserve_jax.engine.lanes import check_x64, n_metrics
 from twoobserve_jax.learners import HParams, Learner
 from twoobserve_jax.options import EVAL_STEP_CAP
+from twoobserve_jax.world import env as environment
 
 CHUNK_SIZES = {"cpu": (32,), "default": (256, 1)}
 # A call costs the host about 0.1 ms whatever its size, so a chunk runs several blocks a

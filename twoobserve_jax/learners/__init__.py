@@ -8,13 +8,13 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
+from twoobserve_jax.learners import gla, glanet
 from twoobserve_jax.learners.base import HPARAM_SPECS, Decision, HParams, Learner
+from twoobserve_jax.learners.cq import LEARN_PRIOR, INDEX_LIMIT, make_cq
+from twoobserve_jax.learners.loc import make_loc
 from twoobserve_jax.learners.tabular import make_il, make_js, make_mmdp
 from twoobserve_jax.learners.twoobserve import (DANGER_MODES, FALLBACKS, FEEDBACKS,
                                                 make_twoobserve)
-from twoobserve_jax.learners.cq import LEARN_PRIOR, INDEX_LIMIT, make_cq
-from twoobserve_jax.learners.loc import make_loc
-from twoobserve_jax import gla, glanet
 from twoobserve_jax.options import LEARNER_NAMES
 
 
@@ -143,8 +143,8 @@ def sizes(grid_or_tables) -> dict[str, dict[str, int]]:
     """Learned values per learner on a map: {learner: {component: count, ..., "total": n}}.
 
     Takes a GridMap (or a map name/path) or its EnvTables."""
-    from twoobserve_jax.env import EnvTables, build_tables
-    from twoobserve_jax.gridmap import load_map
+    from twoobserve_jax.world.gridmap import load_map
+    from twoobserve_jax.world.tables import EnvTables, build_tables
 
     tables = grid_or_tables if isinstance(grid_or_tables, EnvTables) else build_tables(
         load_map(grid_or_tables))

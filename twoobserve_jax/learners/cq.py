@@ -37,11 +37,11 @@ import jax.numpy as jnp
 import jax.scipy.special
 import numpy as np
 
-from twoobserve_jax.env import N_ACTIONS
 from twoobserve_jax.learners import lanetables as lt
 from twoobserve_jax.learners.base import Decision, Learner, only_where
 from twoobserve_jax.learners.qlearning import epsilon_greedy, row_max
 from twoobserve_jax.learners.single_agent import critical_values, prior_q, prior_reward
+from twoobserve_jax.world.dynamics import N_ACTIONS
 
 LEARN_PRIOR = ("off", "on")
 INDEX_DTYPE = jnp.int16  # pool indices (capacities and cell counts up to INDEX_LIMIT)

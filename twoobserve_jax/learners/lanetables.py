@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from twoobserve_jax import writes
+from twoobserve_jax.primitives import writes
 
 
 def _lane_agent(shape: tuple[int, int]):

@@ -22,11 +22,11 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from twoobserve_jax.env import N_ACTIONS
 from twoobserve_jax.learners import lanetables as lt
 from twoobserve_jax.learners.base import Decision, Learner
 from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy, row_max
-from twoobserve_jax import rng
+from twoobserve_jax.primitives import rng
+from twoobserve_jax.world.dynamics import N_ACTIONS
 
 COORDINATE = N_ACTIONS  # the fifth action
 

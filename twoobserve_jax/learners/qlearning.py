@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from twoobserve_jax import rng, writes
+from twoobserve_jax.primitives import rng, writes
 
 
 def row_max(values: jnp.ndarray) -> jnp.ndarray:

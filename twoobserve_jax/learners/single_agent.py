@@ -14,10 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from twoobserve_jax.dynamics import N_ACTIONS
-
-REWARD_GOAL = 20.0
-REWARD_WALL = -1.0
+from twoobserve_jax.world.dynamics import N_ACTIONS, REWARD_GOAL, REWARD_WALL
 
 
 def prior_reward(tables) -> np.ndarray:

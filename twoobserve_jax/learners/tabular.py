@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from twoobserve_jax.env import N_ACTIONS
 from twoobserve_jax.learners.base import Decision, Learner
 from twoobserve_jax.learners.qlearning import CachedQ, cache_rows, cached_update, epsilon_greedy
+from twoobserve_jax.world.dynamics import N_ACTIONS
 
 QState = CachedQ
 """Q tables [B, K, S, A] and their rows at the current and start states (``CachedQ``)."""

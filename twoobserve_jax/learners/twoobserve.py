@@ -19,8 +19,8 @@ Per step (docs/rules.md, "Learners", 4):
 4. the Q tables learn from the executed actions.
 
 Extensions (static options, the paper's rule the default): ``gla_network`` (a network of GLA
-units instead of one, :mod:`twoobserve_jax.glanet`), ``gla_optimizer`` (the learning rule, an
-optax chain ending in eq. (5)'s bounded step, :func:`twoobserve_jax.gla.make_optimizer`) and
+units instead of one, :mod:`twoobserve_jax.learners.glanet`), ``gla_optimizer`` (the learning rule, an
+optax chain ending in eq. (5)'s bounded step, :func:`twoobserve_jax.learners.gla.make_optimizer`) and
 ``gla_feedback``: ``danger`` (the paper's immediate +-1) or ``return``: every GLA decision is
 reinforced by its agent's discounted return from that step until the GLA stops being
 consulted (out of sight, an agent absorbed) or the episode ends, scaled by
@@ -44,14 +44,16 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from twoobserve_jax import gla, glanet, rng
-from twoobserve_jax.env import (N_ACTIONS, REWARD_COLLISION, REWARD_GOAL, REWARD_WALL,
-                                pair_collides, would_collide)
-from twoobserve_jax.features import make_feature_map
+from twoobserve_jax.learners import gla, glanet
 from twoobserve_jax.learners.base import Decision, Learner, only_where
+from twoobserve_jax.learners.features import make_feature_map
 from twoobserve_jax.learners.qlearning import (CachedQ, argmax_random_ties, cache_rows,
-                                                epsilon_greedy)
+                                               epsilon_greedy)
 from twoobserve_jax.learners.tabular import independent_update
+from twoobserve_jax.options import describe
+from twoobserve_jax.primitives import rng
+from twoobserve_jax.world.dynamics import N_ACTIONS, REWARD_COLLISION, REWARD_GOAL, REWARD_WALL, pair_collides
+from twoobserve_jax.world.env import would_collide
 
 DANGER_MODES = ("possible", "imminent")
 
@@ -171,9 +173,9 @@ def consulted_at(tables, env_state) -> jnp.ndarray:
 def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network,
                     gla_optimizer, gla_feedback: str, dtype) -> Learner:
     """2observe for two agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
-    :class:`~twoobserve_jax.features.FeatureMap`, ``fallback`` in FALLBACKS (see
+    :class:`~twoobserve_jax.learners.features.FeatureMap`, ``fallback`` in FALLBACKS (see
     :func:`coordinate`), ``gla_network`` 'single' or layer widths ('4-1'), ``gla_optimizer`` a
-    name in :data:`twoobserve_jax.gla.OPTIMIZERS` or an optax transformation, ``gla_feedback``
+    name in :data:`twoobserve_jax.learners.gla.OPTIMIZERS` or an optax transformation, ``gla_feedback``
     in FEEDBACKS, ``dtype`` the arithmetic of the Q tables and GLA parameters (the initial
     parameters are drawn in float32 and converted, so both arithmetics start alike). Their
     defaults live in ``learners.STATIC_OPTIONS``; ``learners.make_learner`` applies them."""
@@ -341,7 +343,7 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
                                gain=jax.tree.map(reset, gain), baseline=baseline)
 
     static = {"danger": danger, "features": feature_map.name, "fallback": fallback,
-              "gla_network": model.name, "gla_optimizer": gla.describe_optimizer(gla_optimizer),
+              "gla_network": model.name, "gla_optimizer": describe(gla_optimizer),
               "gla_feedback": gla_feedback}
     return Learner(name="2observe", n_words=words_per_agent * n, init=init, act=act,
                    update=update, sync=sync, static=static,

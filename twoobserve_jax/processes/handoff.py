@@ -21,7 +21,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from twoobserve_jax.host import LaneSet, advance
+from twoobserve_jax.run.host import LaneSet, advance
 
 
 def _save(path: Path, arrays: dict) -> None:

@@ -23,12 +23,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from twoobserve_jax import shards
-from twoobserve_jax.execution import ExperimentResult, metrics_by_name, run_lanes
-from twoobserve_jax.experiment import Experiment
+from twoobserve_jax.files import shards
 from twoobserve_jax.processes.claims import CompileClaims
 from twoobserve_jax.processes.handoff import LaneHandoff
 from twoobserve_jax.processes.pool import WorkerPool
+from twoobserve_jax.run.execution import ExperimentResult, metrics_by_name, run_lanes
+from twoobserve_jax.run.experiment import Experiment
 
 RUN_PREFIX = "twoobserve-run-"
 
@@ -58,7 +58,7 @@ def run_shard(experiment: Experiment, shard: tuple[int, int], show_progress: boo
     shared file ``metrics_path``, and the result comes back without them."""
     progress = None
     if show_progress:
-        from twoobserve_jax.progress import ProgressPrinter
+        from twoobserve_jax.run.progress import ProgressPrinter
         progress = ProgressPrinter(f"worker {shard[0] + 1}/{shard[1]}", tty=False)
     sink = np.load(metrics_path, mmap_mode="r+")
     handoff = None

@@ -56,7 +56,7 @@ def main(argv: list[str]) -> int:
     import twoobserve_jax  # noqa: F401  (its XLA flags, before JAX starts)
 
     if cache_dir:
-        from twoobserve_jax.cache import enable_compilation_cache
+        from twoobserve_jax.engine.cache import enable_compilation_cache
         enable_compilation_cache(cache_dir)
     if script:
         load_script(script)

@@ -17,6 +17,8 @@ Each refusal names the option, the path as the user gave it and what was found t
 from __future__ import annotations
 
 import json
+import csv
+import io
 import os
 import shutil
 import tempfile
@@ -228,3 +230,14 @@ def replace_files(out, names, write) -> Path:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out
+
+
+def csv_text(rows: list[dict]) -> str:
+    """Rows of one table as CSV: a header of the first row's keys, then one line per row (no
+    rows: empty). The one CSV writer of the package's outputs."""
+    buffer = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return buffer.getvalue()

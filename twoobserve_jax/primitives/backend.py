@@ -4,7 +4,7 @@ On XLA:CPU a block's scan is a loop of kernels (thunks), each costing about 0.1 
 whatever the batch. XLA:CPU can instead compile a whole while loop into one function (its
 "small call") if the loop holds no scatter, sort or custom call and accesses fewer bytes than
 ``xla_cpu_small_while_loop_byte_threshold``, whose default is far below any block's. This
-module raises that threshold; :mod:`twoobserve_jax.writes` makes a small chunk's block
+module raises that threshold; :mod:`twoobserve_jax.primitives.writes` makes a small chunk's block
 scatter-free, so its whole scan runs as one kernel, while a wide chunk keeps its scatters and
 the thunk runtime, which is faster there. The arithmetic is the same: metrics and tables are
 bit-identical either way (tests/test_engine.py). Measurements: docs/speed.md.

@@ -14,10 +14,11 @@ from typing import Any, Mapping, Sequence
 import jax
 import numpy as np
 
-from twoobserve_jax import config as cfg
 from twoobserve_jax.engine import BLOCK_STEPS, n_metrics
-from twoobserve_jax.gridmap import GridMap, load_map
-from twoobserve_jax.options import TWO_AGENT_LEARNERS
+from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, TWO_AGENT_LEARNERS,
+                                    ConfigError, describe)
+from twoobserve_jax.run import config as cfg
+from twoobserve_jax.world.gridmap import GridMap, load_map
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,10 +33,10 @@ class Experiment:
     points: tuple[dict, ...]
     grid: dict
     max_steps: int | None = None
-    dtype: str = cfg.DEFAULT_DTYPE
+    dtype: str = DEFAULT_DTYPE
     save_tables: bool = False
     init_state: Mapping[str, Any] | None = None
-    evaluation_episodes: int = cfg.DEFAULT_EVALUATION_EPISODES
+    evaluation_episodes: int = DEFAULT_EVALUATION_EPISODES
 
     @property
     def n_lanes(self) -> int:
@@ -52,11 +53,13 @@ class Experiment:
         (or the cap, if shorter), searched once; where the map is too large for that search,
         the longest single-agent shortest path. Real runs take several times it
         (exploration, the first episodes' search), trapped lanes far more."""
-        from twoobserve_jax.dynamics import joint_optimum, motion
+        from twoobserve_jax.world.dynamics import motion
+        from twoobserve_jax.world.search import fewest_steps, joint_optimum
 
-        optimum = joint_optimum(motion(self.map))
+        moves = motion(self.map)
+        optimum = joint_optimum(moves)
         if optimum is None:
-            optimum = max(self.map.shortest_path(k) for k in range(self.map.n_agents))
+            optimum = fewest_steps(moves)
         shortest = max(1, optimum)
         if self.max_steps is not None:
             shortest = min(shortest, self.max_steps)
@@ -84,7 +87,7 @@ class Experiment:
             initial = digest.hexdigest()
         return {"learner": self.learner, "map": self.map.text, "seeds": list(self.seeds),
                 "episodes": self.episodes, "max_steps": self.max_steps, "dtype": self.dtype,
-                "points": [{k: cfg.describe(v) for k, v in p.items()} for p in self.points],
+                "points": [{k: describe(v) for k, v in p.items()} for p in self.points],
                 "save_tables": bool(self.save_tables), "init_state": initial,
                 "shard": None if shard is None else list(shard), "workers": workers,
                 "block_steps": BLOCK_STEPS, "version": __version__}
@@ -95,7 +98,7 @@ def seed_range(seeds: int | Sequence[int]) -> Sequence[int]:
     themselves, a sequence of integers (their range is checked by ``config.check_counts``)."""
     if cfg.is_integer(seeds):
         if int(seeds) < 1:
-            raise cfg.ConfigError(f"seeds={seeds}: the number of seeds must be >= 1")
+            raise ConfigError(f"seeds={seeds}: the number of seeds must be >= 1")
         return range(int(seeds))
     if isinstance(seeds, range):
         return seeds
@@ -105,7 +108,7 @@ def seed_range(seeds: int | Sequence[int]) -> Sequence[int]:
         integers = (isinstance(seeds, Sequence) and not isinstance(seeds, (str, bytes))
                     and all(cfg.is_integer(s) for s in seeds))
     if not integers:
-        raise cfg.ConfigError(f"seeds={seeds!r}: give a count (an integer >= 1) or the seeds "
+        raise ConfigError(f"seeds={seeds!r}: give a count (an integer >= 1) or the seeds "
                               f"themselves (a sequence of integers)")
     return seeds
 
@@ -113,10 +116,10 @@ def seed_range(seeds: int | Sequence[int]) -> Sequence[int]:
 def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes: int = 10_000,
             params: Mapping[str, Any] | None = None,
             grid: Mapping[str, Sequence[Any]] | None = None,
-            max_steps: int | None = None, dtype: str = cfg.DEFAULT_DTYPE,
+            max_steps: int | None = None, dtype: str = DEFAULT_DTYPE,
             save_tables: bool = False,
             init_state: Mapping[str, Any] | None = None,
-            evaluation_episodes: int = cfg.DEFAULT_EVALUATION_EPISODES) -> Experiment:
+            evaluation_episodes: int = DEFAULT_EVALUATION_EPISODES) -> Experiment:
     """Validate everything and resolve the grid, before any compile; sizes are checked from
     the counts first, so a huge request is refused before anything in proportion to it is
     built."""
@@ -128,7 +131,7 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
     cfg.check_counts(seed_list, episodes, max_steps)
     evaluation_episodes = cfg.check_evaluation(evaluation_episodes)
     grid_map = load_map(map_or_path)
-    from twoobserve_jax import memory
+    from twoobserve_jax.run import memory
     memory.check_map_tables(grid_map.n_free, learner)
     columns = n_metrics(learner, grid_map.n_agents)
     memory.check_metrics(n_points * len(seed_list) * int(episodes) * columns * 8,
@@ -139,7 +142,7 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes
     cfg.check_episodes_end(points, max_steps)
     axes = {name: list(dict.fromkeys(p[name] for p in points)) for name in (grid or {})}
     if learner in TWO_AGENT_LEARNERS and grid_map.n_agents != 2:
-        raise cfg.ConfigError(f"learner={learner!r} needs two agents; {grid_map.name} has "
+        raise ConfigError(f"learner={learner!r} needs two agents; {grid_map.name} has "
                               f"{grid_map.n_agents}")
     return Experiment(map=grid_map, learner=learner, seeds=tuple(int(s) for s in seed_list),
                       episodes=int(episodes), points=tuple(points), grid=axes,

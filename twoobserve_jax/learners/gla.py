@@ -157,15 +157,6 @@ def check_optimizer(spec):
     return spec
 
 
-def describe_optimizer(spec) -> str:
-    """A gla_optimizer as text: its name, or 'optax:' and a user transformation's update
-    function (no addresses, so config files stay comparable)."""
-    if isinstance(spec, str):
-        return spec
-    update_fn = getattr(spec, "update", None)
-    return "optax:" + getattr(update_fn, "__qualname__", type(spec).__name__)
-
-
 def eq5_step(u, direction, lam, K, L):
     """Eq. (5) given the ascent direction (beta * d ln g / du at h(u), or a sum of such
     terms): u + lam * direction + lam * K * (h(u) - u). The same arithmetic as :func:`update`."""

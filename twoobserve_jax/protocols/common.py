@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from twoobserve_jax.config import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, check_counts,
-                                   check_dtype, check_evaluation)
+from twoobserve_jax.options import DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES
+from twoobserve_jax.run.config import check_counts, check_dtype, check_evaluation
 
 FULL = {"seeds": 10, "episodes": 10_000, "max_steps": None, "window": 100, "tail": 500,
         "evaluation": DEFAULT_EVALUATION_EPISODES}
@@ -63,7 +63,7 @@ def run_program(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
     """One program of the protocol, as plain arrays, through its record in ``store``.
     ``lines``: progress as whole lines (workers share the terminal)."""
     from twoobserve_jax.api import Checkpointing, run_experiment
-    from twoobserve_jax.progress import ProgressPrinter
+    from twoobserve_jax.run.progress import ProgressPrinter
 
     map_name, label, learner, params, cap = job
     key = hashlib.sha256(json.dumps([job, proto], sort_keys=True, default=str).encode())

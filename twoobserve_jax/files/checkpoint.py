@@ -29,9 +29,9 @@ from typing import Any
 import jax
 import numpy as np
 
-from twoobserve_jax.config import ConfigError
-from twoobserve_jax.host import Position
-from twoobserve_jax.reading import read_arrays, read_json
+from twoobserve_jax.files.reading import read_arrays, read_json
+from twoobserve_jax.options import ConfigError
+from twoobserve_jax.engine.lanes import Position
 
 # The layout's version; a checkpoint of another is refused. Version 3's lane state holds every
 # HParams field, loc's coordinate_cost included.

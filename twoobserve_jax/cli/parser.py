@@ -20,16 +20,17 @@ import argparse
 import signal
 import sys
 
-from twoobserve_jax import __version__, commands
-from twoobserve_jax.analysis import DEFAULT_STATISTIC, STATISTICS
-from twoobserve_jax.commands import UsageError
-from twoobserve_jax.gridmap import BUNDLED_MAPS, MapError
+from twoobserve_jax import __version__
+from twoobserve_jax.analysis.statistics import DEFAULT_STATISTIC, STATISTICS
+from twoobserve_jax.cli import commands
+from twoobserve_jax.cli.commands import UsageError
+from twoobserve_jax.files.outputs import OutputExistsError
+from twoobserve_jax.files.reading import DamagedFile
+from twoobserve_jax.files.results import MergeError
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, DTYPES,
                                     EVAL_STEP_CAP, LEARNER_NAMES, ConfigError, as_flags)
 from twoobserve_jax.processes.pool import WorkerFailed
-from twoobserve_jax.outputs import OutputExistsError
-from twoobserve_jax.reading import DamagedFile
-from twoobserve_jax.results import MergeError
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS, MapError
 
 METRICS = ("steps, collisions, wall_bumps, coordinations, truncated, returns (mean over agents) "
            "or, for cq, augmented and overflow (per agent, mean over agents)")

@@ -14,8 +14,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from twoobserve_jax.analysis import (DEFAULT_STATISTIC, STATISTIC_TEXT,  # noqa: E402
-                                     curve_aggregate, moving_average, window_text)
+from twoobserve_jax.analysis.statistics import (DEFAULT_STATISTIC, STATISTIC_TEXT,  # noqa: E402
+                                                curve_aggregate, moving_average, window_text)
 
 LEARNER_STYLE = {"il": ("tab:blue", "il (independent)"), "js": ("tab:orange", "js (joint state)"),
                  "mmdp": ("tab:green", "mmdp (joint action)"), "2observe": ("tab:red", "2observe")}

@@ -22,25 +22,23 @@ command run again after a crash (or with a cap changed for one map) goes on wher
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import os
 import time
 from pathlib import Path
 
-from twoobserve_jax.analysis import (STATISTIC_TEXT, greedy_summary, greedy_text, settle_text,
-                                     summarise, window_text)
-from twoobserve_jax.config import DEFAULT_DTYPE, ConfigError
-from twoobserve_jax.options import EVAL_STEP_CAP
-from twoobserve_jax.env import build_tables, joint_optimum
-from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.analysis.plots import LEARNER_STYLE, comparison_figure
+from twoobserve_jax.analysis.statistics import (STATISTIC_TEXT, greedy_summary, greedy_text, settle_text,
+                                                summarise, window_text)
+from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
+from twoobserve_jax.files.results import versions
 from twoobserve_jax.learners import LEARNERS
-from twoobserve_jax.protocol import (jsonable, protocol, remove_records,
-                                     program_workers, run_programs)
-from twoobserve_jax.plots import LEARNER_STYLE, comparison_figure
-from twoobserve_jax.outputs import check_protocol_dir, replace_files
-from twoobserve_jax.results import versions
+from twoobserve_jax.options import DEFAULT_DTYPE, EVAL_STEP_CAP, ConfigError
+from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
+                                             program_workers, run_programs)
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.world.search import joint_optimum
+from twoobserve_jax.world.tables import build_tables
 
 OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite.png")
 ONEHOT = "2observe (features=onehot)"
@@ -127,7 +125,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
 
     def write(tmp: Path) -> None:
         (tmp / "suite.md").write_text(markdown(summary))
-        (tmp / "suite.csv").write_text(_csv(rows))
+        (tmp / "suite.csv").write_text(csv_text(rows))
         (tmp / "suite.json").write_text(json.dumps(summary, indent=2, default=jsonable))
         comparison_figure(curves, STYLES, proto["window"],
                           f"twoobserve suite: {proto['seeds']} seeds x {proto['episodes']:,} "
@@ -189,11 +187,3 @@ def markdown(summary: dict) -> str:
                      f"{r['useful_steps']:,} | {r['longest_episode']:,} | "
                      f"{r['wall_seconds']:.1f} |")
     return "\n".join(lines) + "\n"
-
-
-def _csv(rows: list[dict]) -> str:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    return buffer.getvalue()

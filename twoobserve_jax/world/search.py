@@ -1,66 +1,46 @@
-"""The rules of a joint step that need no JAX: the collision rule (array-agnostic: env's
-jitted step and NumPy searches share it), a map's move tables, and the joint optimum by a
-NumPy breadth-first search, so that listing maps compiles nothing.
+"""The breadth-first searches of a map, over its move tables (``dynamics.motion`` or its
+``EnvTables``): each agent's shortest path, the fewest steps of any episode, and the joint
+optimum. NumPy only: listing maps compiles nothing.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
-from twoobserve_jax.gridmap import ACTION_OFFSETS, GridMap
-
-N_ACTIONS = 4
-
-
-def pair_collides(is_goal, pos_i, pos_j, prop_i, prop_j, active_i, active_j):
-    """[...] bool: agents i and j, both active, collide (the rule of docs/rules.md on proposed cells):
-    the same proposed cell that is no goal, or a swap of two cells neither of which is a goal."""
-    return goal_flags_collide(pos_i, pos_j, prop_i, prop_j, is_goal[prop_i], is_goal[pos_i],
-                              is_goal[pos_j], active_i, active_j)
-
-
-def goal_flags_collide(pos_i, pos_j, prop_i, prop_j, goal_prop_i, goal_pos_i, goal_pos_j,
-                       active_i, active_j):
-    """``pair_collides`` with the goal flags of i's proposed cell and of both own cells given."""
-    same_cell = (prop_i == prop_j) & ~goal_prop_i
-    swap = (prop_i == pos_j) & (prop_j == pos_i) & ~goal_pos_i & ~goal_pos_j
-    return active_i & active_j & (same_cell | swap)
-
-
-class Motion(NamedTuple):
-    """How agents move on a map (NumPy): what ``joint_optimum`` needs, without the sight and
-    danger tables that ``build_tables`` adds."""
-
-    next_cell: np.ndarray
-    bump: np.ndarray
-    is_goal: np.ndarray
-    start: np.ndarray
-    goal: np.ndarray
-
-
-def motion(grid: GridMap) -> Motion:
-    """The move tables of one map: next cell and wall bump per (cell, action), goals, starts
-    (array operations over all cells at once)."""
-    rows, cols = (np.asarray(axis) for axis in np.nonzero(~grid.blocked))
-    offsets = np.asarray(ACTION_OFFSETS)
-    walled = grid.walls[rows, cols]  # [F, 4]
-    target_r = np.clip(rows[:, None] + offsets[:, 0], 0, grid.height - 1)
-    target_c = np.clip(cols[:, None] + offsets[:, 1], 0, grid.width - 1)
-    bump = walled | grid.blocked[target_r, target_c]
-    own = np.arange(len(rows), dtype=np.int32)[:, None]
-    next_cell = np.where(bump, own, grid.numbers[target_r, target_c]).astype(np.int32)
-    is_goal = np.zeros(len(rows), bool)
-    goal = np.array([grid.cell_number(g) for g in grid.goals], np.int32)
-    is_goal[goal] = True
-    start = np.array([grid.cell_number(s) for s in grid.starts], np.int32)
-    return Motion(next_cell, bump, is_goal, start, goal)
-
+from twoobserve_jax.world.dynamics import N_ACTIONS, pair_collides
 
 # The joint optimum's search stops after visiting this many joint states: on large maps it is
 # unknown (None), and the single-agent lower bound stands in for it.
 JOINT_SEARCH_STATES = 250_000
+
+
+def distances(tables, source: int) -> np.ndarray:
+    """[F] int64: the fewest moves from cell ``source`` to every cell for one agent alone
+    (-1 where it cannot get), layer by layer over all the frontier's moves at once."""
+    next_cell, bump = np.asarray(tables.next_cell), np.asarray(tables.bump)
+    distance = np.full(len(next_cell), -1, np.int64)
+    distance[source] = 0
+    frontier, depth = np.asarray([source]), 0
+    while frontier.size:
+        depth += 1
+        reached = next_cell[frontier][~bump[frontier]]
+        frontier = np.unique(reached[distance[reached] < 0])
+        distance[frontier] = depth
+    return distance
+
+
+def shortest_paths(tables) -> list[int]:
+    """Each agent's single-agent shortest path from its start to its goal (-1 if none)."""
+    return [int(distances(tables, int(start))[int(goal)])
+            for start, goal in zip(np.asarray(tables.start), np.asarray(tables.goal))]
+
+
+def fewest_steps(tables) -> int:
+    """A lower bound on any episode's length: the longest of the agents' shortest paths (an
+    episode ends only when every agent is at its goal); -1 if some agent cannot reach its
+    goal."""
+    paths = shortest_paths(tables)
+    return -1 if min(paths) < 0 else max(paths)
 
 
 def joint_optimum(tables, max_depth: int = 10_000,

@@ -22,8 +22,6 @@ command run again after a crash goes on where it stopped (``protocol.py``).
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import os
 import time
@@ -32,19 +30,19 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from twoobserve_jax import gla
-from twoobserve_jax.analysis import greedy_summary, settle_text, summarise, window_text
-from twoobserve_jax.config import DEFAULT_DTYPE
-from twoobserve_jax.env import build_tables, joint_optimum
-from twoobserve_jax.features import make_feature_map
-from twoobserve_jax.gridmap import PAPER_MAPS, load_map
-from twoobserve_jax.learners import sizes
-from twoobserve_jax.options import PAPER_LEARNERS
-from twoobserve_jax.plots import figure3, gla_distance
-from twoobserve_jax.protocol import (jsonable, protocol, remove_records,
-                                     program_workers, run_programs)
-from twoobserve_jax.outputs import check_protocol_dir, replace_files
-from twoobserve_jax.results import versions
+from twoobserve_jax.analysis.plots import figure3, gla_distance
+from twoobserve_jax.analysis.statistics import greedy_summary, settle_text, summarise, window_text
+from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
+from twoobserve_jax.files.results import versions
+from twoobserve_jax.learners import gla, sizes
+from twoobserve_jax.learners.features import make_feature_map
+from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
+DEFAULT_DTYPE
+from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
+                                             program_workers, run_programs)
+from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
+from twoobserve_jax.world.search import joint_optimum
+from twoobserve_jax.world.tables import build_tables
 
 OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
                 "gla_distance.png", "paper.json")
@@ -190,15 +188,6 @@ def _cap_text(max_steps) -> str:
             else f"step cap {max_steps:,}")
 
 
-def _summary_csv(summary: dict) -> str:
-    buffer = io.StringIO()
-    fields = list(summary["rows"][0])
-    writer = csv.DictWriter(buffer, fieldnames=fields)
-    writer.writeheader()
-    writer.writerows(summary["rows"])
-    return buffer.getvalue()
-
-
 def _state_space_markdown(summary: dict) -> str:
     lines = ["# State-action space per learner (paper, Section 4)", "",
              "Learned values per learner, computed from the learners' table shapes on each map "
@@ -221,7 +210,7 @@ def _write_all(out: Path, curves, summary, gla_panels, proto) -> None:
                 proto["episodes"], [tmp / "figure3.png", tmp / "figure3.svg"])
         gla_distance(gla_panels, [tmp / "gla_distance.png"])
         (tmp / "summary.md").write_text(_summary_markdown(summary))
-        (tmp / "summary.csv").write_text(_summary_csv(summary))
+        (tmp / "summary.csv").write_text(csv_text(summary["rows"]))
         (tmp / "state_space.md").write_text(_state_space_markdown(summary))
         (tmp / "paper.json").write_text(json.dumps(summary, indent=2, default=jsonable))
 

@@ -3,7 +3,7 @@
 Two ways to the same values, chosen by the batch's size, which is static: a scatter (one
 kernel; the fastest for a big batch), or, for at most ``SEQUENTIAL_MAX_LANES`` lanes, one
 ``dynamic_update_slice`` per entry in a loop. XLA:CPU compiles a loop without scatter into one
-function (:mod:`twoobserve_jax.backend`), so a small chunk's whole block runs as one kernel
+function (:mod:`twoobserve_jax.primitives.backend`), so a small chunk's whole block runs as one kernel
 instead of launching 19-58 kernels a step. Bit for bit the same: every entry is written once,
 and an added entry is the same float addition either way.
 """

@@ -18,8 +18,8 @@ from typing import NamedTuple, Sequence
 import jax
 import numpy as np
 
-from twoobserve_jax.config import ConfigError
 from twoobserve_jax.engine import BLOCK_STEPS, plan_chunks
+from twoobserve_jax.options import ConfigError
 
 # Metrics go to a memory map once they would take more than this share of available memory.
 HOST_SHARE = 0.5
@@ -176,8 +176,8 @@ def check_metrics(metrics_bytes: int, host_available: int | None = None,
 def check_map_tables(n_cells: int, learner: str, host_available: int | None = None) -> None:
     """Refuse, before they are built, the [F, F] tables (distance, sight, danger) of a map too
     large for them, for a learner that reads them (``options.PAIR_TABLE_LEARNERS``)."""
-    from twoobserve_jax.env import pair_table_bytes
     from twoobserve_jax.options import PAIR_TABLE_LEARNERS
+    from twoobserve_jax.world.tables import pair_table_bytes
 
     if learner not in PAIR_TABLE_LEARNERS:
         return

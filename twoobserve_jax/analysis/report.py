@@ -14,20 +14,17 @@ stratum of the bootstrap. Curves are moving averages over ``window`` episodes
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 from pathlib import Path
 
 import numpy as np
 
-from twoobserve_jax.analysis import (DEFAULT_STATISTIC, STATISTIC_TEXT, aggregate,
-                                     check_statistic, curve_aggregate, moving_average,
-                                     greedy_summary, greedy_text, point_estimate,
-                                     settle_episode, settle_text)
-from twoobserve_jax.config import ConfigError
-from twoobserve_jax.options import episode_metrics
-from twoobserve_jax.results import load_evaluation, load_result
+from twoobserve_jax.analysis.statistics import (DEFAULT_STATISTIC, STATISTIC_TEXT, aggregate,
+                                                check_statistic, curve_aggregate, moving_average,
+                                                greedy_summary, greedy_text, point_estimate,
+                                                settle_episode, settle_text)
+from twoobserve_jax.files.results import load_evaluation, load_result
+from twoobserve_jax.options import ConfigError, episode_metrics
 
 REPORTED = ("steps", "collisions", "coordinations")
 DEFAULT_TAIL = 500
@@ -212,15 +209,6 @@ def markdown(rows: list[dict], statistic: str = DEFAULT_STATISTIC, tail: int | N
 
 
 _COLUMNS = {"settle_episode", "truncated_fraction", "useful_steps", "runs"}
-
-
-def to_csv(rows: list[dict]) -> str:
-    buffer = io.StringIO()
-    if rows:
-        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return buffer.getvalue()
 
 
 def to_json(rows: list[dict], **meta) -> str:

@@ -10,11 +10,11 @@ import json
 import os
 import sys
 
-from twoobserve_jax.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.files.outputs import (csv_text, FIGURE_SIGNATURES, check_file, check_result_dir, is_figure,
+                                          write_file)
+from twoobserve_jax.files.shards import check_shard
 from twoobserve_jax.options import PAIR_TABLE_LEARNERS, SEED_LIMIT, ConfigError
-from twoobserve_jax.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir, is_figure,
-                                    write_file)
-from twoobserve_jax.shards import check_shard
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
 
 # A run whose lower bound on steps needs longer than this at STEP_SECONDS a step is announced.
 LONG_RUN_SECONDS = 600.0
@@ -47,15 +47,17 @@ def _assignments(items: list[str], flag: str, multi: bool) -> dict:
 
 
 def cmd_maps(args) -> int:
-    from twoobserve_jax.dynamics import joint_optimum, motion
+    from twoobserve_jax.world.dynamics import motion
+    from twoobserve_jax.world.search import joint_optimum, shortest_paths
 
     rows = []
     for name in BUNDLED_MAPS:
         grid = load_map(name)
+        moves = motion(grid)
         rows.append({"name": name, "free_cells": grid.n_free, "agents": grid.n_agents,
                      "height": grid.height, "width": grid.width,
-                     "shortest_paths": [grid.shortest_path(k) for k in range(grid.n_agents)],
-                     "joint_optimum": joint_optimum(motion(grid)),
+                     "shortest_paths": shortest_paths(moves),
+                     "joint_optimum": joint_optimum(moves),
                      "description": grid.comments[0] if grid.comments else ""})
     if args.format == "json":
         print(json.dumps(rows, indent=2))
@@ -70,7 +72,11 @@ def cmd_maps(args) -> int:
 
 
 def cmd_show(args) -> int:
+    from twoobserve_jax.world.dynamics import motion
+    from twoobserve_jax.world.search import shortest_paths
+
     grid = load_map(args.map)
+    paths = shortest_paths(motion(grid))
     print(f"{grid.name}: {grid.height}x{grid.width}, {grid.n_free} free cells, "
           f"{grid.n_agents} agents")
     print(grid.render(numbering=False))
@@ -78,15 +84,15 @@ def cmd_show(args) -> int:
     print(grid.render(numbering=True))
     for k in range(grid.n_agents):
         print(f"agent {k + 1}: start {grid.cell_number(grid.starts[k])}, "
-              f"goal {grid.cell_number(grid.goals[k])}, shortest path {grid.shortest_path(k)}")
+              f"goal {grid.cell_number(grid.goals[k])}, shortest path {paths[k]}")
     return 0
 
 
 def parameter_rows(learner: str) -> list[tuple[str, str, str, str]]:
     """(name, default, allowed, what it is) of every parameter of ``learner``."""
-    from twoobserve_jax import config
     from twoobserve_jax.learners import (HPARAM_SPECS, HYPERPARAMETERS, STATIC_OPTIONS,
                                          TABLE_HYPERPARAMETERS)
+    from twoobserve_jax.run import config
 
     tables = TABLE_HYPERPARAMETERS.get(learner, ())
     rows = [(name, str(HPARAM_SPECS[name][0]), config.describe_allowed(learner, name),
@@ -110,9 +116,9 @@ def cmd_params(args) -> int:
 
 def cmd_run(args) -> int:
     from twoobserve_jax.api import auto_workers, load_gla, resolve_workers, run_prepared
-    from twoobserve_jax.experiment import prepare
-    from twoobserve_jax.progress import ProgressPrinter
-    from twoobserve_jax.results import save_result
+    from twoobserve_jax.files.results import save_result
+    from twoobserve_jax.run.experiment import prepare
+    from twoobserve_jax.run.progress import ProgressPrinter
 
     fixed = _assignments(args.set, "--set", multi=False)
     grid = _assignments(args.grid, "--grid", multi=True)
@@ -148,7 +154,7 @@ def cmd_run(args) -> int:
               f"and one per core of this machine", file=sys.stderr)
     checkpoint = _checkpointing(args)
     if checkpoint is not None and checkpoint.resume:
-        from twoobserve_jax.checkpoint import read_identity
+        from twoobserve_jax.files.checkpoint import read_identity
         workers = int(read_identity(checkpoint.directory).get("workers", 1))
     if not args.quiet:
         if args.workers == "auto" and shard is None and not (checkpoint and checkpoint.resume):
@@ -184,7 +190,7 @@ def _announce(experiment, workers: int, checkpoint) -> None:
 
     import numpy as np
 
-    from twoobserve_jax import memory
+    from twoobserve_jax.run import memory
 
     if experiment.max_steps is None:
         print("twoobserve: episodes are unbounded, as in the paper: a trapped lane can take "
@@ -197,7 +203,7 @@ def _announce(experiment, workers: int, checkpoint) -> None:
               f"{workers} worker(s) that is at least {seconds / 3600:.1f} hours, and the first "
               f"episodes are much longer than the optimum", file=sys.stderr)
     if experiment.learner in PAIR_TABLE_LEARNERS:
-        from twoobserve_jax.env import sight_table_seconds
+        from twoobserve_jax.world.tables import sight_table_seconds
 
         cells, seconds = experiment.map.n_free, sight_table_seconds(experiment.map)
         if seconds > LONG_TABLES_SECONDS:
@@ -218,7 +224,7 @@ def _checkpointing(args):
     """The run's Checkpointing from --checkpoint-every / --checkpoint / --resume, or None."""
     from pathlib import Path
 
-    from twoobserve_jax.checkpoint import DEFAULT_EVERY_SECONDS, Checkpointing
+    from twoobserve_jax.files.checkpoint import DEFAULT_EVERY_SECONDS, Checkpointing
 
     every = args.checkpoint_every  # its range is checked where the checkpoint opens
     if args.resume is not None:
@@ -239,7 +245,7 @@ def _checkpointing(args):
 
 
 def cmd_merge(args) -> int:
-    from twoobserve_jax.results import merge_results
+    from twoobserve_jax.files.results import merge_results
 
     _say_replaced(args.out, check_result_dir(args.out, args.force, "--out"))
     path = merge_results(args.parts, args.out, force=args.force, option="--out")
@@ -248,8 +254,8 @@ def cmd_merge(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from twoobserve_jax import report
-    from twoobserve_jax.results import load_config
+    from twoobserve_jax.analysis import report
+    from twoobserve_jax.files.results import load_config
 
     for option, path in (("--csv", args.csv), ("--json", args.json)):  # before reading
         if path is not None:
@@ -257,7 +263,7 @@ def cmd_report(args) -> int:
     rows = report.sweep_table(args.run, tail=args.tail, by=args.by, statistic=args.statistic,
                               sort=args.sort, descending=args.descending)
     if args.csv:
-        write_file(args.csv, lambda p: p.write_text(report.to_csv(rows)), args.force, "--csv")
+        write_file(args.csv, lambda p: p.write_text(csv_text(rows)), args.force, "--csv")
     if args.json:
         write_file(args.json, lambda p: p.write_text(report.to_json(
             rows, run=str(args.run), tail=args.tail, by=args.by, statistic=args.statistic)),
@@ -268,9 +274,9 @@ def cmd_report(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from twoobserve_jax import report
-    from twoobserve_jax.analysis import STATISTIC_TEXT, window_text
-    from twoobserve_jax.plots import heatmap_figure, sweep_figure
+    from twoobserve_jax.analysis import report
+    from twoobserve_jax.analysis.plots import heatmap_figure, sweep_figure
+    from twoobserve_jax.analysis.statistics import STATISTIC_TEXT, window_text
 
     suffix = os.path.splitext(args.out)[1].lower()
     if suffix not in FIGURE_SIGNATURES and not os.path.isdir(args.out):
@@ -302,7 +308,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_paper(args) -> int:
-    from twoobserve_jax.paper import run_paper
+    from twoobserve_jax.protocols.paper import run_paper
 
     _cache(args)
     run_paper(args.out, quick=args.quick, force=args.force, quiet=args.quiet,
@@ -314,7 +320,7 @@ def cmd_paper(args) -> int:
 
 
 def cmd_suite(args) -> int:
-    from twoobserve_jax.suite import parse_caps, run_suite
+    from twoobserve_jax.protocols.suite import parse_caps, run_suite
 
     caps = parse_caps(args.cap)
     _cache(args)
@@ -328,5 +334,5 @@ def cmd_suite(args) -> int:
 
 def _cache(args) -> None:
     if not getattr(args, "no_cache", False):
-        from twoobserve_jax.cache import enable_compilation_cache
+        from twoobserve_jax.engine.cache import enable_compilation_cache
         enable_compilation_cache()

@@ -124,7 +124,7 @@ def greedy_text(row: dict) -> str:
 
 def check_statistic(statistic: str) -> None:
     if statistic not in STATISTICS:
-        from twoobserve_jax.config import ConfigError
+        from twoobserve_jax.options import ConfigError
         raise ConfigError(f"unknown statistic {statistic!r}; choose one of "
                           f"{', '.join(STATISTICS)}")
 

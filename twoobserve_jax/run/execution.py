@@ -16,17 +16,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from twoobserve_jax import config as cfg
-from twoobserve_jax import memory, rng, shards
 from twoobserve_jax.engine import METRIC_NAMES, make_program
 from twoobserve_jax.engine.evaluation import EVALUATION_NAMES
-from twoobserve_jax.env import build_tables
-from twoobserve_jax.experiment import Experiment
-from twoobserve_jax.gridmap import GridMap
-from twoobserve_jax.host import ProgramStats, execute
+from twoobserve_jax.files import shards
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
 from twoobserve_jax.learners.qlearning import CACHE_FIELDS
-from twoobserve_jax.options import PAIR_TABLE_LEARNERS, episode_metrics
+from twoobserve_jax.options import DEFAULT_DTYPE, PAIR_TABLE_LEARNERS, ConfigError, episode_metrics
+from twoobserve_jax.primitives import rng
+from twoobserve_jax.run import config as cfg
+from twoobserve_jax.run import memory
+from twoobserve_jax.run.experiment import Experiment
+from twoobserve_jax.run.host import ProgramStats, execute
+from twoobserve_jax.world.gridmap import GridMap
+from twoobserve_jax.world.tables import build_tables
 
 
 @dataclasses.dataclass
@@ -49,7 +51,7 @@ class ExperimentResult:
     final_state: dict[str, Any] | None = None
     shard: tuple[int, int] | None = None
     lane_mask: np.ndarray | None = None  # [G, S] bool: the lanes this (partial) run ran
-    dtype: str = cfg.DEFAULT_DTYPE
+    dtype: str = DEFAULT_DTYPE
     memory: Any = None  # memory.MemoryEstimate: what the run was estimated to need
     # The greedy evaluation (engine.evaluation): name -> [G, S, V] int64 (``own_steps``
     # [G, S, V, n]); None when it was off.
@@ -236,14 +238,14 @@ def initial_learner_state(learner, tables, hp, lane_seeds, init_state, seed_inde
     fields = state._asdict()
     for name, value in init_state.items():
         if name not in fields:
-            raise cfg.ConfigError(f"the {learner.name} state has no field {name!r}; "
+            raise ConfigError(f"the {learner.name} state has no field {name!r}; "
                                   f"it has {', '.join(fields)}")
         ours = jax.tree_util.tree_structure(fields[name])
         if not isinstance(value, (tuple, list)):
             value = jax.tree_util.tree_unflatten(ours, [value]) if ours.num_leaves == 1 else value
         leaves = jax.tree_util.tree_leaves(value)
         if len(leaves) != ours.num_leaves:
-            raise cfg.ConfigError(f"initial {name} has {len(leaves)} arrays; this run's has "
+            raise ConfigError(f"initial {name} has {len(leaves)} arrays; this run's has "
                                   f"{ours.num_leaves} (a different GLA network?)")
         fields[name] = jax.tree_util.tree_unflatten(ours, [
             _lane_values(name, jnp.asarray(v, current.dtype), current, seed_index, n_seeds)
@@ -259,6 +261,6 @@ def _lane_values(name, value, current, seed_index, n_seeds):
         return jnp.broadcast_to(value, current.shape)
     if value.shape == (n_seeds, *lane_shape):
         return value[jnp.asarray(seed_index)]
-    raise cfg.ConfigError(f"initial {name} has shape {tuple(value.shape)}; this run needs "
+    raise ConfigError(f"initial {name} has shape {tuple(value.shape)}; this run needs "
                           f"{tuple(lane_shape)} (one lane) or {(n_seeds, *lane_shape)} "
                           f"(one per seed)")

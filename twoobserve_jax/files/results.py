@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 import twoobserve_jax
-from twoobserve_jax import shards
+from twoobserve_jax.files import shards
+from twoobserve_jax.files.outputs import RESULT_KEYS, check_result_dir, write_directory
+from twoobserve_jax.files.reading import DamagedFile, read_arrays, read_json
 from twoobserve_jax.options import describe
-from twoobserve_jax.outputs import RESULT_KEYS, check_result_dir, write_directory
-from twoobserve_jax.reading import DamagedFile, read_arrays, read_json
 
 
 def versions() -> dict:

@@ -19,7 +19,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import numpy as np
 
-from twoobserve_jax.engine import BLOCK_STEPS, BlockOutput, Program, plan_chunks
+from twoobserve_jax.engine import BLOCK_STEPS, BlockOutput, Position, Program, plan_chunks
 
 
 @dataclasses.dataclass
@@ -62,16 +62,6 @@ class Progress(NamedTuple):
     elapsed: float
     longest_episode: int = 0
     sequential_steps: int = 0
-
-
-class Position(NamedTuple):
-    """Where a run stands between calls: enough, with the lane state, to go on from there
-    (block b's random words depend on the lane keys and b alone)."""
-
-    block_index: int = 0
-    executed_lane_steps: int = 0
-    useful_steps: int = 0
-    elapsed: float = 0.0
 
 
 def write_rows(sink: np.ndarray, sink_lanes: np.ndarray, out: BlockOutput) -> int:

@@ -22,7 +22,6 @@ import dataclasses
 import functools
 import importlib.resources
 import os
-from collections import deque
 
 import numpy as np
 
@@ -133,11 +132,6 @@ class GridMap:
             return (r, c), True
         return (r + dr, c + dc), False
 
-    def shortest_path(self, agent: int) -> int:
-        """Single-agent shortest path length from the agent's start to its goal (-1 if none)."""
-        dist = _bfs(self, self.starts[agent])
-        return dist.get(self.goals[agent], -1)
-
     def render(self, numbering: bool = True) -> str:
         """The map as box art; with ``numbering`` each free cell shows its cell number
         instead of its start and goal marks, the cells widened to fit the largest number."""
@@ -165,19 +159,6 @@ class GridMap:
             lines.append(row)
         lines.append("+" + ("-" * width + "+") * self.width)
         return "\n".join(lines)
-
-
-def _bfs(grid: GridMap, start: tuple[int, int]) -> dict[tuple[int, int], int]:
-    dist = {start: 0}
-    queue = deque([start])
-    while queue:
-        cell = queue.popleft()
-        for action in range(4):
-            nxt, bumped = grid.move(cell, action)
-            if not bumped and nxt not in dist:
-                dist[nxt] = dist[cell] + 1
-                queue.append(nxt)
-    return dist
 
 
 def parse_map(text: str, name: str = "map", source: str | None = None) -> GridMap:
@@ -256,8 +237,11 @@ class _Parser:
                        starts=tuple(self.starts[k] for k in range(n_agents)),
                        goals=tuple(self.goals[k] for k in range(n_agents)),
                        comments=self.comments)
-        for agent in range(n_agents):
-            if grid.shortest_path(agent) < 0:
+        from twoobserve_jax.world.dynamics import motion
+        from twoobserve_jax.world.search import shortest_paths
+
+        for agent, path in enumerate(shortest_paths(motion(grid))):
+            if path < 0:
                 self.fail(*self.goal_where[agent],
                           f"agent {agent + 1}'s goal is unreachable from its start")
         return grid
@@ -363,7 +347,7 @@ def _frozen(array: np.ndarray) -> np.ndarray:
 
 
 def bundled_map_path(name: str):
-    return importlib.resources.files("twoobserve_jax") / "maps" / f"{name}.txt"
+    return importlib.resources.files("twoobserve_jax.world") / "maps" / f"{name}.txt"
 
 
 def load_map(name_or_path: str | os.PathLike) -> GridMap:
