@@ -106,7 +106,7 @@ def measure_kernels() -> dict:
 
 def measure_latency() -> dict:
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.engine.cache import enable_compilation_cache
+    from twoobserve_jax.run.compile_cache import enable_compilation_cache
     from twoobserve_jax.processes import cores
 
     enable_compilation_cache()
@@ -129,7 +129,7 @@ def measure_latency() -> dict:
 
 def measure_grid(seeds: int, episodes: int, max_steps: int | None) -> dict:
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.engine.cache import enable_compilation_cache
+    from twoobserve_jax.run.compile_cache import enable_compilation_cache
 
     enable_compilation_cache()
     start = time.perf_counter()
@@ -156,7 +156,7 @@ def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     import numpy as np
 
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.engine.cache import enable_compilation_cache
+    from twoobserve_jax.run.compile_cache import enable_compilation_cache
 
     alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]
     epsilons = [round(float(e), 4) for e in np.linspace(0.02, 0.2, 10)]
@@ -283,7 +283,7 @@ def measure_cq_sweep(episodes: int = 20) -> dict:
     import numpy as np
 
     from twoobserve_jax.api import run_experiment
-    from twoobserve_jax.engine.cache import enable_compilation_cache
+    from twoobserve_jax.run.compile_cache import enable_compilation_cache
 
     enable_compilation_cache()
     alphas = [round(float(a), 4) for a in np.linspace(0.02, 0.5, 10)]

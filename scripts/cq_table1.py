@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from twoobserve_jax.analysis.statistics import aggregate, greedy_summary
-from twoobserve_jax.engine.cache import enable_compilation_cache
+from twoobserve_jax.run.compile_cache import enable_compilation_cache
 from twoobserve_jax.files.outputs import replace_files
-from twoobserve_jax.protocols.common import FULL, jsonable, protocol, remove_records, run_programs
+from twoobserve_jax.protocols.common import FULL, jsonable, protocol, remove_records, run_jobs
 from twoobserve_jax.world.gridmap import load_map
 
 # The CQ paper's Table 1 (greedy steps, the mean over agents; cq's states per agent).
@@ -116,7 +116,7 @@ def main() -> int:
         jobs += [(m, label, "cq", params, None) for m, label, params in CAUSES]
     out = Path(args.out)
     store = out / ".cq_table1_programs"
-    outcomes = run_programs(jobs, proto, args.quiet, args.workers, True, store)
+    outcomes = run_jobs(jobs, proto, args.quiet, args.workers, True, store)
     rows, best = [], {m: best_mean_own_steps(load_map(m)) for m in PAPER}
     for (m, label, learner, params, cap) in jobs:
         outcome = outcomes[(m, label)]

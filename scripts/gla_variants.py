@@ -22,7 +22,7 @@ from pathlib import Path
 from twoobserve_jax.analysis.plots import comparison_figure
 from twoobserve_jax.analysis.statistics import settle_text, summarise, window_text
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.engine.cache import enable_compilation_cache
+from twoobserve_jax.run.compile_cache import enable_compilation_cache
 from twoobserve_jax.files.outputs import replace_files
 from twoobserve_jax.files.results import versions
 from twoobserve_jax.learners import glanet
@@ -121,8 +121,8 @@ def learned_p_coordinate(result, options) -> list[float]:
     import jax.numpy as jnp
 
     model = glanet.make_gla_model(options.get("gla_network", "single"), 2)
-    u = result.final_state["u"] if "u" in result.final_state else tuple(
-        result.final_state[f"u[{i}]"] for i in range(len(glanet.parse_widths(model.name))))
+    u = result.learned["u"] if "u" in result.learned else tuple(
+        result.learned[f"u[{i}]"] for i in range(len(glanet.parse_widths(model.name))))
     per_lane = jax.tree.map(lambda a: jnp.asarray(a[0]).reshape(-1, *a.shape[3:]), u)
     return [float(jax.vmap(glanet.p_coordinate, (None, 0, None))(
         model, per_lane, jnp.asarray([d, 1.0])).mean()) for d in DISTANCES]

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from twoobserve_jax.analysis.plots import transfer_figure
 from twoobserve_jax.api import run_experiment
-from twoobserve_jax.engine.cache import enable_compilation_cache
+from twoobserve_jax.run.compile_cache import enable_compilation_cache
 from twoobserve_jax.files.outputs import replace_files
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, PAPER_MAPS
 
@@ -40,7 +40,7 @@ def main() -> int:
     source = run_experiment(args.source, "2observe", seeds=args.seeds,
                             episodes=args.train_episodes, max_steps=args.max_steps,
                             save_tables=True)
-    u = source.final_state["u"][0]  # [S, n, 2, dim]
+    u = source.learned["u"][0]  # [S, n, 2, dim]
     panels, numbers = {}, {"source": args.source, "seeds": args.seeds,
                            "train_episodes": args.train_episodes, "episodes": args.episodes,
                            "targets": {}}

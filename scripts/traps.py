@@ -120,7 +120,7 @@ def main() -> int:
         return 2
     configs = [(cap, dtype) for cap in caps for dtype in dtypes]
     start = time.perf_counter()
-    from twoobserve_jax.engine.cache import enable_compilation_cache
+    from twoobserve_jax.run.compile_cache import enable_compilation_cache
     from twoobserve_jax.processes.pool import WorkerPool
 
     enable_compilation_cache()

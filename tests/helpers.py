@@ -16,8 +16,9 @@ def tables_of(name):
     return grid, EnvTables(*map(jnp.asarray, build_tables(grid)))
 
 
-def hparams(batch=1, **values):
-    return HParams(*[jnp.broadcast_to(x, (batch,)) for x in HParams.make(**values)])
+def hparams(batch=1, dtype="float32", **values):
+    """Per-lane hyperparameters; float32, as the learners these tests make without x64."""
+    return HParams(*[jnp.broadcast_to(x, (batch,)) for x in HParams.make(dtype, **values)])
 
 
 def one_lane_state(grid, cells, active=(True, True)):

@@ -148,6 +148,6 @@ def test_agents_that_never_meet_augment_nothing():
     result = run_experiment(grid, "cq", seeds=3, episodes=300, save_tables=True)
     assert result.metrics["augmented"].max() == 0
     assert result.metrics["collisions"].max() == 0
-    assert result.final_state["n_flagged"].max() == 0
+    assert result.learned["n_flagged"].max() == 0
     assert result.metrics["coordinations"].max() == 0
     assert result.metrics["wall_bumps"].sum() > 0  # it explored: bumps match the prior

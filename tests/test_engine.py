@@ -71,9 +71,9 @@ def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(menu, first, monkeyp
                                params={"epsilon": epsilons[point]}, **kwargs)
         for name in alone.metrics:
             assert np.array_equal(alone.metrics[name][0, 0], many.metrics[name][point, seed])
-        for field, value in alone.final_state.items():
+        for field, value in alone.learned.items():
             assert np.asarray(value[0, 0]).tobytes() == \
-                np.asarray(many.final_state[field][point, seed]).tobytes(), field
+                np.asarray(many.learned[field][point, seed]).tobytes(), field
 
 
 # Kernels per step of a 16-lane chunk on the thunk runtime (its scatters kept; by default it
@@ -110,7 +110,7 @@ def test_small_chunks_run_their_block_as_one_kernel(name):
     from twoobserve_jax.primitives import backend
     from twoobserve_jax.primitives import writes
 
-    if not backend.small_loops_enabled():
+    if not backend.SMALL_LOOPS:
         pytest.skip("XLA_FLAGS set by the user: small loops stay on the thunk runtime")
     with jax.enable_x64(True):
         program = small_program(name, "tunnel_to_goal", 300,
@@ -136,9 +136,9 @@ def test_one_kernel_blocks_give_the_thunk_runtimes_results_bit_for_bit(name, par
     monkeypatch.setattr(writes, "SEQUENTIAL_MAX_LANES", 0)  # scatters: the thunk runtime
     scattered = run_experiment("tunnel_to_goal", name, **kwargs)
     assert metrics_equal(one_kernel.metrics, scattered.metrics)
-    for field, value in scattered.final_state.items():
+    for field, value in scattered.learned.items():
         # bit for bit, the sign of zero included
-        assert np.asarray(one_kernel.final_state[field]).tobytes() == \
+        assert np.asarray(one_kernel.learned[field]).tobytes() == \
             np.asarray(value).tobytes(), field
 
 
@@ -159,8 +159,8 @@ def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(params, mo
     batched = run_experiment("two_robot", "2observe", **kwargs)
     assert metrics_equal(alone.metrics, batched.metrics)
     assert alone.metrics["coordinations"].sum() > 0
-    for field, value in batched.final_state.items():
-        for mine, theirs in zip(jax.tree.leaves(alone.final_state[field]),
+    for field, value in batched.learned.items():
+        for mine, theirs in zip(jax.tree.leaves(alone.learned[field]),
                                 jax.tree.leaves(value)):
             assert np.asarray(mine).tobytes() == np.asarray(theirs).tobytes(), field
 
@@ -179,5 +179,5 @@ def test_a_serial_chunks_blocks_a_call_leave_its_results_alone(monkeypatch):
     assert longer.programs[0].blocks > default.programs[0].blocks
     assert longer.programs[0].executed_lane_steps == default.programs[0].executed_lane_steps
     assert metrics_equal(default.metrics, longer.metrics)
-    for field, value in default.final_state.items():
-        assert np.asarray(longer.final_state[field]).tobytes() == np.asarray(value).tobytes()
+    for field, value in default.learned.items():
+        assert np.asarray(longer.learned[field]).tobytes() == np.asarray(value).tobytes()

@@ -65,8 +65,8 @@ def test_evaluation_changes_no_table_and_no_training_metric(learner):
     assert without.evaluation is None
     for name in with_evaluation.metrics:
         assert np.array_equal(with_evaluation.metrics[name], without.metrics[name]), name
-    for name in with_evaluation.final_state:
-        assert np.array_equal(with_evaluation.final_state[name], without.final_state[name]), name
+    for name in with_evaluation.learned:
+        assert np.array_equal(with_evaluation.learned[name], without.learned[name]), name
     greedy = with_evaluation.evaluation
     assert greedy["steps"].shape == (1, 3, 6) and greedy["own_steps"].shape == (1, 3, 6, 2)
     assert (greedy["own_steps"].max(-1) == greedy["steps"]).all()

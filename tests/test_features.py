@@ -19,7 +19,7 @@ def test_a_user_feature_map_runs_and_learns(tmp_path):
     features = FeatureMap("near", near, 2)
     result = run_experiment("tunnel_to_goal", "2observe", seeds=3, episodes=400,
                             params={"features": features}, save_tables=True, max_steps=20_000)
-    assert result.final_state["u"].shape == (1, 3, 2, 2, 2)
+    assert result.learned["u"].shape == (1, 3, 2, 2, 2)
     steps = result.metrics["steps"][0]
     assert steps[:, -100:].mean() < 0.25 * steps[:, :10].mean()
     assert steps[:, -100:].mean() < 15  # joint optimum 11, plus epsilon's detours
@@ -29,7 +29,7 @@ def test_a_user_feature_map_runs_and_learns(tmp_path):
     assert config["points"][0]["features"] == "near"
     # The GLA learned to coordinate when near and not when far.
     from twoobserve_jax.learners import gla
-    u = result.final_state["u"][0]
+    u = result.learned["u"][0]
     p_near = np.mean([float(gla.probabilities(jnp.asarray(u[s, a]), jnp.asarray([1.0, 1.0]))[1])
                       for s in range(3) for a in range(2)])
     assert p_near > 0.9

@@ -115,7 +115,7 @@ def test_a_one_unit_network_is_the_single_gla():
     ref = run_experiment("tunnel_to_goal", "2observe", seeds=2, episodes=120, save_tables=True)
     for name in ref.metrics:
         np.testing.assert_array_equal(one.metrics[name], ref.metrics[name])
-    np.testing.assert_array_equal(one.final_state["u[0]"][:, :, :, 0], ref.final_state["u"])
+    np.testing.assert_array_equal(one.learned["u[0]"][:, :, :, 0], ref.learned["u"])
     assert ref.metrics["coordinations"].sum() > 0
 
 
@@ -137,7 +137,7 @@ def test_a_network_learns_and_its_parameters_transfer(tmp_path):
                            params={"gla_network": "3-1"}, save_tables=True,
                            init_state={"u": u})
     for i in range(2):
-        np.testing.assert_array_equal(start.final_state[f"u[{i}]"][0], u[i])
+        np.testing.assert_array_equal(start.learned[f"u[{i}]"][0], u[i])
     with pytest.raises(ConfigError, match="arrays"):
         run_experiment("tunnel_to_goal", "2observe", seeds=3, episodes=1, max_steps=1,
                        init_state={"u": u})  # a single GLA cannot start from a network
@@ -170,7 +170,7 @@ def one_decision_step(learner, tables, grid, state, cells, record, beta, actions
 def test_the_optimizer_is_selected_by_configuration():
     """Adam's first step moves every parameter by lam * sign(beta * d ln g / du)."""
     grid, tables = tables_of("tunnel_to_goal")
-    learner = make_learner("2observe", tables, gla_optimizer="adam")
+    learner = make_learner("2observe", tables, gla_optimizer="adam", dtype="float32")
     hp = hparams(lam=0.05)
     state = learner.init(jax.random.split(jax.random.PRNGKey(0), 1), tables, hp)
     args = one_decision_step(learner, tables, grid, state, [(0, 0), (0, 2)], [1, 0],
@@ -197,7 +197,7 @@ def test_the_fused_default_equals_its_optax_form():
     ref = run_experiment("isr", "2observe", seeds=2, episodes=40, save_tables=True)
     via = run_experiment("isr", "2observe", seeds=2, episodes=40, save_tables=True,
                          params={"gla_optimizer": optax.identity()})
-    np.testing.assert_allclose(via.final_state["u"], ref.final_state["u"], rtol=1e-5,
+    np.testing.assert_allclose(via.learned["u"], ref.learned["u"], rtol=1e-5,
                                atol=1e-6)
     np.testing.assert_array_equal(via.metrics["steps"], ref.metrics["steps"])
 
@@ -211,7 +211,7 @@ def test_return_feedback_on_a_hand_built_two_step_episode():
     two decisions' gradients are independent and the feedback of each is read back from the
     update by least squares."""
     grid, tables = tables_of("tunnel_to_goal")
-    learner = make_learner("2observe", tables, gla_feedback="return")
+    learner = make_learner("2observe", tables, gla_feedback="return", dtype="float32")
     hp = hparams(lam=1.0)  # a large step, so that float32 resolves the update well
     state = learner.init(jax.random.split(jax.random.PRNGKey(5), 1), tables, hp)
     u0 = state.u
@@ -224,7 +224,7 @@ def test_return_feedback_on_a_hand_built_two_step_episode():
         ended = jnp.asarray([t == 1])  # the step cap ends the episode after step 1
         state = learner.update(state, tables, env_state, acts, decision, nxt, result, hp,
                                LIVE, ended)
-        if t == 0:  # the window is open: no update yet
+        if t == 0:  # the span is open: no update yet
             np.testing.assert_array_equal(np.asarray(state.u), np.asarray(u0))
         rewards.append(np.asarray(result.reward[0], np.float64))
         xs.append(decision.extra.x[0])
@@ -240,14 +240,14 @@ def test_return_feedback_on_a_hand_built_two_step_episode():
         feedback, *_ = np.linalg.lstsq(np.stack([e[0].ravel(), e[1].ravel()], 1),
                                        delta.ravel(), rcond=None)
         np.testing.assert_allclose(feedback, by_hand, rtol=1e-4, atol=1e-7)
-    # The window closed: trace and gain are reset.
+    # The span closed: trace and gain are reset.
     assert not np.asarray(state.trace).any() and not np.asarray(state.gain).any()
 
 
 def test_return_feedback_closes_when_the_agents_lose_sight():
     """A consulted step after which the agents are out of sight updates at once."""
     grid, tables = tables_of("tunnel_to_goal")
-    learner = make_learner("2observe", tables, gla_feedback="return")
+    learner = make_learner("2observe", tables, gla_feedback="return", dtype="float32")
     hp = hparams()
     state = learner.init(jax.random.split(jax.random.PRNGKey(6), 1), tables, hp)
     # (1, 4) sees (0, 0); agent 0 steps south into the tunnel, out of sight, while agent 1
@@ -266,7 +266,7 @@ def test_return_feedback_with_a_baseline():
     """The same two-step episode with a baseline b already learned from 3 decisions: each
     decision gets its scaled return minus b, and b becomes the mean over all 5 decisions."""
     grid, tables = tables_of("tunnel_to_goal")
-    learner = make_learner("2observe", tables, gla_feedback="return_baseline")
+    learner = make_learner("2observe", tables, gla_feedback="return_baseline", dtype="float32")
     hp = hparams(lam=1.0)
     state = learner.init(jax.random.split(jax.random.PRNGKey(5), 1), tables, hp)
     b0 = np.array([[-0.02, 0.01]], np.float32)
@@ -304,7 +304,7 @@ def test_a_grid_over_networks_keeps_each_points_parameters(tmp_path):
 
     result = run_experiment("isr", "2observe", seeds=2, episodes=20,
                             grid={"gla_network": ["2-1", "single"]}, save_tables=True)
-    u, layer0 = result.final_state["u"], result.final_state["u[0]"]
+    u, layer0 = result.learned["u"], result.learned["u[0]"]
     assert u[0] is None and u[1].shape == (2, 2, 2, 2)
     assert layer0[0].shape == (2, 2, 2, 2, 2) and layer0[1] is None
     path = save_result(result, tmp_path / "grid")
@@ -312,4 +312,4 @@ def test_a_grid_over_networks_keeps_each_points_parameters(tmp_path):
         assert sorted(f for f in data.files if f.startswith("u")) == ["u[0]_0", "u[1]_0", "u_1"]
     loaded = load_gla(path)  # the first grid point: the network
     np.testing.assert_array_equal(loaded[0], layer0[0])
-    np.testing.assert_array_equal(loaded[1], result.final_state["u[1]"][0])
+    np.testing.assert_array_equal(loaded[1], result.learned["u[1]"][0])

@@ -88,7 +88,7 @@ def run_case(name: str, workers: int = 1) -> str:
     result = run_experiment(map_name, learner, seeds=SEEDS, episodes=EPISODES, params=params,
                             grid=grid, max_steps=max_steps, dtype=dtype, save_tables=True,
                             workers=workers)
-    return digest(result.metrics, result.final_state)
+    return digest(result.metrics, result.learned)
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -27,7 +27,7 @@ def q_with(shape, entries):
 
 
 def il_update(grid, tables, q, cells, actions, active=(True, True)):
-    learner = make_learner("il", tables)
+    learner = make_learner("il", tables, dtype="float32")
     state = one_lane_state(grid, cells, active)
     acts, nxt, result = transition(tables, state, actions)
     new = learner.update(learner.sync(QState(q=jnp.asarray(q)[None]), tables, state), tables, state, acts,
@@ -80,7 +80,7 @@ def test_il_absorbed_agent_is_not_updated():
 
 def test_js_update_uses_joint_state():
     grid, tables = tables_of("tunnel_to_goal")
-    learner = make_learner("js", tables)
+    learner = make_learner("js", tables, dtype="float32")
     cells = [(0, 0), (4, 0)]
     state = one_lane_state(grid, cells)
     c1, c2 = (grid.cell_number(c) for c in cells)
@@ -99,7 +99,7 @@ def test_js_update_uses_joint_state():
 
 def test_mmdp_sums_rewards_and_terminates_when_all_done():
     grid, tables = tables_of("tunnel_to_goal")
-    learner = make_learner("mmdp", tables)
+    learner = make_learner("mmdp", tables, dtype="float32")
     # Agent 1 is absorbed at the goal; agent 2 steps into it: the joint transition is terminal.
     state = one_lane_state(grid, [(2, 0), (2, 1)], active=(False, True))
     s = joint_index(state.pos, 25)[0]
@@ -122,7 +122,7 @@ def test_mmdp_sums_rewards_and_terminates_when_all_done():
 
 def test_mmdp_action_decoding():
     grid, tables = tables_of("tunnel_to_goal")
-    learner = make_learner("mmdp", tables)
+    learner = make_learner("mmdp", tables, dtype="float32")
     state = one_lane_state(grid, [(0, 0), (4, 0)])
     s = int(joint_index(state.pos, 25)[0])
     q = q_with((1, 625, 16), {(0, s, 2 * 4 + 1): 1.0})  # (S, E)
@@ -217,7 +217,7 @@ def test_coordination_picks_the_best_safe_action():
 
 def test_gla_is_consulted_only_in_sight_and_while_both_active():
     grid, tables = tables_of("tunnel_to_goal")
-    learner = make_learner("2observe", tables)
+    learner = make_learner("2observe", tables, dtype="float32")
     state0 = learner.init(jax.random.split(jax.random.PRNGKey(0), 1), tables, hparams())
     cases = [
         ([(0, 0), (0, 3)], (True, True), True),     # same room, in sight
@@ -256,7 +256,7 @@ def test_cached_q_rows_stay_exact(name):
     from twoobserve_jax.world import env as environment
 
     grid, tables = tables_of("isr")
-    learner = make_learner(name, tables)
+    learner = make_learner(name, tables, dtype="float32")
     batch = 8
     hp = hparams(batch, epsilon=0.5, alpha=0.5)
     state = learner.init(jax.random.split(jax.random.PRNGKey(0), batch), tables, hp)

@@ -32,7 +32,7 @@ def greedy_coordinate_cells(grid, final_q, final_qc):
     """Per seed whose greedy episode arrives, the cells where the greedy policy (epsilon 0)
     picks COORDINATE along its episode."""
     tables = EnvTables(*map(jnp.asarray, build_tables(grid)))
-    learner = make_learner("loc", tables)
+    learner = make_learner("loc", tables, dtype="float32")
     hp = hparams(epsilon=0.0)
     act, advance = jax.jit(learner.act), jax.jit(step)
     words = jnp.asarray(np.random.default_rng(0).integers(0, 2 ** 32, (STEPS, 1, 4)), jnp.uint32)
@@ -60,8 +60,8 @@ def test_coordinate_is_learned_next_to_the_doorway_and_nowhere_far():
     result = run_experiment(grid, "loc", seeds=SEEDS, episodes=EPISODES, save_tables=True,
                             params={"epsilon": 0.2}, evaluation_episodes=0)
     assert result.metrics["coordinations"][0].sum() > 0
-    per_seed = greedy_coordinate_cells(grid, result.final_state["q"][0],
-                                       result.final_state["coordinated_q"][0])
+    per_seed = greedy_coordinate_cells(grid, result.learned["q"][0],
+                                       result.learned["coordinated_q"][0])
     assert len(per_seed) >= SEEDS // 2  # most greedy policies arrive
     distance = lambda c: min(abs(c[0] - d[0]) + abs(c[1] - d[1]) for d in DOORWAY)  # noqa: E731
     near = [any(distance(c) <= 1 for c in cells) for cells in per_seed]
@@ -81,7 +81,7 @@ SIGHT = """\
 def test_perception_fails_out_of_sight():
     grid = parse_map(SIGHT, "sight")
     tables = EnvTables(*map(jnp.asarray, build_tables(grid)))
-    learner = make_learner("loc", tables)
+    learner = make_learner("loc", tables, dtype="float32")
     cell = grid.cell_number
     state = learner.init(jnp.zeros((1, 2), jnp.uint32), tables, hparams())
     # COORDINATE is each agent's greedy action; agent 1's best move is south (1).

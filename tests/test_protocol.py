@@ -85,17 +85,17 @@ def test_config_says_episodes_are_unbounded(tmp_path):
 def test_counters_are_64_bit_and_float64_is_the_default():
     result = run_experiment("isr", "2observe", seeds=2, episodes=5, save_tables=True)
     assert all(v.dtype == np.int64 for v in result.metrics.values())
-    assert result.final_state["q"].dtype == np.float64
-    assert result.final_state["u"].dtype == np.float64
+    assert result.learned["q"].dtype == np.float64
+    assert result.learned["u"].dtype == np.float64
     single = run_experiment("isr", "2observe", seeds=2, episodes=5, save_tables=True,
                             dtype="float32")
-    assert single.final_state["q"].dtype == np.float32
+    assert single.learned["q"].dtype == np.float32
     # Both arithmetics start from the same GLA parameters.
     first = run_experiment("isr", "2observe", seeds=2, episodes=1, save_tables=True,
                            max_steps=1)
     first32 = run_experiment("isr", "2observe", seeds=2, episodes=1, save_tables=True,
                              max_steps=1, dtype="float32")
-    np.testing.assert_allclose(first.final_state["u"], first32.final_state["u"], atol=1e-6)
+    np.testing.assert_allclose(first.learned["u"], first32.learned["u"], atol=1e-6)
 
 
 def test_64_bit_mode_is_not_left_switched_on():

@@ -175,5 +175,5 @@ def test_truncated_step_bootstraps():
     result = run_experiment(grid, "il", seeds=1, episodes=1, max_steps=1, save_tables=True,
                             params={"epsilon": 0.0}, init_state={"q": q}, dtype="float32")
     assert result.metrics["truncated"][0, 0, 0] == 1 and result.metrics["steps"][0, 0, 0] == 1
-    final = result.final_state["q"][0, 0]
+    final = result.learned["q"][0, 0]
     assert final[0, s, E] == td(5.0, 0, 4.0, terminal=False)

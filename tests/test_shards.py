@@ -1,27 +1,67 @@
-"""Sweep shards: --shard I/N parts merged equal the unsharded run; bad merges are refused."""
+"""Sweep shards: --shard I/N parts merged equal the unsharded run; bad merges are refused;
+a split run and ``twoobserve merge`` join lanes by the one merge."""
+
+import inspect
 
 import numpy as np
 import pytest
 
 from twoobserve_jax.cli.parser import main
+from twoobserve_jax.files import shards
+from twoobserve_jax.files.reading import read_arrays
 from twoobserve_jax.files.results import load_result
 
 RUN = ["run", "--map", "tunnel_to_goal", "--learner", "2observe", "--seeds", "3", "--episodes",
-       "30", "--grid", "alpha=0.05,0.2", "--quiet", "--no-cache"]
+       "30", "--grid", "alpha=0.05,0.2", "--quiet", "--no-cache", "--save-tables"]
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("shards")
-    assert main([*RUN, "--out", str(root / "whole")]) == 0
-    for i in range(3):
-        assert main([*RUN, "--shard", f"{i}/3", "--out", str(root / f"part{i}")]) == 0
+def merges():
+    """The callers of ``shards.merge_lanes`` while the fixture ``runs`` runs, by module."""
+    return []
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, merges):
+    original = shards.merge_lanes
+
+    def recorded(*args, **kwargs):
+        merges.append(inspect.stack()[1].frame.f_globals["__name__"])
+        return original(*args, **kwargs)
+
+    shards.merge_lanes = recorded
+    try:
+        root = tmp_path_factory.mktemp("shards")
+        assert main([*RUN, "--workers", "2", "--out", str(root / "whole")]) == 0
+        for i in range(3):
+            assert main([*RUN, "--shard", f"{i}/3", "--out", str(root / f"part{i}")]) == 0
+        assert main(["merge", *(str(root / f"part{i}") for i in (2, 0, 1)),
+                     "--out", str(root / "merged")]) == 0
+    finally:
+        shards.merge_lanes = original
     return root
 
 
+def test_a_split_run_and_merge_are_one_merge_with_one_result(runs, merges):
+    assert {"twoobserve_jax.processes.split", "twoobserve_jax.files.results",
+            "twoobserve_jax.run.execution"} <= set(merges)
+    for name in ("metrics.npz", "evaluation.npz", "tables.npz"):
+        whole, merged = read_arrays(runs / "whole" / name), read_arrays(runs / "merged" / name)
+        assert set(whole) == set(merged), name
+        for array in whole:
+            assert whole[array].tobytes() == merged[array].tobytes(), (name, array)
+
+
+def test_merge_lanes_keeps_points_of_other_shapes_apart():
+    pieces = [([0, 1], {"q": np.ones((2, 3))}), ([3], {"q": np.full((1, 5), 2.0)})]
+    merged = shards.merge_lanes(pieces, n_points=2, n_seeds=2)["q"]
+    assert [p.shape for p in merged] == [(2, 3), (2, 5)]
+    assert merged[1][0].sum() == 0 and merged[1][1].sum() == 10
+    whole = shards.merge_lanes([([1], {"steps": np.array([[7]])})], 2, 2, whole=True)["steps"]
+    assert whole.shape == (2, 2, 1) and whole.sum() == 7 and whole[0, 1, 0] == 7
+
+
 def test_merged_shards_equal_the_unsharded_run(runs):
-    parts = [str(runs / f"part{i}") for i in (2, 0, 1)]
-    assert main(["merge", *parts, "--out", str(runs / "merged")]) == 0
     whole, whole_config = load_result(runs / "whole")
     merged, merged_config = load_result(runs / "merged")
     assert set(whole) == set(merged)

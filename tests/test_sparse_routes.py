@@ -22,7 +22,7 @@ def test_workers_and_a_resumed_checkpoint_give_the_one_process_run(tmp_path, lea
     split = run_experiment("tunnel_to_goal", learner, workers=2, **RUN)
     same(reference.metrics, split.metrics)
     same(reference.evaluation, split.evaluation)
-    same(reference.final_state, split.final_state)
+    same(reference.learned, split.learned)
 
     calls = []
 
@@ -40,7 +40,7 @@ def test_workers_and_a_resumed_checkpoint_give_the_one_process_run(tmp_path, lea
                              checkpoint=Checkpointing(directory, resume=True), **RUN)
     same(reference.metrics, resumed.metrics)
     same(reference.evaluation, resumed.evaluation)
-    same(reference.final_state, resumed.final_state)
+    same(reference.learned, resumed.learned)
 
 
 def test_a_cq_sweep_and_its_report(tmp_path, capsys):
@@ -83,4 +83,4 @@ def test_wide_chunks_give_the_serial_chunks_results(monkeypatch):
     assert wide.programs[0].executed_lane_steps != serial.programs[0].executed_lane_steps
     same(serial.metrics, wide.metrics)
     same(serial.evaluation, wide.evaluation)
-    same(serial.final_state, wide.final_state)
+    same(serial.learned, wide.learned)

@@ -22,7 +22,7 @@ def test_saved_parameters_round_trip(trained):
     again = load_gla(trained / "tables.npz")
     assert np.array_equal(u, again)
     direct = run_experiment("isr", "2observe", seeds=3, episodes=50, save_tables=True)
-    assert np.array_equal(direct.final_state["u"][0], u)
+    assert np.array_equal(direct.learned["u"][0], u)
 
 
 def test_a_run_starts_from_the_saved_parameters(trained):
@@ -31,13 +31,13 @@ def test_a_run_starts_from_the_saved_parameters(trained):
     # GLAs untouched: the final parameters are the initial ones.
     start = run_experiment("tunnel_to_goal", "2observe", seeds=3, episodes=1, max_steps=1,
                            save_tables=True, init_state={"u": u})
-    assert np.array_equal(start.final_state["u"][0], u)
+    assert np.array_equal(start.learned["u"][0], u)
     fresh = run_experiment("tunnel_to_goal", "2observe", seeds=3, episodes=1, max_steps=1,
                            save_tables=True)
-    assert not np.array_equal(fresh.final_state["u"][0], u)
+    assert not np.array_equal(fresh.learned["u"][0], u)
     one = run_experiment("tunnel_to_goal", "2observe", seeds=3, episodes=1, max_steps=1,
                          save_tables=True, init_state={"u": u[1]})  # one lane's: broadcast
-    assert all(np.array_equal(one.final_state["u"][0, k], u[1]) for k in range(3))
+    assert all(np.array_equal(one.learned["u"][0, k], u[1]) for k in range(3))
 
 
 def test_init_gla_from_the_cli(trained, tmp_path):

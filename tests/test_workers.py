@@ -17,8 +17,8 @@ def test_workers_give_the_one_process_result():
     assert len(two.programs) == 2  # one per worker
     for name in one.metrics:
         assert np.array_equal(one.metrics[name], two.metrics[name]), name
-    for field in one.final_state:
-        assert np.array_equal(one.final_state[field], two.final_state[field]), field
+    for field in one.learned:
+        assert np.array_equal(one.learned[field], two.learned[field]), field
     assert two.lane_mask.all() and two.shard is None
 
 
@@ -27,8 +27,8 @@ def test_workers_that_each_hold_whole_grid_points_merge_to_arrays():
                   save_tables=True)
     one = run_experiment("isr", "il", **kwargs)
     two = run_experiment("isr", "il", workers=2, **kwargs)
-    assert isinstance(two.final_state["q"], np.ndarray)
-    assert np.array_equal(one.final_state["q"], two.final_state["q"])
+    assert isinstance(two.learned["q"], np.ndarray)
+    assert np.array_equal(one.learned["q"], two.learned["q"])
 
 
 def test_worker_count_rules():
@@ -73,7 +73,7 @@ def fresh_persistent_cache(tmp_path):
     import jax
 
     before = (jax.config.jax_enable_compilation_cache, jax.config.jax_compilation_cache_dir)
-    from twoobserve_jax.engine.cache import enable_compilation_cache
+    from twoobserve_jax.run.compile_cache import enable_compilation_cache
     enable_compilation_cache(tmp_path / "cache")
     jax.config.update("jax_enable_compilation_cache", True)
     yield
@@ -94,11 +94,12 @@ def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persiste
     with jax.enable_x64(True):
         first, second = (small_program("il", "tunnel_to_goal", 20, chunks=(16, 1))
                          for _ in range(2))
-        first.claims = second.claims = CompileClaims(tmp_path, "program0")
-        assert first.claims.active
+        claims = first.compiler = second.compiler = CompileClaims(tmp_path, "program0")
+        assert claims.active
         state = first.initial_state()  # claimed and compiled: the cache holds it
+        assert claims.compiled("chunk16")  # the first chunk's, taken before the initial state
         first.executable(16)
-        assert first.claims.compiled("init") and first.claims.compiled("chunk16")
+        assert claims.compiled("init") and claims.compiled("chunk16")
         assert not hits
         second_state = second.initial_state()
         second.executable(16)
@@ -107,24 +108,22 @@ def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persiste
             assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
         # a worker that finds a block claimed but not compiled yet compiles another one
         third = small_program("il", "tunnel_to_goal", 20, chunks=(16, 1))
-        third.claims = CompileClaims(tmp_path, "program1")
-        assert third.claims.claim("chunk16")
-        third.compile_if_unclaimed(16)
-        assert 16 not in third._compiled
-        assert third._compile_unclaimed() and 1 in third._compiled
+        third.compiler = CompileClaims(tmp_path, "program1")
+        assert third.compiler.claim("chunk16")  # another worker compiles it
+        assert third.compiler._compile_spare(third._spare())
+        assert 16 not in third._compiled and 1 in third._compiled
 
 
-def test_lanes_handed_to_an_idle_worker_give_the_one_process_result():
+def test_unequal_shards_give_the_one_process_result():
     # Worker 0 gets lanes 0 and 2 (greedy, quickly done), worker 1 lanes 1 and 3 (random
-    # walkers at the cap): worker 0 runs out first and takes one of worker 1's.
+    # walkers at the cap).
     kwargs = dict(seeds=1, episodes=300, grid={"epsilon": [0.05, 1.0, 0.04, 0.999]},
                   max_steps=3_000, save_tables=True)
     one = run_experiment("tunnel_to_goal", "il", **kwargs)
     two = run_experiment("tunnel_to_goal", "il", workers=2, **kwargs)
-    assert sum(p.lanes_handed_off for p in two.programs) >= 1
     assert two.useful_steps == one.useful_steps
     for name in one.metrics:
         assert np.array_equal(one.metrics[name], two.metrics[name]), name
-    for field in one.final_state:
-        assert np.asarray(one.final_state[field]).tobytes() == \
-            np.asarray(two.final_state[field]).tobytes(), field
+    for field in one.learned:
+        assert np.asarray(one.learned[field]).tobytes() == \
+            np.asarray(two.learned[field]).tobytes(), field

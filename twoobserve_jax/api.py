@@ -18,7 +18,8 @@ import numpy as np
 
 from twoobserve_jax.files.checkpoint import Checkpointing, RunCheckpoint
 from twoobserve_jax.files.reading import read_arrays
-from twoobserve_jax.options import ConfigError, DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES
+from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
+                                    DEFAULT_SEEDS, ConfigError)
 from twoobserve_jax.run.execution import ExperimentResult, run_lanes
 from twoobserve_jax.run.experiment import Experiment, prepare
 from twoobserve_jax.run.host import Progress
@@ -27,8 +28,8 @@ __all__ = ["Checkpointing", "ExperimentResult", "Experiment", "Progress", "load_
            "prepare", "resolve_workers", "run_experiment"]
 
 
-def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = 10,
-                   episodes: int = 10_000, params: Mapping[str, Any] | None = None,
+def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = DEFAULT_SEEDS,
+                   episodes: int = DEFAULT_EPISODES, params: Mapping[str, Any] | None = None,
                    grid: Mapping[str, Sequence[Any]] | None = None,
                    max_steps: int | None = None, save_tables: bool = False,
                    progress: Callable[[int, int, dict, Progress], None] | None = None,
@@ -111,7 +112,7 @@ def run_prepared(experiment: Experiment, workers: int = 1, shard=None, progress=
 
 
 # workers='auto' starts one worker per core when a run must take at least this many steps
-# (``Experiment.fewest_steps``, a lower bound): a worker costs its start (about 1.5 s) and
+# (``Experiment.fewest_steps``, a lower bound): a worker costs its start and
 # its share of the compiles, which a smaller run does not win back.
 AUTO_MIN_STEPS = 2_000_000
 

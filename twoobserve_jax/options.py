@@ -20,6 +20,13 @@ EPISODE_METRICS = {"cq": ("augmented", "overflow")}
 # can make il's traps much longer (docs/speed.md).
 DTYPES = ("float64", "float32")
 DEFAULT_DTYPE = "float64"
+# A run's seeds and episodes per seed unless given: the paper's protocol.
+DEFAULT_SEEDS = 10
+DEFAULT_EPISODES = 10_000
+# What a report reads unless told: the last DEFAULT_TAIL episodes of each lane, and curves
+# as moving averages over DEFAULT_WINDOW episodes.
+DEFAULT_TAIL = 500
+DEFAULT_WINDOW = 100
 # Seeds are 32-bit: each lies in [0, SEED_LIMIT).
 SEED_LIMIT = 2 ** 32
 # Greedy evaluation episodes per lane after training (0: none), and the most allowed.

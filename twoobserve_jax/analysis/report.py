@@ -24,11 +24,9 @@ from twoobserve_jax.analysis.statistics import (DEFAULT_STATISTIC, STATISTIC_TEX
                                                 greedy_summary, greedy_text, point_estimate,
                                                 settle_episode, settle_text)
 from twoobserve_jax.files.results import load_evaluation, load_result
-from twoobserve_jax.options import ConfigError, episode_metrics
+from twoobserve_jax.options import DEFAULT_TAIL, DEFAULT_WINDOW, ConfigError, episode_metrics
 
 REPORTED = ("steps", "collisions", "coordinations")
-DEFAULT_TAIL = 500
-DEFAULT_WINDOW = 100
 # The moving average a settle episode is read from: 100 episodes, or a tenth of a short run.
 SETTLE_SMOOTHING = 100
 

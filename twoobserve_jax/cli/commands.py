@@ -10,8 +10,8 @@ import json
 import os
 import sys
 
-from twoobserve_jax.files.outputs import (csv_text, FIGURE_SIGNATURES, check_file, check_result_dir, is_figure,
-                                          write_file)
+from twoobserve_jax.files.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir,
+                                          csv_text, is_figure, write_file)
 from twoobserve_jax.files.shards import check_shard
 from twoobserve_jax.options import PAIR_TABLE_LEARNERS, SEED_LIMIT, ConfigError
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
@@ -117,6 +117,7 @@ def cmd_params(args) -> int:
 def cmd_run(args) -> int:
     from twoobserve_jax.api import auto_workers, load_gla, resolve_workers, run_prepared
     from twoobserve_jax.files.results import save_result
+    from twoobserve_jax.run.config import check_seed_count
     from twoobserve_jax.run.experiment import prepare
     from twoobserve_jax.run.progress import ProgressPrinter
 
@@ -139,8 +140,7 @@ def cmd_run(args) -> int:
         init_state = {"u": load_gla(args.init_gla)}
     # Validate everything before compiling anything; seeds are a range, checked by its ends.
     replaced = check_result_dir(args.out, args.force, "--out")
-    if args.seeds < 1:
-        raise UsageError(f"--seeds {args.seeds}: the number of seeds must be >= 1")
+    check_seed_count(args.seeds)
     if args.first_seed < 0 or args.first_seed + args.seeds > SEED_LIMIT:
         raise UsageError(f"--first-seed {args.first_seed} --seeds {args.seeds}: seeds "
                          f"{args.first_seed}..{args.first_seed + args.seeds - 1} must lie in "
@@ -164,7 +164,7 @@ def cmd_run(args) -> int:
     _cache(args)
     if workers == 1 and args.pin:
         from twoobserve_jax.processes import cores
-        cores.pin()  # a free-moving process steps a small batch 2-3x slower
+        cores.pin()  # a free-moving process steps a small batch slower (processes.cores)
     printer = None if args.quiet else ProgressPrinter(f"{args.learner} on {args.map}")
     result = run_prepared(experiment, workers, shard, printer, checkpoint)
     path = save_result(result, args.out, force=args.force, command=sys.argv, option="--out")
@@ -334,5 +334,5 @@ def cmd_suite(args) -> int:
 
 def _cache(args) -> None:
     if not getattr(args, "no_cache", False):
-        from twoobserve_jax.engine.cache import enable_compilation_cache
+        from twoobserve_jax.run.compile_cache import enable_compilation_cache
         enable_compilation_cache()

@@ -27,7 +27,8 @@ from twoobserve_jax.cli.commands import UsageError
 from twoobserve_jax.files.outputs import OutputExistsError
 from twoobserve_jax.files.reading import DamagedFile
 from twoobserve_jax.files.results import MergeError
-from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, DTYPES,
+from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
+                                    DEFAULT_SEEDS, DEFAULT_TAIL, DEFAULT_WINDOW, DTYPES,
                                     EVAL_STEP_CAP, LEARNER_NAMES, ConfigError, as_flags)
 from twoobserve_jax.processes.pool import WorkerFailed
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, MapError
@@ -81,9 +82,9 @@ def _run_parser(sub) -> None:
                    help=f"a bundled map ({', '.join(BUNDLED_MAPS)}) or a map file")
     p.add_argument("--learner", required=True, choices=list(LEARNER_NAMES),
                    help="the learner; `twoobserve params LEARNER` lists its parameters")
-    p.add_argument("--seeds", type=int, default=10, help="number of seeds")
+    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, help="number of seeds")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed")
-    p.add_argument("--episodes", type=int, default=10_000, help="episodes per seed")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per seed")
     p.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="a fixed parameter, e.g. alpha=0.1 or gla_network=4-1; each "
                         "learner's names, defaults and ranges: `twoobserve params LEARNER`")
@@ -132,7 +133,7 @@ def _reading_parsers(sub) -> None:
     p = sub.add_parser("report", help="a sweep's table: one row per grid point",
                        formatter_class=HelpFormatter)
     p.add_argument("run", help="a result directory (a run, or merged shards)")
-    p.add_argument("--tail", type=int, default=500,
+    p.add_argument("--tail", type=int, default=DEFAULT_TAIL,
                    help="the last episodes of each seed that its figures average")
     p.add_argument("--by", metavar="NAME",
                    help="one row per value of this grid axis, pooling the other axes "
@@ -154,13 +155,13 @@ def _reading_parsers(sub) -> None:
     p.add_argument("--metric", default="steps", help=f"what to draw: {METRICS}")
     p.add_argument("--by", metavar="NAME",
                    help="one line per value of this axis (default: one line per grid point)")
-    p.add_argument("--window", type=int, default=100,
+    p.add_argument("--window", type=int, default=DEFAULT_WINDOW,
                    help="the curves' moving average: point t averages the last "
                         "min(WINDOW, t/2 + 1) episodes")
     p.add_argument("--heatmap", metavar="A,B",
                    help="draw the final metric over the A x B plane instead of curves, over "
                         "the last --tail episodes as `report` does (default: curves)")
-    p.add_argument("--tail", type=int, default=500,
+    p.add_argument("--tail", type=int, default=DEFAULT_TAIL,
                    help="the heatmap's last episodes of each seed")
     p.add_argument("--statistic", choices=STATISTICS, default=DEFAULT_STATISTIC,
                    help="over seeds")

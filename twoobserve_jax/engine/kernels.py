@@ -1,7 +1,7 @@
 """What XLA made of a block, read from its compiled text: a deterministic measure for tests
 and the benchmark, where a time is not.
 
-On XLA:CPU's thunk runtime every kernel of a step costs about 0.1 us to launch whatever the
+On XLA:CPU's thunk runtime every kernel of a step has a launch cost whatever the
 batch, so at small batches their count is the step's cost; a block compiled into one
 function (a "small call", ``twoobserve_jax.primitives.backend``) launches none per step.
 """

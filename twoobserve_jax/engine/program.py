@@ -32,7 +32,7 @@ from twoobserve_jax.options import EVAL_STEP_CAP
 from twoobserve_jax.world import env as environment
 
 CHUNK_SIZES = {"cpu": (32,), "default": (256, 1)}
-# A call costs the host about 0.1 ms whatever its size, so a chunk runs several blocks a
+# A call has a fixed cost on the host whatever its size, so a chunk runs several blocks a
 # call: a wide chunk of c lanes up to MAX_BLOCKS_PER_CALL // c, each lane of a serial chunk
 # MAX_BLOCKS_PER_CALL or more (``serial_blocks_per_call``).
 MAX_BLOCKS_PER_CALL = 16
@@ -44,12 +44,9 @@ SERIAL_MAX_BLOCKS = 128
 # The initial state runs once: LLVM's optimisations would cost more than they save.
 INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 # Up to this many lane-steps (lanes x episodes x the cap) a greedy evaluation compiles without
-# them too: they cost about 1 s of compile and save about 0.4 us a lane-step.
+# them too: below it LLVM's optimisations cost more compile time than they save in running
+# (docs/speed.md has the figures).
 EVAL_UNOPTIMISED_STEPS = 2_000_000
-# This process's compiled evaluations, by what defines one (``Program._evaluation_key``), the
-# most recently used last: runs that repeat a configuration share one.
-_EVALUATIONS: dict = {}
-EVALUATIONS_KEPT = 16
 
 
 def chunk_sizes(n_lanes: int, platform: str = "cpu") -> tuple[int, ...]:
@@ -97,8 +94,10 @@ class Program:
     chunk of ``size`` lanes, ``(state, block index, limits, blocks) -> (state,
     BlockOutput)``: blocks ``block index``, ... of at most ``blocks`` (at most
     ``blocks_per_call(size)``), stopping early once no lane is live. Each compiles on first
-    use. ``claims``, if set (the worker processes of one run, ``processes.claims``), decides
-    which process compiles an executable; the others then load it from the persistent cache.
+    use, here, or through ``compiler`` if one is given: an object whose ``compile(what, build,
+    spare)`` returns ``build()``'s executable and may instead have another process compile it
+    (``processes.claims``: the worker processes of one run). ``spare`` maps the names of this
+    program's chunk executables not compiled yet to builds that compile and keep them.
     """
 
     learner: Learner
@@ -112,7 +111,7 @@ class Program:
     calls: dict  # size -> the jitted call of a chunk of that size
     serial_blocks: int
     limits: np.ndarray
-    claims: Any = None
+    compiler: Any = None
     compile_seconds: float = 0.0
     _compiled: dict = dataclasses.field(default_factory=dict)
     _lowered: dict = dataclasses.field(default_factory=dict)
@@ -149,73 +148,51 @@ class Program:
                 self.chunk_shape(size), scalar, jax.ShapeDtypeStruct((2,), jnp.int64), scalar)
         return self._lowered[size]
 
-    def _obtain(self, what: str, lowered, options=None):
-        """``lowered`` compiled, coordinated by ``claims`` under the name ``what``: compiled
-        here if this process claims it, else loaded from the cache once its claimer has
-        compiled it (meanwhile this process compiles another size nobody has claimed)."""
-        claims = self.claims
+    def _compile(self, what: str, lowered, options=None):
+        """``lowered`` compiled as ``what`` (``init`` or ``chunkN``), here or through
+        ``compiler``."""
         with jax.enable_x64(True):
-            if claims is None or not claims.active:
-                return lowered.compile(options)
-            while True:
-                if claims.compiled(what):
-                    return lowered.compile(options)  # a cache hit
-                if claims.claim(what):
-                    compiled = lowered.compile(options)
-                    claims.mark_compiled(what)
-                    return compiled
-                if not self._compile_unclaimed():
-                    time.sleep(0.02)
+            build = functools.partial(lowered.compile, options)
+            if self.compiler is None:
+                return build()
+            return self.compiler.compile(what, build, self._spare())
 
-    def _claim_and_compile(self, size: int) -> bool:
-        """Compile size ``size``'s call here if this process lacks it and is the first to
-        claim it; whether it did."""
-        if size in self._compiled or not self.claims.claim(f"chunk{size}"):
-            return False
+    def _spare(self) -> dict:
+        """{name: build} of the chunk executables not compiled yet, largest first; a build
+        compiles its executable and keeps it."""
+        return {f"chunk{size}": functools.partial(self._compile_and_keep, size)
+                for size in self.sizes if size not in self._compiled}
+
+    def _compile_and_keep(self, size: int) -> None:
         with jax.enable_x64(True):
             self._compiled[size] = self.lower(size).compile()
-        self.claims.mark_compiled(f"chunk{size}")
-        return True
-
-    def _compile_unclaimed(self) -> bool:
-        """Compile one chunk size that nobody has claimed and this process lacks; False if
-        there is none."""
-        return any(self._claim_and_compile(size) for size in self.sizes)
-
-    def compile_if_unclaimed(self, size: int) -> None:
-        """With claims, compile size ``size``'s call now unless another process claimed it
-        (then ``executable`` waits for it later)."""
-        if self.claims is None or not self.claims.active:
-            return
-        start = time.perf_counter()
-        self._claim_and_compile(size)
-        self.compile_seconds += time.perf_counter() - start
 
     def executable(self, size: int):
         """The compiled call of a chunk of ``size`` lanes; ``compile_seconds`` adds the wait."""
         if size not in self._compiled:
             start = time.perf_counter()
-            self._compiled[size] = self._obtain(f"chunk{size}", self.lower(size))
+            self._compiled[size] = self._compile(f"chunk{size}", self.lower(size))
             self.compile_seconds += time.perf_counter() - start
         return self._compiled[size]
 
-    def evaluate(self, lane_state, seeds: np.ndarray, episodes: int) -> np.ndarray:
+    def evaluate(self, lane_state, seeds: np.ndarray, episodes: int,
+                 cache: Any = None) -> np.ndarray:
         """[N, episodes, K] int64: the greedy evaluation (``engine.evaluation``) of the trained
-        lanes ``lane_state`` (all N of the program, in lane order) of seeds ``seeds``."""
+        lanes ``lane_state`` (all N of the program, in lane order) of seeds ``seeds``.
+        ``cache``: compiled evaluations by ``evaluation_key`` (``get`` and ``put``), kept by
+        the caller so that runs repeating a configuration compile it once; None compiles."""
         start = time.perf_counter()
         args = (lane_state.learner, lane_state.hp, np.asarray(seeds, np.uint32))
         # A small evaluation runs in less time than LLVM's optimisations take.
         small = self.n_lanes * episodes * EVAL_STEP_CAP <= EVAL_UNOPTIMISED_STEPS
-        key = self._evaluation_key(args, episodes, small)
+        key = None if cache is None else self._evaluation_key(args, episodes, small)
         with jax.enable_x64(True):
-            compiled = _EVALUATIONS.pop(key, None)
+            compiled = None if key is None else cache.get(key)
             if compiled is None:
                 compiled = jax.jit(make_evaluation(self.learner, self.tables, episodes)).lower(
                     *args).compile(INIT_COMPILER_OPTIONS if small else None)
-            if key is not None:
-                _EVALUATIONS[key] = compiled
-                while len(_EVALUATIONS) > EVALUATIONS_KEPT:
-                    _EVALUATIONS.pop(next(iter(_EVALUATIONS)))
+                if key is not None:
+                    cache.put(key, compiled)
             self.compile_seconds += time.perf_counter() - start
             return np.asarray(compiled(*args))
 
@@ -236,10 +213,10 @@ class Program:
 
     def initial_state(self):
         """``init()``'s lane state. Seeds and hyperparameters are arguments, so processes with
-        equal lane counts share one executable (coordinated by ``claims`` like a block's)."""
+        equal lane counts share one executable (through ``compiler`` like a block's)."""
         jitted, args = self.init.func, self.init.args
         start = time.perf_counter()
-        compiled = self._obtain("init", jitted.lower(*args), INIT_COMPILER_OPTIONS)
+        compiled = self._compile("init", jitted.lower(*args), INIT_COMPILER_OPTIONS)
         self.compile_seconds += time.perf_counter() - start
         return compiled(*args)
 

@@ -33,8 +33,7 @@ from twoobserve_jax.files.reading import read_arrays, read_json
 from twoobserve_jax.options import ConfigError
 from twoobserve_jax.engine.lanes import Position
 
-# The layout's version; a checkpoint of another is refused. Version 3's lane state holds every
-# HParams field, loc's coordinate_cost included.
+# The layout's version; a checkpoint of another version is refused.
 FORMAT = 3
 DEFAULT_EVERY_SECONDS = 60.0
 

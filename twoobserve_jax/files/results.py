@@ -83,8 +83,8 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
             evaluation = {name: value[result.lane_mask] for name, value in evaluation.items()}
             evaluation["lane_index"] = metrics["lane_index"]
         files["evaluation.npz"] = lambda p: _savez(p, evaluation)
-    if result.final_state is not None:
-        tables = shards.tables_to_files(result.final_state)
+    if result.learned is not None:
+        tables = shards.learned_to_files(result.learned)
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_directory(out, files, force, option)
 
@@ -158,7 +158,7 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
     if missing:
         raise MergeError(f"missing shard(s) {', '.join(f'{i}/{count}' for i in missing)}")
     shape = first["metrics_shape"]  # [G, S, E]
-    merged = _merge_lanes([metrics for _, metrics, _ in parts], shape)
+    merged = _merge_partial([metrics for _, metrics, _ in parts], shape)
     evaluations = [load_evaluation(d) for d, _, _ in parts]
     if any(e is not None for e in evaluations) and not all(e is not None for e in evaluations):
         raise MergeError("some parts have evaluation.npz and some not: run every shard with "
@@ -175,7 +175,7 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
     files = {"metrics.npz": lambda p: _savez(p, merged),
              "config.json": lambda p: p.write_text(json.dumps(config, indent=2))}
     if evaluations[0] is not None:
-        evaluation = _merge_lanes(evaluations, shape)
+        evaluation = _merge_partial(evaluations, shape)
         files["evaluation.npz"] = lambda p: _savez(p, evaluation)
     with_tables = [(Path(d) / "tables.npz").exists() for d, _, _ in parts]
     if any(with_tables):
@@ -184,35 +184,28 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
             raise MergeError(f"some parts have tables.npz and {', '.join(missing)} not: run "
                              f"every shard with --save-tables, or none")
         try:
-            tables = shards.tables_to_files(shards.merge_tables(
-                [(_tables(Path(d) / "tables.npz", *shape[:2]),
-                  shards.lane_mask(*shape[:2], tuple(c["shard"]))) for d, _, c in parts],
-                shape[0]))
+            tables = shards.learned_to_files(shards.merge_lanes(
+                [piece for d, _, c in parts for piece in shards.point_pieces(
+                    _tables(Path(d) / "tables.npz", *shape[:2]),
+                    shards.lane_mask(*shape[:2], tuple(c["shard"])))], *shape[:2]))
         except shards.ConfigError as error:
             raise MergeError(str(error)) from None
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_directory(out, files, force, option)
 
 
-def _merge_lanes(parts: list[dict], shape) -> dict[str, np.ndarray]:
+def _merge_partial(parts: list[dict], shape) -> dict[str, np.ndarray]:
     """Partial results' per-lane arrays ([K, ...] each with its ``lane_index``) as whole-grid
-    arrays [G, S, ...]."""
-    lanes = shape[0] * shape[1]
-    merged = {}
-    for arrays in parts:
-        for name, value in arrays.items():
-            if name == "lane_index":
-                continue
-            if name not in merged:
-                merged[name] = np.zeros((lanes, *value.shape[1:]), value.dtype)
-            merged[name][arrays["lane_index"]] = value
-    return {name: value.reshape(*shape[:2], *value.shape[1:]) for name, value in merged.items()}
+    arrays [G, S, ...], by the one merge."""
+    pieces = [(arrays["lane_index"], {k: v for k, v in arrays.items() if k != "lane_index"})
+              for arrays in parts]
+    return shards.merge_lanes(pieces, *shape[:2], whole=True)
 
 
 def _tables(path: Path, n_points: int, n_seeds: int) -> dict:
     arrays = read_arrays(path)
     try:
-        return shards.tables_from_files(arrays, n_points, n_seeds)
+        return shards.learned_from_files(arrays, n_points, n_seeds)
     except shards.ConfigError as error:
         raise shards.ConfigError(f"{path}: {error}") from None
 

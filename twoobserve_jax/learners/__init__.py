@@ -15,7 +15,7 @@ from twoobserve_jax.learners.loc import make_loc
 from twoobserve_jax.learners.tabular import make_il, make_js, make_mmdp
 from twoobserve_jax.learners.twoobserve import (DANGER_MODES, FALLBACKS, FEEDBACKS,
                                                 make_twoobserve)
-from twoobserve_jax.options import LEARNER_NAMES
+from twoobserve_jax.options import DEFAULT_DTYPE, LEARNER_NAMES
 
 
 def _network(value):
@@ -114,12 +114,12 @@ def static_defaults(name: str) -> dict:
     return {option: spec.default for option, spec in STATIC_OPTIONS[name].items()}
 
 
-def make_learner(name: str, tables, dtype="float32", **static) -> Learner:
+def make_learner(name: str, tables, dtype=DEFAULT_DTYPE, **static) -> Learner:
     """A learner by registry name with its static options (e.g. danger=, features=).
 
-    ``dtype``: the arithmetic of its Q tables and GLA parameters, 'float32' or 'float64'
-    (float64 needs 64-bit JAX types: build and run it inside ``jax.enable_x64(True)``, as
-    ``api.run_experiment`` does)."""
+    ``dtype``: the arithmetic of its Q tables and GLA parameters, 'float64' (the default) or
+    'float32' (float64 needs 64-bit JAX types: build and run it inside
+    ``jax.enable_x64(True)``, as ``api.run_experiment`` does)."""
     import jax
     import jax.numpy as jnp
 
@@ -150,10 +150,11 @@ def sizes(grid_or_tables) -> dict[str, dict[str, int]]:
         load_map(grid_or_tables))
     out = {}
     for name in LEARNERS:
-        learner = make_learner(name, tables)
+        learner = make_learner(name, tables, dtype="float32")  # counts: any dtype
         out[name] = {**learner.value_counts, "total": learner.n_values}
     return out
 
 
 __all__ = ["HPARAM_SPECS", "HYPERPARAMETERS", "Decision", "HParams", "Learner", "LEARNERS",
-           "Option", "STATIC_OPTIONS", "TABLE_HYPERPARAMETERS", "make_learner", "sizes", "static_defaults"]
+           "Option", "STATIC_OPTIONS", "TABLE_HYPERPARAMETERS", "make_learner", "sizes",
+           "static_defaults"]

@@ -30,6 +30,8 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from twoobserve_jax.options import DEFAULT_DTYPE
+
 # name: (default, description, check, message) -- the defaults of docs/rules.md.
 HPARAM_SPECS = {
     "alpha": (0.05, "Q learning rate", lambda v: 0.0 < v <= 1.0, "in (0, 1]"),
@@ -55,8 +57,9 @@ class HParams(NamedTuple):
     coordinate_cost: jnp.ndarray
 
     @classmethod
-    def make(cls, dtype=jnp.float32, **values) -> "HParams":
-        """Defaults for every field not given; values may be scalars or per-lane arrays."""
+    def make(cls, dtype=DEFAULT_DTYPE, **values) -> "HParams":
+        """Defaults for every field not given; values may be scalars or per-lane arrays.
+        ``dtype``: float64 (the default) needs 64-bit JAX types (``jax.enable_x64``)."""
         unknown = set(values) - set(HPARAM_SPECS)
         if unknown:
             raise ValueError(f"unknown hyperparameter(s): {', '.join(sorted(unknown))}")

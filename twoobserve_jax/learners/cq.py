@@ -51,12 +51,13 @@ INDEX_LIMIT = int(np.iinfo(np.int16).max)
 class CqState(NamedTuple):
     """Per lane (leading B) and agent (n):
 
-    q: [B, n, F, 4] Q_k, the single-agent prior; augmented: [B, n, A, 4] the augmented rows'
-    Q values; row_of: [B, n, F, F] int16 the row of augmented state (own cell, other's cell),
-    -1 if none; samples: [B, n, F, 4, N] stage one's windows; seen: [B, n, F, 4] int32 the
-    samples each has taken; flag: [B, n, F, 4] int16 the flagged pair's slot, -1 if none;
-    window_of: [B, n, K, F] int16 the stage-two window of (flagged slot, other's cell), -1
-    if none; context_samples: [B, n, M, N] and context_seen: [B, n, M] int32 those windows;
+    q: [B, n, F, 4] Q_k, the single-agent prior; augmented: [B, n, augment_capacity, 4] the
+    augmented rows' Q values; row_of: [B, n, F, F] int16 the row of augmented state (own cell,
+    other's cell), -1 if none; samples: [B, n, F, 4, N] stage one's windows; seen: [B, n, F, 4]
+    int32 the samples each has taken; flag: [B, n, F, 4] int16 the flagged pair's slot, -1 if none;
+    window_of: [B, n, flag_capacity, F] int16 the stage-two window of (flagged slot, other's cell),
+    -1 if none; context_samples: [B, n, context_capacity, N] and context_seen: [B, n,
+    context_capacity] int32 those windows;
     n_flagged, n_contexts, n_augmented, overflow: [B, n] int32 how many of each pool are
     used, and how many flags, windows and rows did not fit."""
 
@@ -107,17 +108,20 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
     critical = jnp.asarray(critical_values(size, significance), dtype)
     noisy = reward_noise > 0.0
     words_per_agent = 2 if noisy else 1
-    K, M, A = int(flag_capacity), int(context_capacity), int(augment_capacity)
+    flag_slots, context_slots, augment_rows = (int(flag_capacity), int(context_capacity),
+                                               int(augment_capacity))
 
     def init(keys, tables, hp):
         batch = keys.shape[0]
         zeros = lambda *shape, dt=dtype: jnp.zeros((batch, n, *shape), dt)  # noqa: E731
         minus = lambda *shape: jnp.full((batch, n, *shape), -1, INDEX_DTYPE)  # noqa: E731
-        return CqState(q=jnp.broadcast_to(prior, (batch, *prior.shape)), augmented=zeros(A, 4),
+        return CqState(q=jnp.broadcast_to(prior, (batch, *prior.shape)),
+                       augmented=zeros(augment_rows, 4),
                        row_of=minus(n_cells, n_cells), samples=zeros(n_cells, 4, size),
                        seen=zeros(n_cells, 4, dt=jnp.int32), flag=minus(n_cells, 4),
-                       window_of=minus(K, n_cells), context_samples=zeros(M, size),
-                       context_seen=zeros(M, dt=jnp.int32),
+                       window_of=minus(flag_slots, n_cells),
+                       context_samples=zeros(context_slots, size),
+                       context_seen=zeros(context_slots, dt=jnp.int32),
                        **{f: zeros(dt=jnp.int32) for f in ("n_flagged", "n_contexts",
                                                             "n_augmented", "overflow")})
 
@@ -130,7 +134,8 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
     def act(state, tables, env_state, words, hp):
         words = words.reshape(words.shape[0], n, words_per_agent)
         row = augmented_row_at(state, env_state)
-        values = jnp.where((row >= 0)[..., None], lt.read(state.augmented, lt.clip_index(row, A)),
+        values = jnp.where((row >= 0)[..., None],
+                           lt.read(state.augmented, lt.clip_index(row, augment_rows)),
                            lt.read(state.q, env_state.pos))
         actions = epsilon_greedy(values, hp.epsilon[:, None], words[..., 0])
         coordinated = ((row >= 0) & env_state.active).any(-1)
@@ -165,29 +170,29 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
         window, fill, taken = windowed(state.samples, state.seen, reward, cell, action)
         rejects = sampling & t_test_rejects(window, fill, test_bound, critical, min_samples)
         state = record(state, sampling, window, taken, "samples", "seen", cell, action)
-        slot, made, n_flagged, lacked = allocate(state.n_flagged, rejects, K)
+        slot, made, n_flagged, lacked = allocate(state.n_flagged, rejects, flag_slots)
         state = state._replace(flag=lt.masked_write(state.flag, made, slot, cell, action),
                                n_flagged=n_flagged, overflow=state.overflow + lacked)
         return state, jnp.where(made, slot, flag)
 
     def stage_two(state, sampling, cell, other, flag, reward, test_bound):
-        flag = lt.clip_index(flag, K)
+        flag = lt.clip_index(flag, flag_slots)
         window_slot = lt.read(state.window_of, flag, other).astype(jnp.int32)
         slot, made, n_contexts, lacked = allocate(state.n_contexts, sampling & (window_slot < 0),
-                                                  M)
+                                                  context_slots)
         state = state._replace(window_of=lt.masked_write(state.window_of, made, slot, flag, other),
                                n_contexts=n_contexts, overflow=state.overflow + lacked)
         window_slot = jnp.where(made, slot, window_slot)
         sampling = sampling & (window_slot >= 0)
-        window_slot = lt.clip_index(window_slot, M)
+        window_slot = lt.clip_index(window_slot, context_slots)
         window, fill, taken = windowed(state.context_samples, state.context_seen, reward,
                                        window_slot)
         rejects = sampling & t_test_rejects(window, fill, test_bound, critical, min_samples)
         state = record(state, sampling, window, taken, "context_samples", "context_seen",
                        window_slot)
         # ``sampling`` holds only contexts whose joint state is not augmented yet.
-        row, made, n_augmented, lacked = allocate(state.n_augmented, rejects, A)
-        row = lt.clip_index(row, A)
+        row, made, n_augmented, lacked = allocate(state.n_augmented, rejects, augment_rows)
+        row = lt.clip_index(row, augment_rows)
         return state._replace(row_of=lt.masked_write(state.row_of, made, row, cell, other),
                               augmented=lt.masked_write(state.augmented, made,
                                                         lt.read(state.q, cell), row),
@@ -204,7 +209,7 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
                                     * row_max(lt.read(state.q, next_env_state.pos)))
         alpha = hp.alpha[:, None]
         on_row = acting & (row >= 0)
-        row_c = lt.clip_index(row, A)
+        row_c = lt.clip_index(row, augment_rows)
         old = lt.read(state.augmented, row_c, actions)
         state = state._replace(augmented=lt.masked_write(
             state.augmented, on_row, old + alpha * (target - old), row_c, actions))
@@ -227,8 +232,10 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
 
     static = {"gamma": gamma, "window": size, "min_samples": min_samples,
               "significance": significance, "reward_noise": reward_noise,
-              "learn_prior": learn_prior, "flag_capacity": K, "context_capacity": M,
-              "augment_capacity": A}
+              "learn_prior": learn_prior, "flag_capacity": flag_slots,
+              "context_capacity": context_slots,
+              "augment_capacity": augment_rows}
     return Learner(name="cq", n_words=words_per_agent * n, init=init, act=act, update=update,
                    static=static, episode_counts=episode_counts,
-                   value_counts={"q": n * n_cells * N_ACTIONS, "augmented": n * A * N_ACTIONS})
+                   value_counts={"q": n * n_cells * N_ACTIONS,
+                                 "augmented": n * augment_rows * N_ACTIONS})

@@ -42,6 +42,3 @@ def make_feature_map(name_or_map, tables) -> FeatureMap:
 
         return FeatureMap("onehot", onehot_features, n_distances)
     raise ValueError(f"unknown feature map {name_or_map!r}: use 'distance' or 'onehot'")
-
-
-FEATURE_MAPS = ("distance", "onehot")

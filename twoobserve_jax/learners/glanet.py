@@ -10,8 +10,8 @@ decision (vmap it over agents and lanes):
 - ``log_prob(params, x, record) -> scalar``: ln of the probability of the whole record,
   differentiable in ``params`` and in ``x``.
 
-A unit is a two-action Boltzmann GLA (:mod:`twoobserve_jax.learners.gla`). In a network, layer 0 sees
-the features x; every later layer sees the previous layer's binary outputs plus a bias 1;
+A unit is a two-action Boltzmann GLA (:mod:`twoobserve_jax.learners.gla`). In a network, layer 0
+sees the features x; every later layer sees the previous layer's binary outputs plus a bias 1;
 the last layer is the single decision unit. As in Williams' REINFORCE networks, every unit
 is reinforced by the same feedback: ln P(record) is the sum of the units' ln g, so eq. (5)
 applied to the whole parameter pytree is each unit's own eq. (5).

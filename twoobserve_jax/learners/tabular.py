@@ -45,7 +45,7 @@ def independent_update(cached, states, actions, next_states, start_states, env_s
                          jnp.broadcast_to(ended[:, None], states.shape))
 
 
-def _make_per_agent(name: str, tables, joint: bool, dtype=jnp.float32) -> Learner:
+def _make_per_agent(name: str, tables, joint: bool, dtype) -> Learner:
     n, n_cells = tables.n_agents, tables.n_cells
     n_states = n_cells ** n if joint else n_cells
 
@@ -81,17 +81,17 @@ def _make_per_agent(name: str, tables, joint: bool, dtype=jnp.float32) -> Learne
                    value_counts={"q": n * n_states * N_ACTIONS})
 
 
-def make_il(tables, dtype=jnp.float32) -> Learner:
+def make_il(tables, *, dtype) -> Learner:
     """Independent Q-learners: state = own cell, 4 actions each."""
     return _make_per_agent("il", tables, joint=False, dtype=dtype)
 
 
-def make_js(tables, dtype=jnp.float32) -> Learner:
+def make_js(tables, *, dtype) -> Learner:
     """Joint-state learners: state = all agents' cells, 4 own actions each."""
     return _make_per_agent("js", tables, joint=True, dtype=dtype)
 
 
-def make_mmdp(tables, dtype=jnp.float32) -> Learner:
+def make_mmdp(tables, *, dtype) -> Learner:
     """One joint-action learner over joint states, reward = the sum of the agents' rewards."""
     n, n_cells = tables.n_agents, tables.n_cells
     n_states, n_joint = n_cells ** n, N_ACTIONS ** n

@@ -19,17 +19,18 @@ Per step (docs/rules.md, "Learners", 4):
 4. the Q tables learn from the executed actions.
 
 Extensions (static options, the paper's rule the default): ``gla_network`` (a network of GLA
-units instead of one, :mod:`twoobserve_jax.learners.glanet`), ``gla_optimizer`` (the learning rule, an
-optax chain ending in eq. (5)'s bounded step, :func:`twoobserve_jax.learners.gla.make_optimizer`) and
+units instead of one, :mod:`twoobserve_jax.learners.glanet`), ``gla_optimizer`` (the learning rule,
+an optax chain ending in eq. (5)'s bounded step, :func:`twoobserve_jax.learners.gla.make_optimizer`)
+and
 ``gla_feedback``: ``danger`` (the paper's immediate +-1) or ``return``: every GLA decision is
 reinforced by its agent's discounted return from that step until the GLA stops being
 consulted (out of sight, an agent absorbed) or the episode ends, scaled by
 (1 - gamma) / 20 into [-1, 1] (20 bounds a step's |reward|). The returns are accumulated
 online with an eligibility trace (sum_t G_t e_t = sum_k r_k z_k, z_k = gamma z_{k-1} + e_k,
-e the decision's GLA gradient), and the GLA is updated once, when its window closes, so
+e the decision's GLA gradient), and the GLA is updated once, when its span closes, so
 every decision's gradient is taken at the same parameters. ``return_baseline`` subtracts a
 baseline from each decision's scaled return (REINFORCE's variance reduction): the mean scaled
-return of all the agent's decisions in earlier windows.
+return of all the agent's decisions in earlier spans.
 
 Random words per agent per step: word 0 for epsilon-greedy; word 1 low 16
 bits for the GLA's (decision unit's) draw, high 16 bits for the keeper (agent 0's) and the
@@ -52,7 +53,8 @@ from twoobserve_jax.learners.qlearning import (CachedQ, argmax_random_ties, cach
 from twoobserve_jax.learners.tabular import independent_update
 from twoobserve_jax.options import describe
 from twoobserve_jax.primitives import rng
-from twoobserve_jax.world.dynamics import N_ACTIONS, REWARD_COLLISION, REWARD_GOAL, REWARD_WALL, pair_collides
+from twoobserve_jax.world.dynamics import (N_ACTIONS, REWARD_COLLISION, REWARD_GOAL, REWARD_WALL,
+                                           pair_collides)
 from twoobserve_jax.world.env import would_collide
 
 DANGER_MODES = ("possible", "imminent")
@@ -67,7 +69,7 @@ class TwoObserveState(NamedTuple):
     """q: [B, n, F, 4] own-cell Q tables; u: GLA parameters with leading [B, n] (the single
     GLA's [B, n, 2, dim]; a network's tuple of [B, n, width, 2, inputs] per layer);
     opt: the optax learning rule's state per lane and agent (() for eq. (5) itself);
-    trace, gain: like u, the open window's eligibility trace and sum of r_k * trace
+    trace, gain: like u, the open span's eligibility trace and sum of r_k * trace
     (``gla_feedback="return"`` only, else ()); rows, start_rows: the Q rows at the current
     and start cells (``CachedQ``)."""
 
@@ -86,11 +88,11 @@ class TwoObserveState(NamedTuple):
 
 
 class Baseline(NamedTuple):
-    """``gla_feedback="return_baseline"``: the open window's sums for the baseline, and the
+    """``gla_feedback="return_baseline"``: the open span's sums for the baseline, and the
     baseline itself, per lane and agent. elig_sum: like u, sum_t e_t; discount: [B, n]
     c_k = gamma c_{k-1} + 1; return_sum: [B, n] sum_t G_t = sum_k r_k c_k (unscaled);
-    decisions: [B, n] decisions in the window; value: [B, n] the baseline b, the mean scaled
-    return of all decisions in earlier windows; seen: [B, n] how many those were."""
+    decisions: [B, n] decisions in the span; value: [B, n] the baseline b, the mean scaled
+    return of all decisions in earlier spans; seen: [B, n] how many those were."""
 
     elig_sum: Any
     discount: jnp.ndarray
@@ -152,14 +154,14 @@ def coordinate(q_rows, tables, env_state, preferred, keeper_field, tie_field,
     rule, the other keeps its own action."""
     keeper = (keeper_field & 1).astype(jnp.int32)
     other = 1 - keeper
-    lanes = jnp.arange(2)[None, :]
+    agents = jnp.arange(2)[None, :]
     first, first_safe = best_safe_action(other, q_rows, tables, env_state, preferred, tie_field)
-    actions = jnp.where((lanes == other[:, None]) & first_safe[:, None], first[:, None], preferred)
+    actions = jnp.where((agents == other[:, None]) & first_safe[:, None], first[:, None], preferred)
     if fallback == "swap":
         second, second_safe = best_safe_action(keeper, q_rows, tables, env_state, preferred,
                                                tie_field)
         use_second = ~first_safe & second_safe
-        actions = jnp.where((lanes == keeper[:, None]) & use_second[:, None], second[:, None],
+        actions = jnp.where((agents == keeper[:, None]) & use_second[:, None], second[:, None],
                             actions)
     return actions
 
@@ -175,9 +177,9 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
     """2observe for two agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
     :class:`~twoobserve_jax.learners.features.FeatureMap`, ``fallback`` in FALLBACKS (see
     :func:`coordinate`), ``gla_network`` 'single' or layer widths ('4-1'), ``gla_optimizer`` a
-    name in :data:`twoobserve_jax.learners.gla.OPTIMIZERS` or an optax transformation, ``gla_feedback``
-    in FEEDBACKS, ``dtype`` the arithmetic of the Q tables and GLA parameters (the initial
-    parameters are drawn in float32 and converted, so both arithmetics start alike). Their
+    name in :data:`twoobserve_jax.learners.gla.OPTIMIZERS` or an optax transformation,
+    ``gla_feedback`` in FEEDBACKS, ``dtype`` the arithmetic of the Q tables and GLA parameters (the
+    initial parameters are drawn in float32 and converted, so both arithmetics start alike). Their
     defaults live in ``learners.STATIC_OPTIONS``; ``learners.make_learner`` applies them."""
     if tables.n_agents != 2:
         raise ValueError(f"2observe is defined for two agents; this map has {tables.n_agents}")
@@ -268,25 +270,25 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
         step = GlaStep(consulted=consulted, record=record, beta=beta, x=x)
         return actions, Decision(coordinated=coordinated, extra=step)
 
-    def lanes(mask, leaf):
+    def per_lane(mask, leaf):
         """A [B] value shaped to broadcast against a [B, ...] leaf."""
         return mask.reshape(mask.shape + (1,) * (leaf.ndim - 1))
 
-    def agents(value, leaf):
+    def per_agent_value(value, leaf):
         """A [B, n] value shaped to broadcast against a [B, n, ...] leaf."""
         return value.reshape(value.shape + (1,) * (leaf.ndim - 2))
 
     def learn(state, direction, mask, hp):
         """Apply the learning rule with ascent ``direction`` (like u) where ``mask`` [B]."""
         if fused_eq5:
-            new_u = jax.tree.map(lambda u, d: gla.eq5_step(u, d, lanes(hp.lam, u),
-                                                           lanes(hp.K, u), lanes(hp.L, u)),
+            new_u = jax.tree.map(lambda u, d: gla.eq5_step(u, d, per_lane(hp.lam, u),
+                                                           per_lane(hp.K, u), per_lane(hp.L, u)),
                                  state.u, direction)
             new_opt = ()
         else:
             new_u, new_opt = per_agent_hp(optimizer_step, 3)(state.u, state.opt, direction,
                                                              hp.lam, hp.K, hp.L)
-        keep = lambda new, old: jnp.where(lanes(mask, old), new, old)  # noqa: E731
+        keep = lambda new, old: jnp.where(per_lane(mask, old), new, old)  # noqa: E731
         return jax.tree.map(keep, new_u, state.u), jax.tree.map(keep, new_opt, state.opt)
 
     def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
@@ -296,42 +298,42 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
                                     result, hp, live, ended)
         q = dict(q=cached.q, rows=cached.rows, start_rows=cached.start_rows)
         step = decision.extra
-        in_window = step.consulted & live
-        # Read only where a lane is in its window (the trace and gain are zeroed elsewhere).
-        elig = only_where(in_window, lambda: per_agent_hp(
+        in_span = step.consulted & live
+        # Read only where a lane is in its span (the trace and gain are zeroed elsewhere).
+        elig = only_where(in_span, lambda: per_agent_hp(
             lambda u, x, r, L: glanet.eligibility(model, u, x, r, L), 3)(
                 state.u, step.x, step.record, hp.L), 0)
         if not delayed:
-            def learned():
-                direction = jax.tree.map(lambda e: agents(step.beta, e) * e, elig)
-                return learn(state, direction, in_window, hp)
+            def updated():
+                direction = jax.tree.map(lambda e: per_agent_value(step.beta, e) * e, elig)
+                return learn(state, direction, in_span, hp)
 
-            u, opt = only_where(in_window, learned, (state.u, state.opt))
+            u, opt = only_where(in_span, updated, (state.u, state.opt))
             return TwoObserveState(**q, u=u, opt=opt)
         ended = result.done if ended is None else ended
         reward = result.reward.astype(dtype)
         gamma = hp.gamma
-        trace = jax.tree.map(lambda z, e: jnp.where(lanes(in_window, z),
-                                                    lanes(gamma, z) * z + e, 0.0),
+        trace = jax.tree.map(lambda z, e: jnp.where(per_lane(in_span, z),
+                                                    per_lane(gamma, z) * z + e, 0.0),
                              state.trace, elig)
-        gain = jax.tree.map(lambda g, z: jnp.where(lanes(in_window, g),
-                                                   g + agents(reward, z) * z, 0.0),
+        gain = jax.tree.map(lambda g, z: jnp.where(per_lane(in_span, g),
+                                                   g + per_agent_value(reward, z) * z, 0.0),
                             state.gain, trace)
-        close = in_window & (ended | ~consulted_at(tables, next_env_state))
+        close = in_span & (ended | ~consulted_at(tables, next_env_state))
         scale = (1.0 - gamma) / MAX_STEP_REWARD
-        direction = jax.tree.map(lambda g: lanes(scale, g) * g, gain)
-        reset = lambda v: jnp.where(lanes(close, v), 0.0, v)  # noqa: E731
+        direction = jax.tree.map(lambda g: per_lane(scale, g) * g, gain)
+        reset = lambda v: jnp.where(per_lane(close, v), 0.0, v)  # noqa: E731
         baseline = ()
         if with_baseline:
             # sum_t (s G_t - b) e_t = s * gain - b * sum_t e_t
             old = state.baseline
-            window = in_window[:, None]
-            elig_sum = jax.tree.map(lambda a, e: jnp.where(lanes(in_window, a), a + e, 0.0),
+            span = in_span[:, None]
+            elig_sum = jax.tree.map(lambda a, e: jnp.where(per_lane(in_span, a), a + e, 0.0),
                                     old.elig_sum, elig)
-            discount = jnp.where(window, gamma[:, None] * old.discount + 1.0, 0.0)
-            return_sum = jnp.where(window, old.return_sum + reward * discount, 0.0)
-            decisions = jnp.where(window, old.decisions + 1.0, 0.0)
-            direction = jax.tree.map(lambda d, a: d - agents(old.value, a) * a, direction,
+            discount = jnp.where(span, gamma[:, None] * old.discount + 1.0, 0.0)
+            return_sum = jnp.where(span, old.return_sum + reward * discount, 0.0)
+            decisions = jnp.where(span, old.decisions + 1.0, 0.0)
+            direction = jax.tree.map(lambda d, a: d - per_agent_value(old.value, a) * a, direction,
                                      elig_sum)
             seen = old.seen + decisions * close[:, None]
             mean = (old.value * old.seen + scale[:, None] * return_sum) / jnp.maximum(seen, 1.0)

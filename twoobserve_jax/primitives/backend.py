@@ -1,7 +1,7 @@
 """The XLA:CPU setting the engine relies on, applied when the package is imported.
 
-On XLA:CPU a block's scan is a loop of kernels (thunks), each costing about 0.1 us to launch
-whatever the batch. XLA:CPU can instead compile a whole while loop into one function (its
+On XLA:CPU a block's scan is a loop of kernels (thunks), each with a launch cost whatever
+the batch. XLA:CPU can instead compile a whole while loop into one function (its
 "small call") if the loop holds no scatter, sort or custom call and accesses fewer bytes than
 ``xla_cpu_small_while_loop_byte_threshold``, whose default is far below any block's. This
 module raises that threshold; :mod:`twoobserve_jax.primitives.writes` makes a small chunk's block
@@ -39,12 +39,6 @@ def configure() -> bool:
     return True
 
 
-def small_loops_enabled() -> bool:
-    """Whether this process's CPU client compiles small loops into one function: the flag was
-    in ``XLA_FLAGS`` when JAX created its backends (or is, and they are not created yet)."""
-    return _configured_before_backends
-
-
 def _backends_initialized() -> bool:
     if "jax" not in sys.modules:
         return False
@@ -55,4 +49,6 @@ def _backends_initialized() -> bool:
         return True
 
 
-_configured_before_backends = (not _backends_initialized()) and configure()
+# Whether this process's CPU client compiles small loops into one function: the flag was in
+# ``XLA_FLAGS`` before JAX created its backends.
+SMALL_LOOPS = (not _backends_initialized()) and configure()

@@ -37,8 +37,8 @@ def fold_in(keys: jax.Array, data: jax.Array) -> jax.Array:
 def threefry2x32(key1, key2, x1, x2):
     """The Threefry-2x32 hash (20 rounds; Salmon et al. 2011), as JAX computes it, written out
     round by round: elementwise code that XLA fuses into one kernel (JAX's own CPU lowering
-    runs it as a five-trip loop that copies its arrays on every trip, about 4x slower at a
-    block's size). All arguments uint32, broadcast together; returns the two output words."""
+    runs it as a five-trip loop that copies its arrays on every trip: slower, docs/speed.md). All
+    arguments uint32, broadcast together; returns the two output words."""
     rotations = ((13, 15, 26, 6), (17, 29, 16, 24))
     ks = (key1, key2, key1 ^ key2 ^ jnp.uint32(0x1BD11BDA))
     x1, x2 = x1 + ks[0], x2 + ks[1]
@@ -88,8 +88,3 @@ def below(field16: jax.Array, probability: jax.Array) -> jax.Array:
 def choose(field16: jax.Array, count: jax.Array) -> jax.Array:
     """A uniform integer in [0, count) from a 16-bit field (count <= 2**16)."""
     return ((field16.astype(jnp.int32) * count.astype(jnp.int32)) >> 16).astype(jnp.int32)
-
-
-def to_unit(field16: jax.Array) -> jax.Array:
-    """A 16-bit field as a float in [0, 1)."""
-    return field16.astype(jnp.float32) * (1.0 / 65536.0)

@@ -3,9 +3,9 @@
 Two ways to the same values, chosen by the batch's size, which is static: a scatter (one
 kernel; the fastest for a big batch), or, for at most ``SEQUENTIAL_MAX_LANES`` lanes, one
 ``dynamic_update_slice`` per entry in a loop. XLA:CPU compiles a loop without scatter into one
-function (:mod:`twoobserve_jax.primitives.backend`), so a small chunk's whole block runs as one kernel
-instead of launching 19-58 kernels a step. Bit for bit the same: every entry is written once,
-and an added entry is the same float addition either way.
+function (:mod:`twoobserve_jax.primitives.backend`), so a small chunk's whole block runs as one
+kernel instead of launching a kernel per operation each step. Bit for bit the same: every entry is
+written once, and an added entry is the same float addition either way.
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# Up to here a step in one kernel beats the thunk runtime; at 32 lanes the two are level
-# (docs/speed.md).
+# Up to here a step in one kernel beats the thunk runtime (docs/speed.md has the figures).
 SEQUENTIAL_MAX_LANES = 16
 
 
@@ -52,22 +51,6 @@ def add_at(table: jnp.ndarray, coords: tuple, delta: jnp.ndarray) -> jnp.ndarray
     return jax.lax.fori_loop(0, delta.shape[0], add_one, table)
 
 
-def set_at(table: jnp.ndarray, coords: tuple, values: jnp.ndarray) -> jnp.ndarray:
-    """``table`` (leading axis: B lanes) with the entries at ``coords`` (one [k] int32 array
-    per axis; distinct entries) set to ``values`` [k]: ``add_at``'s two paths, for a set."""
-    if not sequential(table.shape[0]):
-        strides = [int(np.prod(table.shape[d + 1:])) for d in range(table.ndim)]
-        index = sum(coord * stride for coord, stride in zip(coords, strides))
-        return table.reshape(-1).at[index].set(values, unique_indices=True).reshape(table.shape)
-    ones = (1,) * table.ndim
-
-    def set_one(i, table):
-        at = tuple(_index(coord[i]) for coord in coords)
-        return jax.lax.dynamic_update_slice(table, values[i].astype(table.dtype).reshape(ones), at)
-
-    return jax.lax.fori_loop(0, values.shape[0], set_one, table)
-
-
 def set_rows(rows: jnp.ndarray, slot: jnp.ndarray, row: jnp.ndarray) -> jnp.ndarray:
     """``rows`` [B, K, M] with lane b's row ``slot[b]`` (in [0, K)) set to ``row[b]`` [M]."""
     lanes = rows.shape[0]
@@ -79,3 +62,4 @@ def set_rows(rows: jnp.ndarray, slot: jnp.ndarray, row: jnp.ndarray) -> jnp.ndar
                                             (_index(b), _index(slot[b]), jnp.int32(0)))
 
     return jax.lax.fori_loop(0, lanes, set_one, rows)
+

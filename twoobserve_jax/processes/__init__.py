@@ -1,2 +1,9 @@
-"""Processes only: pinning to cores, the worker pool, compile claims and lane hand-offs
-between the workers of one run. Above the host loop; below the API."""
+"""Processes: how a run uses several cores, and nothing else.
+
+``pool`` is the one scheduler: jobs go to pinned worker processes, each taking the next job
+when it is free, and a worker's death is raised at once; ``worker`` is a worker process's
+entry point; ``cores`` the one pinning of a process to a core; ``claims`` the compiler the
+workers of one run share, so that each executable is compiled once; ``split`` runs one
+experiment as one job per shard and joins the shards' results. Imports the run side, the
+files and the layers below; the API and the protocols build on it.
+"""

@@ -1,8 +1,8 @@
 """Which cores a run's processes use.
 
 XLA:CPU runs a program's work on one thread, yet left free to move, a process's threads hop
-between cores and a small batch's step costs 2-3x more. So each worker process is pinned to a
-core of its own, and a single run to the core it starts on.
+between cores and a small batch's step costs several times more (docs/speed.md). So each worker
+process is pinned to a core of its own, and a single run to the core it starts on.
 """
 
 from __future__ import annotations

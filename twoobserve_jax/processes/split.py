@@ -4,10 +4,10 @@ result bit for bit.
 Shard 0 runs in the calling process (pinned to core 0 meanwhile), the others in the pool's
 workers (cores 1, 2, ...). Every shard writes its lanes' metrics straight into one shared
 file (a temporary one, or the checkpoint's ``metrics.npy``), so nothing large travels back;
-the final tables come back with each shard's result and are merged by grid point
-(``shards.merge_tables``). The shards' processes share a temporary run directory for their
-compile claims and lane hand-offs; it is removed on every way out, and a directory left by a
-run whose process no longer exists (SIGKILL) is removed by the next split run.
+the evaluations and final learner state come back with each shard's result and are joined
+by the one merge (``shards.merge_lanes``). The shards' processes share a temporary run
+directory for their compile claims; it is removed on every way out, and a directory left by
+a run whose process no longer exists (SIGKILL) is removed by the next split run.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ import numpy as np
 
 from twoobserve_jax.files import shards
 from twoobserve_jax.processes.claims import CompileClaims
-from twoobserve_jax.processes.handoff import LaneHandoff
 from twoobserve_jax.processes.pool import WorkerPool
 from twoobserve_jax.run.execution import ExperimentResult, metrics_by_name, run_lanes
 from twoobserve_jax.run.experiment import Experiment
@@ -61,15 +60,11 @@ def run_shard(experiment: Experiment, shard: tuple[int, int], show_progress: boo
         from twoobserve_jax.run.progress import ProgressPrinter
         progress = ProgressPrinter(f"worker {shard[0] + 1}/{shard[1]}", tty=False)
     sink = np.load(metrics_path, mmap_mode="r+")
-    handoff = None
     if checkpoint is not None:
         checkpoint = dataclasses.replace(checkpoint, metrics=sink)
-    else:  # handed-off lanes would be missing from a checkpoint's state
-        handoff = LaneHandoff(run_dir, *shard)
     with jax.enable_x64(True):
         result = run_lanes(experiment, shard, sink, progress, checkpoint,
-                           claims_for=lambda name: CompileClaims(run_dir, name),
-                           handoff=handoff)
+                           compiler_for=lambda name: CompileClaims(run_dir, name))
     sink.flush()
     result.metrics = None
     return result
@@ -98,12 +93,16 @@ def run_split(experiment: Experiment, count: int, show_progress: bool,
     n_points, n_seeds = len(experiment.points), len(experiment.seeds)
     final = evaluation = None
     if experiment.save_tables:
-        final = shards.merge_tables([(p.final_state, p.lane_mask) for p in parts], n_points)
+        final = shards.merge_lanes([piece for p in parts for piece in
+                                    shards.point_pieces(p.learned, p.lane_mask)],
+                                   n_points, n_seeds)
     if experiment.evaluation_episodes:
-        evaluation = shards.merge_tables([(p.evaluation, p.lane_mask) for p in parts], n_points)
+        evaluation = shards.merge_lanes([piece for p in parts for piece in
+                                         shards.point_pieces(p.evaluation, p.lane_mask)],
+                                        n_points, n_seeds, whole=True)
     return dataclasses.replace(
         parts[0], metrics=metrics_by_name(flat, n_points, n_seeds, experiment.learner),
-        final_state=final, evaluation=evaluation,
+        learned=final, evaluation=evaluation,
         shard=None, lane_mask=np.ones((n_points, n_seeds), bool),
         wall_seconds=time.perf_counter() - start,
         programs=[p for part in parts for p in part.programs])

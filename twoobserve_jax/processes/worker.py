@@ -48,15 +48,15 @@ def main(argv: list[str]) -> int:
     script = argv[5] if len(argv) > 5 else ""
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    if hasattr(os, "sched_setaffinity"):
-        cores = sorted(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cores[core % len(cores)]})  # threads started later inherit it
     from multiprocessing.connection import Connection
 
     import twoobserve_jax  # noqa: F401  (its XLA flags, before JAX starts)
+    from twoobserve_jax.processes import cores
+
+    cores.pin(core)  # before JAX starts: the threads it starts inherit the core
 
     if cache_dir:
-        from twoobserve_jax.engine.cache import enable_compilation_cache
+        from twoobserve_jax.run.compile_cache import enable_compilation_cache
         enable_compilation_cache(cache_dir)
     if script:
         load_script(script)

@@ -1,5 +1,4 @@
 """Protocols on top of the API: the paper's experiments and the suite of every learner on
 every bundled map, each writing its own named files; ``common`` holds what both share
-(counts, programs in worker processes, each program's record for going on after a crash, the
-CSV writer).
+(counts, jobs in worker processes, each job's record for going on after a crash).
 """

@@ -1,13 +1,14 @@
-"""What ``twoobserve paper`` and ``twoobserve suite`` share: the protocol's counts, its
-programs run in worker processes, and the record of each program that lets the same command,
-run again after a crash, go on where it stopped.
+"""What ``twoobserve paper`` and ``twoobserve suite`` share: the protocol's counts, its jobs
+run in worker processes, and the record of each job that lets the same command, run again
+after a crash, go on where it stopped.
 
-A job is ``(map, label, learner, params, step cap)``. Its record is a directory
-``OUT/.programs/<map>-<learner>-<digest of job and protocol>/``: while the program runs, a
-run checkpoint (``checkpoint.py``, saved every minute); once it has finished,
-also ``outcome.pkl``. So a record is a half-finished run (resumed) or a finished program
-(reused), and the two commands share the programs they have in common. The records are
-removed once the output files are written.
+A job is one experiment of a protocol: ``(map, label, learner, params, step cap)``, one
+seed-averaged row of its table. Its record is a directory
+``OUT/.programs/<map>-<learner>-<digest of job and protocol>/``: while the job runs, a run
+checkpoint (``files.checkpoint``, saved every minute); once it has finished, also
+``outcome.pkl``. So a record is a half-finished run (resumed) or a finished job (reused), and
+the two commands share the jobs they have in common. The records are removed once the output
+files are written.
 """
 
 from __future__ import annotations
@@ -21,12 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-from twoobserve_jax.options import DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES
+from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
+                                    DEFAULT_SEEDS, DEFAULT_TAIL, DEFAULT_WINDOW)
 from twoobserve_jax.run.config import check_counts, check_dtype, check_evaluation
 
-FULL = {"seeds": 10, "episodes": 10_000, "max_steps": None, "window": 100, "tail": 500,
+FULL = {"seeds": DEFAULT_SEEDS, "episodes": DEFAULT_EPISODES, "max_steps": None,
+        "window": DEFAULT_WINDOW, "tail": DEFAULT_TAIL,
         "evaluation": DEFAULT_EVALUATION_EPISODES}
-# Which programs tend to run longest (trapped lanes): started first so that the workers
+# Which jobs tend to run longest (trapped lanes): started first so that the workers
 # finish together.
 SLOW_FIRST = ("il", "2observe (danger=imminent)")
 
@@ -53,14 +56,14 @@ def protocol(quick_defaults: dict, quick: bool, seeds: int | None = None,
     return chosen
 
 
-def program_workers(workers: int | None) -> int:
-    """Programs run at once: ``workers``, default one per core."""
+def job_workers(workers: int | None) -> int:
+    """Jobs run at once: ``workers``, default one per core."""
     from twoobserve_jax.processes import cores
     return max(1, int(workers if workers is not None else cores.count()))
 
 
-def run_program(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
-    """One program of the protocol, as plain arrays, through its record in ``store``.
+def run_job(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
+    """One job of the protocol, as plain arrays, through its record in ``store``.
     ``lines``: progress as whole lines (workers share the terminal)."""
     from twoobserve_jax.api import Checkpointing, run_experiment
     from twoobserve_jax.run.progress import ProgressPrinter
@@ -83,7 +86,7 @@ def run_program(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
     outcome = {"metrics": {k: np.array(v[0]) for k, v in result.metrics.items()},
                "evaluation": (None if result.evaluation is None
                               else {k: np.array(v[0]) for k, v in result.evaluation.items()}),
-               "u": result.final_state["u"][0] if learner == "2observe" else None,
+               "u": result.learned["u"][0] if learner == "2observe" else None,
                "wall_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
                "useful_steps": result.useful_steps,
                "executed_lane_steps": result.executed_lane_steps,
@@ -95,20 +98,20 @@ def run_program(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
     return outcome
 
 
-def run_programs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
+def run_jobs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
                  store: Path) -> dict:
-    """{(map, label): run_program(...)} for every job, ``workers`` at a time, each worker
+    """{(map, label): run_job(...)} for every job, ``workers`` at a time, each worker
     pinned to a core of its own."""
     from twoobserve_jax.processes import cores
     from twoobserve_jax.processes.pool import WorkerPool
 
-    workers = min(program_workers(workers), len(jobs))
+    workers = min(job_workers(workers), len(jobs))
     if workers == 1:
         if pin:
             cores.pin()
-        return {(j[0], j[1]): run_program(j, proto, quiet, False, str(store)) for j in jobs}
+        return {(j[0], j[1]): run_job(j, proto, quiet, False, str(store)) for j in jobs}
     ordered = sorted(jobs, key=lambda j: j[1] not in SLOW_FIRST)
-    results = WorkerPool(workers).run(run_program, [(j, proto, quiet, True, str(store))
+    results = WorkerPool(workers).run(run_job, [(j, proto, quiet, True, str(store))
                                                     for j in ordered])
     return {(j[0], j[1]): r for j, r in zip(ordered, results)}
 

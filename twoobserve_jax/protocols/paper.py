@@ -14,9 +14,9 @@ directory:
 ``--quick`` runs 3 seeds x 1,000 episodes with a 5,000-step cap: the same files, fast (a
 smoke test, not the paper's protocol: the cap keeps trapped lanes short).
 
-The programs are independent, so they run in ``workers`` processes at once (default: one
-per core), the slowest kinds first; each program's results are the same as when run alone.
-Each program keeps a record in ``OUT/.programs/`` until the files are written, so the same
+The jobs are independent, so they run in ``workers`` processes at once (default: one
+per core), the slowest kinds first; each job's results are the same as when run alone.
+Each job keeps a record in ``OUT/.programs/`` until the files are written, so the same
 command run again after a crash goes on where it stopped (``protocol.py``).
 """
 
@@ -37,9 +37,8 @@ from twoobserve_jax.files.results import versions
 from twoobserve_jax.learners import gla, sizes
 from twoobserve_jax.learners.features import make_feature_map
 from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
-DEFAULT_DTYPE
 from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
-                                             program_workers, run_programs)
+                                             job_workers, run_jobs)
 from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
 from twoobserve_jax.world.search import joint_optimum
 from twoobserve_jax.world.tables import build_tables
@@ -57,16 +56,16 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
               command: str | None = None, dtype: str = DEFAULT_DTYPE,
               workers: int | None = None, pin: bool = False, evaluation: int | None = None) -> dict:
     """Run the protocol and write the files; returns the machine-readable summary.
-    ``workers`` processes (default: one per core) run the programs, each pinned to a core;
-    with one worker the programs run in this process, pinned to its core only if ``pin``."""
+    ``workers`` processes (default: one per core) run the jobs, each pinned to a core;
+    with one worker the jobs run in this process, pinned to its core only if ``pin``."""
     out = check_protocol_dir(out, OUTPUT_FILES, force)
     proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     start = time.perf_counter()
     configs = [(label, learner, params) for label, learner, params in PROGRAMS]
     jobs = [(map_name, label, learner, params, proto["max_steps"]) for map_name in maps
             for label, learner, params in configs]
-    store = out / ".programs"  # the programs' records: a rerun after a crash goes on from them
-    outcomes = run_programs(jobs, proto, quiet, workers, pin, store)
+    store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
+    outcomes = run_jobs(jobs, proto, quiet, workers, pin, store)
     curves, rows, runs, gla_panels, optima = {}, [], [], {}, {}
     for map_name in maps:
         tables = build_tables(load_map(map_name))
@@ -101,7 +100,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
                "rows": rows, "runs": runs, "joint_optima": optima, "wall_seconds": wall,
                "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
                "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
-               "workers": program_workers(workers),
+               "workers": job_workers(workers),
                "compile_seconds": sum(r["compile_seconds"] for r in runs),
                "state_space": {m: sizes(m) for m in maps}, "versions": versions()}
     _write_all(out, curves, summary, gla_panels, proto)
@@ -111,7 +110,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     return summary
 
 
-# (label, learner, params) of every program per map; the ablation after the paper's learners.
+# (label, learner, params) of every job per map; the ablation after the paper's learners.
 PROGRAMS = [(learner, learner, {}) for learner in PAPER_LEARNERS] + [
     (label, "2observe", params) for label, params in ABLATIONS.items()]
 def coordination_by_distance(u: np.ndarray, tables, features: str) -> np.ndarray:

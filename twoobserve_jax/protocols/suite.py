@@ -8,13 +8,13 @@ unbounded episodes, float64). Writes into the output directory:
 - suite.md / suite.csv / suite.json: per map and learner, over the last episodes of each
   seed, steps, collisions and coordinations (IQM over seeds with its 95% bootstrap
   interval), the settle episode, the step cap used, useful steps, the longest episode and
-  the program's wall time;
+  the job's wall time;
 - suite.png: the maps as columns, steps / collisions / coordinations as rows (Figure 3's
   layout).
 
-``caps`` sets a step cap per map, or per map and program, where the paper's unbounded
-protocol does not finish in reasonable time; the table says which cap each program ran with.
-Each program keeps a record in ``OUT/.programs/`` until the files are written, so the same
+``caps`` sets a step cap per map, or per map and job, where the paper's unbounded
+protocol does not finish in reasonable time; the table says which cap each job ran with.
+Each job keeps a record in ``OUT/.programs/`` until the files are written, so the same
 command run again after a crash (or with a cap changed for one map) goes on where it stopped
 (``protocol.py``). ``--quick``: 2 seeds x
 300 episodes, cap 2,000: the same files, fast (a smoke test).
@@ -28,14 +28,14 @@ import time
 from pathlib import Path
 
 from twoobserve_jax.analysis.plots import LEARNER_STYLE, comparison_figure
-from twoobserve_jax.analysis.statistics import (STATISTIC_TEXT, greedy_summary, greedy_text, settle_text,
-                                                summarise, window_text)
+from twoobserve_jax.analysis.statistics import (STATISTIC_TEXT, greedy_summary, greedy_text,
+                                                settle_text, summarise, window_text)
 from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
 from twoobserve_jax.files.results import versions
 from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax.options import DEFAULT_DTYPE, EVAL_STEP_CAP, ConfigError
 from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
-                                             program_workers, run_programs)
+                                             job_workers, run_jobs)
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.world.search import joint_optimum
 from twoobserve_jax.world.tables import build_tables
@@ -48,12 +48,12 @@ QUICK = {"seeds": 2, "episodes": 300, "max_steps": 2_000, "window": 20, "tail": 
 STYLES = {**LEARNER_STYLE, ONEHOT: ("tab:purple", "2observe (onehot)", "--")}
 
 
-# How --cap names a program: its learner, or 'onehot' for the onehot-feature 2observe.
+# How --cap names a job: its learner, or 'onehot' for the onehot-feature 2observe.
 CAP_NAMES = {**{learner: learner for learner in LEARNERS}, "onehot": ONEHOT}
 
 
 def parse_caps(items) -> dict[str, int]:
-    """{'map' or 'map:label': cap} from ["mit=100000", "cmu:il=50000", ...] (a program's own
+    """{'map' or 'map:label': cap} from ["mit=100000", "cmu:il=50000", ...] (a job's own
     cap wins over its map's); a ConfigError names a bad item."""
     caps = {}
     for item in items or []:
@@ -94,8 +94,8 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     start = time.perf_counter()
     jobs = [(name, label, learner, params, cap_of(name, label))
             for name in maps for label, learner, params in PROGRAMS]
-    store = out / ".programs"  # the programs' records: a rerun after a crash goes on from them
-    outcomes = run_programs(jobs, proto, quiet, workers, pin, store)
+    store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
+    outcomes = run_jobs(jobs, proto, quiet, workers, pin, store)
     rows, curves, optima = [], {}, {}
     for name in maps:
         grid = load_map(name)
@@ -120,7 +120,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
                "joint_optima": optima, "wall_seconds": wall,
                "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
                "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
-               "workers": program_workers(workers),
+               "workers": job_workers(workers),
                "command": command or "twoobserve suite", "versions": versions()}
 
     def write(tmp: Path) -> None:

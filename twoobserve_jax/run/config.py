@@ -160,11 +160,16 @@ def check_episodes_end(points: Sequence[Mapping[str, Any]], max_steps: int | Non
                           "(--max-steps N / max_steps=N) or epsilon > 0")
 
 
+def check_seed_count(count: int) -> None:
+    """The one check of a number of seeds."""
+    if count < 1:
+        raise ConfigError(f"seeds={count}: the number of seeds must be >= 1")
+
+
 def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> None:
     """The counts and the seeds: a ``range`` of seeds is checked by its ends (nothing in
     proportion to it), seeds given one by one each (integers in [0, 2**32), distinct)."""
-    if len(seeds) < 1:
-        raise ConfigError(f"seeds={len(seeds)}: the number of seeds must be >= 1")
+    check_seed_count(len(seeds))
     if not is_integer(episodes):
         raise ConfigError(f"episodes={episodes!r}: the episodes per seed are an integer >= 1")
     if max_steps is not None and not is_integer(max_steps):

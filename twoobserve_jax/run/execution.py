@@ -35,8 +35,9 @@ from twoobserve_jax.world.tables import build_tables
 class ExperimentResult:
     """Metrics of a grid run. ``metrics[name]`` is [G, S, E] int64 (``returns``: [G, S, E, n]).
 
-    ``final_state`` (with ``save_tables``) maps each learner-state field (``q``, ``u``) to an
-    array [G, S, ...], or to a list over grid points where their shapes differ."""
+    ``learned`` (with ``save_tables``), the learned state: each learner-state array by name
+    (``q``, ``u``, ``learned_arrays``) as an array [G, S, ...], or as a list over grid points
+    where their shapes differ; ``tables.npz`` holds it."""
 
     map: GridMap
     learner: str
@@ -48,7 +49,7 @@ class ExperimentResult:
     metrics: dict[str, np.ndarray]
     programs: list[ProgramStats]
     wall_seconds: float
-    final_state: dict[str, Any] | None = None
+    learned: dict[str, Any] | None = None
     shard: tuple[int, int] | None = None
     lane_mask: np.ndarray | None = None  # [G, S] bool: the lanes this (partial) run ran
     dtype: str = DEFAULT_DTYPE
@@ -129,11 +130,34 @@ def plan_programs(experiment: Experiment, mask: np.ndarray):
     return planned
 
 
+class CompiledEvaluations:
+    """Compiled greedy evaluations by what defines one (``Program.evaluate``'s cache), the
+    most recently used last, at most ``kept``: runs in one process that repeat a
+    configuration compile it once."""
+
+    def __init__(self, kept: int = 16):
+        self.kept, self.entries = kept, {}
+
+    def get(self, key):
+        value = self.entries.pop(key, None)
+        if value is not None:
+            self.entries[key] = value
+        return value
+
+    def put(self, key, compiled) -> None:
+        self.entries[key] = compiled
+        while len(self.entries) > self.kept:
+            self.entries.pop(next(iter(self.entries)))
+
+
+EVALUATIONS = CompiledEvaluations()
+
+
 def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
               sink: np.ndarray | None = None,
               progress: Callable[[int, int, dict, Any], None] | None = None,
-              checkpoint: Any = None, claims_for: Callable[[str], Any] | None = None,
-              handoff: Any = None) -> ExperimentResult:
+              checkpoint: Any = None,
+              compiler_for: Callable[[str], Any] | None = None) -> ExperimentResult:
     """Run the lanes of ``shard`` (all lanes for None) in this process.
 
     sink: the flat metrics [G * S, E, M] to write into (a worker's: the run's shared file);
@@ -141,8 +165,8 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     progress: called after every round of calls with (program index, program count, static
       options, host.Progress).
     checkpoint: a ``checkpoint.ShardCheckpoint``; its program i keeps program i's state.
-    claims_for: program name -> ``processes.claims.CompileClaims`` (the workers of one run).
-    handoff: a ``processes.handoff.LaneHandoff`` (the workers of one run).
+    compiler_for: program name -> its ``Program.compiler`` (``processes.claims``: the
+      workers of one run).
     Call it inside ``jax.enable_x64(True)``."""
     start = time.perf_counter()
     n_points, n_seeds = len(experiment.points), len(experiment.seeds)
@@ -154,72 +178,50 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     memory.check(need, jax.devices()[0])
     if sink is None:
         sink = memory.temporary_memmap(shape) if need.streamed else np.zeros(shape, np.int64)
-    final: dict[str, list] = {}
-    evaluation: dict[str, np.ndarray] = {}
-    programs = []
+    learned_pieces, evaluated, programs = [], [], []
     for number, (static, program, lanes) in enumerate(planned):
         report = None if progress is None else (
             lambda p, number=number, static=static: progress(number, len(planned), static, p))
-        name = program_name(static)
-        if claims_for is not None:
-            program.claims = claims_for(name)
-        state, _, stats = execute(
-            program, report, sink=sink, sink_lanes=np.asarray([i * n_seeds + k for i, k in lanes]),
-            checkpoint=checkpoint and checkpoint.program(number),
-            handoff=handoff and handoff.program(name))
+        if compiler_for is not None:
+            program.compiler = compiler_for(program_name(static))
+        flat_lanes = np.asarray([i * n_seeds + k for i, k in lanes])
+        state, _, stats = execute(program, report, sink=sink, sink_lanes=flat_lanes,
+                                  checkpoint=checkpoint and checkpoint.program(number))
         if experiment.evaluation_episodes:
             begin = time.perf_counter()
             rows = program.evaluate(state, [experiment.seeds[k] for _, k in lanes],
-                                    experiment.evaluation_episodes)
+                                    experiment.evaluation_episodes, EVALUATIONS)
             # The program's time includes its evaluation: the compile and the run.
             stats = dataclasses.replace(stats, compile_seconds=program.compile_seconds,
                                         wall_seconds=stats.wall_seconds
                                         + time.perf_counter() - begin)
-            gather_evaluation(evaluation, rows, lanes, n_points, n_seeds)
+            evaluated.append((flat_lanes, evaluation_columns(rows)))
         programs.append(dataclasses.replace(stats, static=static))
         if experiment.save_tables:
-            gather_tables(final, state.learner, lanes, n_points, n_seeds)
-    if handoff is not None:  # nothing of its own left: run other workers' lanes
-        handoff.finished()
-        handoff.serve({program_name(static): program for static, program, _ in planned}, sink)
+            learned_pieces.append((flat_lanes, learned_arrays(state.learner)))
     return ExperimentResult(
         map=experiment.map, learner=experiment.learner, seeds=list(experiment.seeds),
         episodes=experiment.episodes, max_steps=experiment.max_steps, grid=experiment.grid,
         points=list(experiment.points),
         metrics=metrics_by_name(sink, n_points, n_seeds, experiment.learner),
         programs=programs, wall_seconds=time.perf_counter() - start,
-        final_state=({k: shards.stack_points(v) for k, v in final.items()}
+        learned=(shards.merge_lanes(learned_pieces, n_points, n_seeds)
                      if experiment.save_tables else None),
         shard=None if shard is None else tuple(shard), lane_mask=mask, dtype=experiment.dtype,
-        memory=need, evaluation=evaluation if experiment.evaluation_episodes else None)
+        memory=need, evaluation=(shards.merge_lanes(evaluated, n_points, n_seeds, whole=True)
+                                 if experiment.evaluation_episodes else None))
 
 
-def gather_evaluation(evaluation: dict, rows: np.ndarray, lanes, n_points: int,
-                      n_seeds: int) -> None:
-    """Lay one program's evaluation rows [N, V, K] into ``evaluation`` (name -> [G, S, V], or
-    [G, S, V, n] for ``own_steps``; zero for lanes no program of this process ran)."""
+def evaluation_columns(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """One program's evaluation rows [N, V, K] by name: [N, V] each, ``own_steps`` [N, V, n]."""
     columns = {name: rows[..., i] for i, name in enumerate(EVALUATION_NAMES)}
     columns["own_steps"] = rows[..., len(EVALUATION_NAMES):]
-    points, seeds = (np.asarray(index) for index in zip(*lanes))
-    for name, value in columns.items():
-        if name not in evaluation:
-            evaluation[name] = np.zeros((n_points, n_seeds, *value.shape[1:]), value.dtype)
-        evaluation[name][points, seeds] = value
+    return columns
 
 
-def gather_tables(final: dict, learner_state, lanes, n_points: int, n_seeds: int) -> None:
-    """Lay one program's final learner arrays into ``final`` (field -> per grid point [S, ...])."""
-    for field, value in learner_arrays(learner_state).items():
-        per_point = final.setdefault(field, [None] * n_points)
-        for j, (i, k) in enumerate(lanes):
-            if per_point[i] is None:
-                per_point[i] = np.zeros((n_seeds, *value.shape[1:]), value.dtype)
-            per_point[i][k] = value[j]
-
-
-def learner_arrays(state) -> dict[str, np.ndarray]:
-    """A learner state's arrays by name, [N, ...] each: a field that is one array by its name
-    (``q``, ``u``), the leaves of a nested field by path (a network's ``u[0]``, ``u[1]``;
+def learned_arrays(state) -> dict[str, np.ndarray]:
+    """The learned state of a learner state: its arrays by name, [N, ...] each, a field that
+    is one array by its name (``q``, ``u``), the leaves of a nested field by path (a network's ``u[0]``, ``u[1]``;
     an optimizer's ``opt[1][0].mu``); empty fields and caches are left out."""
     out = {}
     for field, value in state._asdict().items():

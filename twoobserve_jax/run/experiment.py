@@ -15,8 +15,8 @@ import jax
 import numpy as np
 
 from twoobserve_jax.engine import BLOCK_STEPS, n_metrics
-from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES, TWO_AGENT_LEARNERS,
-                                    ConfigError, describe)
+from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
+                                    DEFAULT_SEEDS, TWO_AGENT_LEARNERS, ConfigError, describe)
 from twoobserve_jax.run import config as cfg
 from twoobserve_jax.world.gridmap import GridMap, load_map
 
@@ -97,8 +97,7 @@ def seed_range(seeds: int | Sequence[int]) -> Sequence[int]:
     """A count (seeds 0..S-1, as a range: nothing in proportion to it is built) or the seeds
     themselves, a sequence of integers (their range is checked by ``config.check_counts``)."""
     if cfg.is_integer(seeds):
-        if int(seeds) < 1:
-            raise ConfigError(f"seeds={seeds}: the number of seeds must be >= 1")
+        cfg.check_seed_count(int(seeds))
         return range(int(seeds))
     if isinstance(seeds, range):
         return seeds
@@ -113,7 +112,8 @@ def seed_range(seeds: int | Sequence[int]) -> Sequence[int]:
     return seeds
 
 
-def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = 10, episodes: int = 10_000,
+def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = DEFAULT_SEEDS,
+            episodes: int = DEFAULT_EPISODES,
             params: Mapping[str, Any] | None = None,
             grid: Mapping[str, Sequence[Any]] | None = None,
             max_steps: int | None = None, dtype: str = DEFAULT_DTYPE,

@@ -29,8 +29,7 @@ class ProgramStats:
     compile_seconds: the time it waited for tracing and compiling; first_compile_seconds: up
     to its first call's executable, the wait before the first step; useful_steps: the steps
     of its episodes; executed_lane_steps: the lane-steps its calls ran (padding and finished
-    lanes of a wide chunk included); lanes_handed_off: live lanes another worker ran to their
-    end (``processes.handoff``)."""
+    lanes of a wide chunk included)."""
 
     static: dict
     lanes: int
@@ -40,7 +39,6 @@ class ProgramStats:
     executed_lane_steps: int
     blocks: int
     first_compile_seconds: float = 0.0
-    lanes_handed_off: int = 0
 
     @property
     def utilisation(self) -> float:
@@ -90,7 +88,6 @@ class LaneSet:
         self.last_outs: list = []  # each chunk's last output
         self.lane_ids: list[np.ndarray] = []  # each chunk's lane ids (-1: padding)
         self.layout: tuple[int, ...] | None = ()
-        self.away = np.zeros(len(self.host.lane), bool)  # lanes another worker runs
         self.live = int((self.host.episode < program.episodes).sum())
 
     def done(self) -> bool:
@@ -105,7 +102,7 @@ class LaneSet:
 
     def _deal(self, layout: tuple[int, ...]) -> None:
         self._to_host()
-        live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
+        live = np.flatnonzero(self.host.episode < self.program.episodes)
         ids = np.full(sum(layout), -1, np.int64)
         ids[:len(live)] = live
         self.lane_ids = np.split(ids, np.cumsum(layout)[:-1])
@@ -145,27 +142,9 @@ class LaneSet:
         self.live = sum(int(np.asarray(out.live).sum()) for out in self.last_outs)
         return outs, blocks
 
-    def hand_off(self, count: int):
-        """Take ``count`` live lanes out of this set for another worker: (lane ids, their
-        state as NumPy leaves). They are dealt no more; ``take_back`` returns them."""
-        self._to_host()
-        # Every lane is on the host now: the next call deals new chunks without copying these.
-        self.chunks, self.lane_ids, self.layout = [], [], None
-        live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
-        ids = live[1::2][:count]  # every other one: the two halves alike
-        self.away[ids] = True
-        self.live -= len(ids)
-        return ids, [leaf[ids] for leaf in jax.tree.leaves(self.host)]
-
-    def take_back(self, ids: np.ndarray, leaves: list) -> None:
-        """The final state of lanes handed off, run to their end elsewhere."""
-        for whole, part in zip(jax.tree.leaves(self.host), leaves):
-            whole[ids] = part
-        self.away[ids] = False
-
     def episodes_done(self) -> int:
         """The chunks' episodes done after their last calls (padding lanes' not counted) and
-        the other lanes' on the host (lanes run elsewhere count as finished)."""
+        the other lanes' on the host (finished)."""
         in_chunks = sum(int((ids >= 0).sum()) for ids in self.lane_ids)
         padding = sum(self.layout or ()) - in_chunks
         return (sum(int(np.asarray(out.episodes_done).sum()) for out in self.last_outs)
@@ -189,25 +168,18 @@ def advance(lanes: LaneSet, block_index: int, sink: np.ndarray, sink_lanes: np.n
 
 def execute(program: Program, progress: Callable[[Progress], None] | None = None,
             sink: np.ndarray | None = None, sink_lanes: np.ndarray | None = None,
-            checkpoint: Any = None, handoff: Any = None):
+            checkpoint: Any = None):
     """Run a program to the end, streaming each call's ended episodes into ``sink`` ([R, E, M],
     an array or a memory map; default a new [N, E, M] array), program lane j into row
     ``sink_lanes[j]`` (default j).
 
     ``checkpoint``, if given, has ``restore(state)`` (None, or the (state, Position) to go on
-    from), ``due()`` and ``save(state, Position)``. ``handoff``, if given (a worker of a run,
-    ``processes.handoff``), has ``someone_idle()``, ``awaiting()``, ``offer(ids, leaves,
-    sink_lanes, block_index)`` and ``returned()``: half the live lanes go to a worker that has run
-    out of work. Returns (final LaneState in lane order, sink, ProgramStats).
-    KeyboardInterrupt propagates after the current call."""
+    from), ``due()`` and ``save(state, Position)``. Returns (final LaneState in lane order,
+    sink, ProgramStats). KeyboardInterrupt propagates after the current call."""
     start = time.perf_counter()
     if sink is None:
         sink = np.zeros((program.n_lanes, program.episodes, program.n_metrics), np.int64)
     sink_lanes = np.arange(program.n_lanes) if sink_lanes is None else np.asarray(sink_lanes)
-    if checkpoint is None:
-        # The first chunk's executable is the longest compile a run waits for: a worker that
-        # finds it unclaimed takes it first, and one that finds it claimed the initial state's.
-        program.compile_if_unclaimed(plan_chunks(program.n_lanes, program.sizes)[0])
     state = program.initial_state()
     position = Position()
     restored = checkpoint.restore(state) if checkpoint is not None else None
@@ -231,16 +203,6 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                               block_index * BLOCK_STEPS))
         if checkpoint is not None and checkpoint.due():
             checkpoint.save(lanes.lane_state(), Position(block_index, executed, useful, elapsed))
-        if handoff is not None and lanes.live >= 2 and handoff.someone_idle() \
-                and not handoff.awaiting():
-            ids, leaves = lanes.hand_off(lanes.live // 2)
-            handoff.offer(ids, leaves, sink_lanes[ids], block_index)
-    handed_off = 0
-    if handoff is not None:
-        for ids, leaves, their_useful, their_executed in handoff.returned():
-            lanes.take_back(ids, leaves)
-            useful, executed = useful + their_useful, executed + their_executed
-            handed_off += len(ids)
     state = lanes.lane_state()
     if checkpoint is not None:  # finished: a resume of a later program skips this one's work
         checkpoint.save(state, Position(block_index, executed, useful, elapsed))
@@ -248,5 +210,5 @@ def execute(program: Program, progress: Callable[[Progress], None] | None = None
                          wall_seconds=time.perf_counter() - start,
                          compile_seconds=program.compile_seconds, useful_steps=useful,
                          executed_lane_steps=executed, blocks=block_index,
-                         first_compile_seconds=first_compile, lanes_handed_off=handed_off)
+                         first_compile_seconds=first_compile)
     return state, sink, stats

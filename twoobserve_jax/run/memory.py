@@ -143,9 +143,9 @@ def check(need: MemoryEstimate, device, disk_path: str | os.PathLike | None = No
         path = disk_path or tempfile.gettempdir()
         free = shutil.disk_usage(_existing(path)).free if disk_free is None else disk_free
         if need.disk_bytes > free:
-            raise InsufficientMemory(f"this run needs an estimated {human(need.disk_bytes)} of disk "
-                               f"for its memory-mapped metrics ({need.describe()}); {path} has "
-                               f"{human(free)} free")
+            raise InsufficientMemory(f"this run needs an estimated {human(need.disk_bytes)} of "
+                                     f"disk for its memory-mapped metrics ({need.describe()}); "
+                                     f"{path} has {human(free)} free")
 
 
 def _existing(path) -> str:

@@ -18,8 +18,9 @@ REWARD_WALL = -1
 
 
 def pair_collides(is_goal, pos_i, pos_j, prop_i, prop_j, active_i, active_j):
-    """[...] bool: agents i and j, both active, collide (the rule of docs/rules.md on proposed cells):
-    the same proposed cell that is no goal, or a swap of two cells neither of which is a goal."""
+    """[...] bool: agents i and j, both active, collide (the rule of docs/rules.md on proposed
+    cells): the same proposed cell that is no goal, or a swap of two cells neither of which is a
+    goal."""
     return goal_flags_collide(pos_i, pos_j, prop_i, prop_j, is_goal[prop_i], is_goal[pos_i],
                               is_goal[pos_j], active_i, active_j)
 
@@ -33,8 +34,8 @@ def goal_flags_collide(pos_i, pos_j, prop_i, prop_j, goal_prop_i, goal_pos_i, go
 
 
 class Motion(NamedTuple):
-    """How agents move on a map (NumPy): what the searches (``world.search``) need, without the sight and
-    danger tables that ``build_tables`` adds."""
+    """How agents move on a map (NumPy): what the searches (``world.search``) need, without the
+    sight and danger tables that ``build_tables`` adds."""
 
     next_cell: np.ndarray
     bump: np.ndarray

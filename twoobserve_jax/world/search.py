@@ -59,7 +59,8 @@ def joint_optimum(tables, max_depth: int = 10_000,
     weights = n_cells ** np.arange(n, dtype=np.int64)
 
     def encode(pos, active):
-        return (pos.astype(np.int64) @ weights) * 2**n + active.astype(np.int64) @ (2 ** np.arange(n))
+        return ((pos.astype(np.int64) @ weights) * 2**n
+                + active.astype(np.int64) @ (2 ** np.arange(n)))
 
     pos = np.asarray(tables.start, np.int64)[None]
     active = np.ones((1, n), bool)
