@@ -151,8 +151,8 @@ def measure_grid(seeds: int, episodes: int, max_steps: int | None) -> dict:
 
 def measure_sweep(learner: str, episodes: int, max_steps: int) -> dict:
     """The 1000-lane sweep as a user runs it the first time: every core (``workers="auto"``: one
-    pinned worker process per core; they share their compiled executables and hand lanes to
-    an idle one), a new (cold) persistent compilation cache."""
+    pinned worker process per core, one shard each; they share their compiled executables), a
+    new (cold) persistent compilation cache."""
     import numpy as np
 
     from twoobserve_jax.api import run_experiment
@@ -224,12 +224,12 @@ def measure_maps(blocks: int = 8) -> dict:
     from twoobserve_jax.processes import cores
     from twoobserve_jax.run import memory
     from twoobserve_jax.world import tables as world_tables
-    from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
+    from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS, load_map
 
     cores.pin()
     out = {}
     with jax.enable_x64(True):
-        for name in BUNDLED_MAPS:
+        for name in TWO_AGENT_MAPS:
             tables = world_tables.build_tables(load_map(name))
             for learner in LEARNERS:
                 row = {}
@@ -261,12 +261,12 @@ def measure_sparse(warmup: int = 40, blocks: int = 8) -> dict:
 
     from twoobserve_jax.processes import cores
     from twoobserve_jax.world import tables as world_tables
-    from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
+    from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS, load_map
 
     cores.pin()
     out = {}
     with jax.enable_x64(True):
-        for name in BUNDLED_MAPS:
+        for name in TWO_AGENT_MAPS:
             tables = world_tables.build_tables(load_map(name))
             for learner in SPARSE_LEARNERS:
                 program = default_program(learner, tables, 1, 10**6)

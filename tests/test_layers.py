@@ -92,3 +92,16 @@ def test_reading_results_loads_no_jax():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_the_engine_touches_no_files_and_no_processes():
+    banned = {"os", "pathlib", "shutil", "tempfile", "subprocess", "multiprocessing", "signal"}
+    for path in sorted((PACKAGE / "engine").glob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                assert not {a.name.split(".")[0] for a in node.names} & banned, path.name
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                assert node.module.split(".")[0] not in banned, path.name
+            elif isinstance(node, ast.Attribute):
+                assert node.attr not in ("sleep", "open"), f"{path.name}: .{node.attr}"

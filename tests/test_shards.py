@@ -70,7 +70,7 @@ def test_merged_shards_equal_the_unsharded_run(runs):
     assert merged_config["useful_steps"] == whole_config["useful_steps"]
     assert merged_config["points"] == whole_config["points"]
     part, config = load_result(runs / "part1")
-    assert list(part["lane_index"]) == [1, 4] and part["steps"].shape == (2, 30)
+    assert list(part["lane_index"]) == [1, 3] and part["steps"].shape == (2, 30)  # (g + s) % 3 == 1
 
 
 def test_missing_duplicate_and_mismatched_parts_are_refused(runs, capsys, tmp_path):

@@ -114,13 +114,15 @@ def test_a_block_another_worker_compiled_is_a_cache_hit(tmp_path, fresh_persiste
         assert 16 not in third._compiled and 1 in third._compiled
 
 
-def test_unequal_shards_give_the_one_process_result():
-    # Worker 0 gets lanes 0 and 2 (greedy, quickly done), worker 1 lanes 1 and 3 (random
-    # walkers at the cap).
+def test_lanes_handed_to_an_idle_worker_give_the_one_process_result():
+    # With one seed, shard (g + s) % 2: worker 0 gets grid points 0 and 2 (greedy, quickly
+    # done), worker 1 points 1 and 3 (random walkers at the cap): worker 0 runs out first and
+    # takes one of worker 1's.
     kwargs = dict(seeds=1, episodes=300, grid={"epsilon": [0.05, 1.0, 0.04, 0.999]},
                   max_steps=3_000, save_tables=True)
     one = run_experiment("tunnel_to_goal", "il", **kwargs)
     two = run_experiment("tunnel_to_goal", "il", workers=2, **kwargs)
+    assert sum(p.lanes_handed_off for p in two.programs) >= 1
     assert two.useful_steps == one.useful_steps
     for name in one.metrics:
         assert np.array_equal(one.metrics[name], two.metrics[name]), name

@@ -63,7 +63,7 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = DEFAU
         initialisation, e.g. {"u": GLA parameters}: one lane's shape ([n, 2, dim]),
         broadcast to every lane, or with a leading seed axis ([S, n, 2, dim]): seed k of every
         grid point starts from entry k.
-      shard: (I, N) runs only lanes g * S + s with (g * S + s) % N == I, a deterministic
+      shard: (I, N) runs only the lanes (g, s) with (g + s) % N == I, a deterministic
         1/N of the grid (merge the N saved results with ``twoobserve merge``). Lanes not
         run stay zero and ``lane_mask`` marks the ones that ran.
       dtype: 'float64' (default) or 'float32', the arithmetic of the Q tables, the GLA and

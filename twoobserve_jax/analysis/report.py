@@ -6,10 +6,10 @@
 A result directory (a run, or merged shards) holds metrics [G, S, E] and the grid in
 config.json. Each row's numbers come from the runs of its grid points: per seed, the mean of
 a metric over the last ``tail`` episodes; over seeds, the chosen statistic (default the
-interquartile mean with a 95% stratified bootstrap interval, ``analysis.aggregate``). With
+interquartile mean with a 95% stratified bootstrap interval, ``statistics.aggregate``). With
 ``by`` the runs of every grid point that shares that axis's value are pooled, each point a
 stratum of the bootstrap. Curves are moving averages over ``window`` episodes
-(``analysis.moving_average``); a table and a heatmap read the same last ``tail`` episodes.
+(``statistics.moving_average``); a table and a heatmap read the same last ``tail`` episodes.
 """
 
 from __future__ import annotations

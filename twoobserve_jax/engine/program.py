@@ -179,7 +179,7 @@ class Program:
                  cache: Any = None) -> np.ndarray:
         """[N, episodes, K] int64: the greedy evaluation (``engine.evaluation``) of the trained
         lanes ``lane_state`` (all N of the program, in lane order) of seeds ``seeds``.
-        ``cache``: compiled evaluations by ``evaluation_key`` (``get`` and ``put``), kept by
+        ``cache``: compiled evaluations by what defines one (``get`` and ``put``), kept by
         the caller so that runs repeating a configuration compile it once; None compiles."""
         start = time.perf_counter()
         args = (lane_state.learner, lane_state.hp, np.asarray(seeds, np.uint32))

@@ -138,7 +138,7 @@ class ShardCheckpoint:
 
 
 class ProgramCheckpoint:
-    """One program's saved state: what ``host.execute`` takes as ``checkpoint``."""
+    """One program's saved state: what ``run.host.execute`` takes as ``checkpoint``."""
 
     def __init__(self, shard: ShardCheckpoint, path: Path):
         self.shard, self.path = shard, path

@@ -185,9 +185,9 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
                              f"every shard with --save-tables, or none")
         try:
             tables = shards.learned_to_files(shards.merge_lanes(
-                [piece for d, _, c in parts for piece in shards.point_pieces(
+                [piece for d, metrics, _ in parts for piece in shards.point_pieces(
                     _tables(Path(d) / "tables.npz", *shape[:2]),
-                    shards.lane_mask(*shape[:2], tuple(c["shard"])))], *shape[:2]))
+                    _lanes_of(metrics["lane_index"], shape))], *shape[:2]))
         except shards.ConfigError as error:
             raise MergeError(str(error)) from None
         files["tables.npz"] = lambda p: _savez(p, tables)
@@ -200,6 +200,13 @@ def _merge_partial(parts: list[dict], shape) -> dict[str, np.ndarray]:
     pieces = [(arrays["lane_index"], {k: v for k, v in arrays.items() if k != "lane_index"})
               for arrays in parts]
     return shards.merge_lanes(pieces, *shape[:2], whole=True)
+
+
+def _lanes_of(lane_index: np.ndarray, shape) -> np.ndarray:
+    """[G, S] bool: the lanes a partial result ran, from its ``lane_index``."""
+    mask = np.zeros(shape[0] * shape[1], bool)
+    mask[lane_index] = True
+    return mask.reshape(shape[:2])
 
 
 def _tables(path: Path, n_points: int, n_seeds: int) -> dict:

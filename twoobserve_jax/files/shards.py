@@ -1,8 +1,10 @@
 """Shards of an experiment's lanes and the one merge of per-lane arrays.
 
-Shard (I, N) runs lanes g * S + s with (g * S + s) % N == I: a deterministic 1/N of the grid.
-The workers of one run are its shards, and so are ``twoobserve run --shard I/N`` processes
-(a job array).
+Shard (I, N) runs the lanes (g, s) with (g + s) % N == I: a deterministic 1/N of the grid,
+dealt along diagonals so that each shard gets a share of every seed and of every grid point
+(a seed's lanes are alike across grid points: its random stream is the same, and so are its
+traps). The workers of one run are its shards, and so are ``twoobserve run --shard I/N``
+processes (a job array). A lane's index is g * S + s.
 
 ``merge_lanes`` is the one merge: it lays pieces of per-lane arrays, each with its lane
 indices, into whole-grid arrays. It joins a process's programs (evaluations and final learner
@@ -31,12 +33,16 @@ def check_shard(shard) -> tuple[int, int]:
     return index, count
 
 
+# Which shard a lane belongs to, as a checkpoint of a sharded run records it.
+SHARD_RULE = "(g + s) % N"
+
+
 def lane_mask(n_points: int, n_seeds: int, shard: tuple[int, int] | None) -> np.ndarray:
-    """[G, S] bool: the lanes shard ``shard`` runs (all of them for None)."""
+    """[G, S] bool: the lanes shard ``shard`` runs (all of them for None): ``SHARD_RULE``."""
     if shard is None:
         return np.ones((n_points, n_seeds), bool)
     index, count = check_shard(shard)
-    return (np.arange(n_points * n_seeds) % count == index).reshape(n_points, n_seeds)
+    return (np.arange(n_points)[:, None] + np.arange(n_seeds)[None, :]) % count == index
 
 
 def merge_lanes(pieces, n_points: int, n_seeds: int, whole: bool = False) -> dict:

@@ -4,10 +4,12 @@ result bit for bit.
 Shard 0 runs in the calling process (pinned to core 0 meanwhile), the others in the pool's
 workers (cores 1, 2, ...). Every shard writes its lanes' metrics straight into one shared
 file (a temporary one, or the checkpoint's ``metrics.npy``), so nothing large travels back;
-the evaluations and final learner state come back with each shard's result and are joined
-by the one merge (``shards.merge_lanes``). The shards' processes share a temporary run
-directory for their compile claims; it is removed on every way out, and a directory left by
-a run whose process no longer exists (SIGKILL) is removed by the next split run.
+the evaluations and learned state come back with each shard's result and are joined by the
+one merge (``shards.merge_lanes``). A worker whose lanes have all finished takes half a busy
+worker's live lanes (``processes.handoff``; not under a checkpoint, whose state is each
+shard's own). The shards' processes share a temporary run directory for their compile claims
+and hand-offs; it is removed on every way out, and a directory left by a run whose process no
+longer exists (SIGKILL) is removed by the next split run.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 
 from twoobserve_jax.files import shards
 from twoobserve_jax.processes.claims import CompileClaims
+from twoobserve_jax.processes.handoff import LaneHandoff, SharingRunner
 from twoobserve_jax.processes.pool import WorkerPool
 from twoobserve_jax.run.execution import ExperimentResult, metrics_by_name, run_lanes
 from twoobserve_jax.run.experiment import Experiment
@@ -60,11 +63,15 @@ def run_shard(experiment: Experiment, shard: tuple[int, int], show_progress: boo
         from twoobserve_jax.run.progress import ProgressPrinter
         progress = ProgressPrinter(f"worker {shard[0] + 1}/{shard[1]}", tty=False)
     sink = np.load(metrics_path, mmap_mode="r+")
+    runner = None
     if checkpoint is not None:
         checkpoint = dataclasses.replace(checkpoint, metrics=sink)
+    else:  # handed-off lanes would be missing from a checkpoint's state
+        runner = SharingRunner(LaneHandoff(run_dir, *shard))
     with jax.enable_x64(True):
         result = run_lanes(experiment, shard, sink, progress, checkpoint,
-                           compiler_for=lambda name: CompileClaims(run_dir, name))
+                           compiler_for=lambda name: CompileClaims(run_dir, name),
+                           runner=runner)
     sink.flush()
     result.metrics = None
     return result

@@ -157,7 +157,8 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
               sink: np.ndarray | None = None,
               progress: Callable[[int, int, dict, Any], None] | None = None,
               checkpoint: Any = None,
-              compiler_for: Callable[[str], Any] | None = None) -> ExperimentResult:
+              compiler_for: Callable[[str], Any] | None = None,
+              runner: Any = None) -> ExperimentResult:
     """Run the lanes of ``shard`` (all lanes for None) in this process.
 
     sink: the flat metrics [G * S, E, M] to write into (a worker's: the run's shared file);
@@ -167,6 +168,9 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     checkpoint: a ``checkpoint.ShardCheckpoint``; its program i keeps program i's state.
     compiler_for: program name -> its ``Program.compiler`` (``processes.claims``: the
       workers of one run).
+    runner: how each program runs, ``execute(name, program, progress, sink, sink_lanes,
+      checkpoint)``, and what follows the last, ``finished(programs by name, sink)``
+      (``processes.handoff.SharingRunner``: the workers of one run); default the host loop.
     Call it inside ``jax.enable_x64(True)``."""
     start = time.perf_counter()
     n_points, n_seeds = len(experiment.points), len(experiment.seeds)
@@ -185,8 +189,12 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
         if compiler_for is not None:
             program.compiler = compiler_for(program_name(static))
         flat_lanes = np.asarray([i * n_seeds + k for i, k in lanes])
-        state, _, stats = execute(program, report, sink=sink, sink_lanes=flat_lanes,
-                                  checkpoint=checkpoint and checkpoint.program(number))
+        saves = checkpoint and checkpoint.program(number)
+        if runner is None:
+            state, _, stats = execute(program, report, sink, flat_lanes, saves)
+        else:
+            state, _, stats = runner.execute(program_name(static), program, report, sink,
+                                             flat_lanes, saves)
         if experiment.evaluation_episodes:
             begin = time.perf_counter()
             rows = program.evaluate(state, [experiment.seeds[k] for _, k in lanes],
@@ -199,6 +207,9 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
         programs.append(dataclasses.replace(stats, static=static))
         if experiment.save_tables:
             learned_pieces.append((flat_lanes, learned_arrays(state.learner)))
+    if runner is not None:
+        runner.finished({program_name(static): program for static, program, _ in planned},
+                        sink)
     return ExperimentResult(
         map=experiment.map, learner=experiment.learner, seeds=list(experiment.seeds),
         episodes=experiment.episodes, max_steps=experiment.max_steps, grid=experiment.grid,
@@ -221,8 +232,8 @@ def evaluation_columns(rows: np.ndarray) -> dict[str, np.ndarray]:
 
 def learned_arrays(state) -> dict[str, np.ndarray]:
     """The learned state of a learner state: its arrays by name, [N, ...] each, a field that
-    is one array by its name (``q``, ``u``), the leaves of a nested field by path (a network's ``u[0]``, ``u[1]``;
-    an optimizer's ``opt[1][0].mu``); empty fields and caches are left out."""
+    is one array by its name (``q``, ``u``), the leaves of a nested field by path (a network's
+    ``u[0]``, ``u[1]``; an optimizer's ``opt[1][0].mu``); empty fields and caches are left out."""
     out = {}
     for field, value in state._asdict().items():
         if field in CACHE_FIELDS:  # derived from the tables

@@ -29,7 +29,8 @@ class ProgramStats:
     compile_seconds: the time it waited for tracing and compiling; first_compile_seconds: up
     to its first call's executable, the wait before the first step; useful_steps: the steps
     of its episodes; executed_lane_steps: the lane-steps its calls ran (padding and finished
-    lanes of a wide chunk included)."""
+    lanes of a wide chunk included); lanes_handed_off: live lanes another worker ran to their
+    end (``processes.handoff``)."""
 
     static: dict
     lanes: int
@@ -39,6 +40,7 @@ class ProgramStats:
     executed_lane_steps: int
     blocks: int
     first_compile_seconds: float = 0.0
+    lanes_handed_off: int = 0
 
     @property
     def utilisation(self) -> float:
@@ -88,6 +90,7 @@ class LaneSet:
         self.last_outs: list = []  # each chunk's last output
         self.lane_ids: list[np.ndarray] = []  # each chunk's lane ids (-1: padding)
         self.layout: tuple[int, ...] | None = ()
+        self.away = np.zeros(len(self.host.lane), bool)  # lanes run elsewhere for now
         self.live = int((self.host.episode < program.episodes).sum())
 
     def done(self) -> bool:
@@ -102,7 +105,7 @@ class LaneSet:
 
     def _deal(self, layout: tuple[int, ...]) -> None:
         self._to_host()
-        live = np.flatnonzero(self.host.episode < self.program.episodes)
+        live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
         ids = np.full(sum(layout), -1, np.int64)
         ids[:len(live)] = live
         self.lane_ids = np.split(ids, np.cumsum(layout)[:-1])
@@ -142,9 +145,27 @@ class LaneSet:
         self.live = sum(int(np.asarray(out.live).sum()) for out in self.last_outs)
         return outs, blocks
 
+    def release(self, count: int):
+        """Take ``count`` live lanes out of this set (to run elsewhere): (lane ids, their state
+        as NumPy leaves). They are dealt no more until ``take_back`` returns them."""
+        self._to_host()
+        # Every lane is on the host now: the next call deals new chunks without copying these.
+        self.chunks, self.lane_ids, self.layout = [], [], None
+        live = np.flatnonzero((self.host.episode < self.program.episodes) & ~self.away)
+        ids = live[1::2][:count]  # every other one: the two halves alike
+        self.away[ids] = True
+        self.live -= len(ids)
+        return ids, [leaf[ids] for leaf in jax.tree.leaves(self.host)]
+
+    def take_back(self, ids: np.ndarray, leaves: list) -> None:
+        """The final state of released lanes, run to their end elsewhere."""
+        for whole, part in zip(jax.tree.leaves(self.host), leaves):
+            whole[ids] = part
+        self.away[ids] = False
+
     def episodes_done(self) -> int:
         """The chunks' episodes done after their last calls (padding lanes' not counted) and
-        the other lanes' on the host (finished)."""
+        the other lanes' on the host (released lanes count as finished)."""
         in_chunks = sum(int((ids >= 0).sum()) for ids in self.lane_ids)
         padding = sum(self.layout or ()) - in_chunks
         return (sum(int(np.asarray(out.episodes_done).sum()) for out in self.last_outs)
@@ -166,49 +187,96 @@ def advance(lanes: LaneSet, block_index: int, sink: np.ndarray, sink_lanes: np.n
     return outs, useful, executed * BLOCK_STEPS, blocks
 
 
+class ProgramRun:
+    """One program's run in this process, a round of calls at a time (``execute`` runs it to
+    the end; ``processes.handoff`` acts between rounds).
+
+    ``sink`` [R, E, M] (an array or a memory map; default a new [N, E, M] array) takes each
+    call's ended episodes, program lane j into row ``sink_lanes[j]`` (default j).
+    ``checkpoint``, if given, has ``restore(state)`` (None, or the (state, Position) to go on
+    from), ``due()`` and ``save(state, Position)``. ``state`` and ``position``, if given, are
+    where the lanes start instead of the program's initial state."""
+
+    def __init__(self, program: Program, progress: Callable[[Progress], None] | None = None,
+                 sink: np.ndarray | None = None, sink_lanes: np.ndarray | None = None,
+                 checkpoint: Any = None, state: Any = None, position: Position = Position()):
+        self.start = time.perf_counter()
+        self.program, self.progress, self.checkpoint = program, progress, checkpoint
+        self.sink = sink if sink is not None else np.zeros(
+            (program.n_lanes, program.episodes, program.n_metrics), np.int64)
+        self.sink_lanes = (np.arange(program.n_lanes) if sink_lanes is None
+                           else np.asarray(sink_lanes))
+        if state is None:
+            state = program.initial_state()
+            restored = checkpoint.restore(state) if checkpoint is not None else None
+            if restored is not None:
+                state, position = restored
+        self.lanes = LaneSet(program, state)
+        program.executable(self.lanes.first_size())
+        self.first_compile = program.compile_seconds
+        self.running = time.perf_counter()
+        self.begun = position
+        self.block_index, self.executed, self.useful, self.elapsed = position
+        self.handed_off = 0
+
+    @property
+    def done(self) -> bool:
+        return self.lanes.done()
+
+    def position(self) -> Position:
+        return Position(self.block_index, self.executed, self.useful, self.elapsed)
+
+    def round(self) -> None:
+        """One round of calls: every chunk advanced, its ended episodes written, progress
+        reported, the checkpoint saved when it is due."""
+        lanes = self.lanes
+        outs, useful, executed, blocks = advance(lanes, self.block_index, self.sink,
+                                                 self.sink_lanes)
+        self.useful, self.executed = self.useful + useful, self.executed + executed
+        self.block_index += blocks
+        self.elapsed = self.begun.elapsed + time.perf_counter() - self.running
+        if self.progress is not None:
+            self.progress(Progress(lanes.episodes_done(), self.program.n_lanes
+                                   * self.program.episodes, self.executed, lanes.live,
+                                   self.elapsed,
+                                   max(int(np.asarray(out.longest).max()) for out in outs),
+                                   self.block_index * BLOCK_STEPS))
+        if self.checkpoint is not None and self.checkpoint.due():
+            self.checkpoint.save(lanes.lane_state(), self.position())
+
+    def release(self, count: int):
+        """``count`` live lanes to run elsewhere: (lane ids, their state's leaves, their sink
+        rows, the block they are at)."""
+        ids, leaves = self.lanes.release(count)
+        return ids, leaves, self.sink_lanes[ids], self.block_index
+
+    def take_back(self, ids, leaves, useful: int, executed: int) -> None:
+        """Released lanes run to their end elsewhere, with the steps they took there."""
+        self.lanes.take_back(ids, leaves)
+        self.useful, self.executed = self.useful + useful, self.executed + executed
+        self.handed_off += len(ids)
+
+    def finish(self):
+        """(final LaneState in lane order, sink, ProgramStats)."""
+        state = self.lanes.lane_state()
+        if self.checkpoint is not None:  # finished: a resume skips this program's work
+            self.checkpoint.save(state, self.position())
+        program = self.program
+        stats = ProgramStats(static={}, lanes=program.n_lanes,
+                             wall_seconds=time.perf_counter() - self.start,
+                             compile_seconds=program.compile_seconds, useful_steps=self.useful,
+                             executed_lane_steps=self.executed, blocks=self.block_index,
+                             first_compile_seconds=self.first_compile,
+                             lanes_handed_off=self.handed_off)
+        return state, self.sink, stats
+
+
 def execute(program: Program, progress: Callable[[Progress], None] | None = None,
             sink: np.ndarray | None = None, sink_lanes: np.ndarray | None = None,
             checkpoint: Any = None):
-    """Run a program to the end, streaming each call's ended episodes into ``sink`` ([R, E, M],
-    an array or a memory map; default a new [N, E, M] array), program lane j into row
-    ``sink_lanes[j]`` (default j).
-
-    ``checkpoint``, if given, has ``restore(state)`` (None, or the (state, Position) to go on
-    from), ``due()`` and ``save(state, Position)``. Returns (final LaneState in lane order,
+    """Run a program to the end (``ProgramRun``'s arguments): (final LaneState in lane order,
     sink, ProgramStats). KeyboardInterrupt propagates after the current call."""
-    start = time.perf_counter()
-    if sink is None:
-        sink = np.zeros((program.n_lanes, program.episodes, program.n_metrics), np.int64)
-    sink_lanes = np.arange(program.n_lanes) if sink_lanes is None else np.asarray(sink_lanes)
-    state = program.initial_state()
-    position = Position()
-    restored = checkpoint.restore(state) if checkpoint is not None else None
-    if restored is not None:
-        state, position = restored
-    lanes = LaneSet(program, state)
-    program.executable(lanes.first_size())
-    first_compile = program.compile_seconds
-    running = time.perf_counter()
-    total = program.n_lanes * program.episodes
-    block_index, executed, useful, elapsed = position
-
-    while not lanes.done():
-        outs, call_useful, call_executed, blocks = advance(lanes, block_index, sink, sink_lanes)
-        useful, executed = useful + call_useful, executed + call_executed
-        block_index += blocks
-        elapsed = position.elapsed + time.perf_counter() - running
-        if progress is not None:
-            progress(Progress(lanes.episodes_done(), total, executed, lanes.live, elapsed,
-                              max(int(np.asarray(out.longest).max()) for out in outs),
-                              block_index * BLOCK_STEPS))
-        if checkpoint is not None and checkpoint.due():
-            checkpoint.save(lanes.lane_state(), Position(block_index, executed, useful, elapsed))
-    state = lanes.lane_state()
-    if checkpoint is not None:  # finished: a resume of a later program skips this one's work
-        checkpoint.save(state, Position(block_index, executed, useful, elapsed))
-    stats = ProgramStats(static={}, lanes=program.n_lanes,
-                         wall_seconds=time.perf_counter() - start,
-                         compile_seconds=program.compile_seconds, useful_steps=useful,
-                         executed_lane_steps=executed, blocks=block_index,
-                         first_compile_seconds=first_compile)
-    return state, sink, stats
+    run = ProgramRun(program, progress, sink, sink_lanes, checkpoint)
+    while not run.done:
+        run.round()
+    return run.finish()
