@@ -29,8 +29,7 @@ from twoobserve_jax.learners import glanet
 from twoobserve_jax.protocols.common import protocol
 from twoobserve_jax.protocols.paper import QUICK
 from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
-from twoobserve_jax.world.search import joint_optimum
-from twoobserve_jax.world.tables import build_tables
+from twoobserve_jax.world.search import joint_optimum_of
 
 # name: (2observe options, what it is)
 VARIANTS = {
@@ -92,7 +91,7 @@ def main() -> int:
             print(f"{name:15s} {variant:11s} steps {row['steps']:7.2f} collisions "
                   f"{row['collisions']:.4f} coordinations {row['coordinations']:5.2f} "
                   f"({row['wall_seconds']:.0f} s)", flush=True)
-    optima = {name: joint_optimum(build_tables(load_map(name))) for name in PAPER_MAPS}
+    optima = {name: joint_optimum_of(load_map(name)) for name in PAPER_MAPS}
     record = {"command": sys.argv, "seeds": args.seeds, "episodes": args.episodes,
               "max_steps": args.max_steps, "window": args.window, "tail": tail,
               "variants": {v: {"options": VARIANTS[v][0], "what": VARIANTS[v][1]}

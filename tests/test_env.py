@@ -8,13 +8,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from twoobserve_jax import BUNDLED_MAPS, load_map
+from twoobserve_jax import load_map
+from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS
 from twoobserve_jax.world.dynamics import motion
 from twoobserve_jax.world.env import EnvState, step
 from twoobserve_jax.world.search import joint_optimum, shortest_paths
 from twoobserve_jax.world.tables import build_tables
 
-MAPS = list(BUNDLED_MAPS)
+MAPS = list(TWO_AGENT_MAPS)  # two agents each: test_n_agents.py has the others
 OFFSETS = [(-1, 0), (0, 1), (1, 0), (0, -1)]
 
 

@@ -124,7 +124,8 @@ def test_shared_goal_and_render_roundtrip():
 # The rules' two map tables: free cells, each agent's shortest path, the joint optimum.
 SPEC_MAPS = {"tunnel_to_goal": (25, 10, 11), "two_robot": (36, 10, 10), "isr": (43, 4, 6),
              "mit": (49, 18, 18), "pentagon": (52, 4, 7), "cit": (70, 10, 13),
-             "suny": (74, 10, 10), "cmu": (133, 31, 33)}
+             "suny": (74, 10, 10), "cmu": (133, 31, 33), "tunnel_to_goal_3": (55, 10, 12),
+             "tunnel_to_goal_4": (55, 10, 11), "four_robot": (36, 10, 10)}
 
 
 def test_maps_command_lists_every_map_with_specs_figures(capsys):
@@ -138,6 +139,32 @@ def test_maps_command_lists_every_map_with_specs_figures(capsys):
     for name, (free, shortest, joint) in SPEC_MAPS.items():
         row = rows[name]
         assert (row["free_cells"], row["shortest_paths"], row["joint_optimum"]) == \
-            (free, [shortest, shortest], joint), name
+            (free, [shortest] * row["agents"], joint), name
     assert main(["maps"]) == 0
     assert capsys.readouterr().out.count("\n") == 1 + len(SPEC_MAPS)
+
+
+@pytest.mark.parametrize("name", BUNDLED_MAPS)
+def test_the_search_module_agrees_with_a_cell_by_cell_search(name):
+    from collections import deque
+
+    from twoobserve_jax.world.dynamics import motion
+    from twoobserve_jax.world.search import distances, fewest_steps, shortest_paths
+
+    grid = load_map(name)
+    moves = motion(grid)
+    for agent, start in enumerate(grid.starts):
+        reference = {start: 0}
+        queue = deque([start])
+        while queue:  # the rules' moves, one cell at a time
+            cell = queue.popleft()
+            for action in range(4):
+                nxt, bumped = grid.move(cell, action)
+                if not bumped and nxt not in reference:
+                    reference[nxt] = reference[cell] + 1
+                    queue.append(nxt)
+        found = distances(moves, grid.cell_number(start))
+        for cell in grid.free_cells:
+            assert found[grid.cell_number(cell)] == reference.get(cell, -1), (agent, cell)
+        assert shortest_paths(moves)[agent] == reference[grid.goals[agent]]
+    assert fewest_steps(moves) == max(shortest_paths(moves))

@@ -141,7 +141,7 @@ def test_cli_entry_point_runs_as_module(tmp_path):
     assert [(r["name"], r["free_cells"], r["joint_optimum"], r["shortest_paths"])
             for r in rows][:3] == [("tunnel_to_goal", 25, 11, [10, 10]),
                                    ("two_robot", 36, 10, [10, 10]), ("isr", 43, 6, [4, 4])]
-    assert all(r["agents"] == 2 for r in rows)
+    assert [r["agents"] for r in rows] == [2] * 8 + [3, 4, 4]  # the n-agent maps last
 
 
 def test_short_training_run_learns():

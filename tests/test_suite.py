@@ -9,7 +9,7 @@ import pytest
 from twoobserve_jax.cli.parser import main
 from twoobserve_jax.options import ConfigError
 from twoobserve_jax.protocols.suite import OUTPUT_FILES, PROGRAMS, parse_caps
-from twoobserve_jax.world.gridmap import BUNDLED_MAPS
+from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +31,7 @@ def test_numbers_are_finite_and_in_range(quick):
     summary = json.loads((quick / "suite.json").read_text())
     rows = summary["rows"]
     assert {(r["map"], r["learner"]) for r in rows} == {
-        (m, label) for m in BUNDLED_MAPS for label, _, _ in PROGRAMS}
+        (m, label) for m in TWO_AGENT_MAPS for label, _, _ in PROGRAMS}
     for r in rows:
         cap = {"cmu": 1500}.get(r["map"], 1000 if (r["map"], r["learner"]) == ("mit", "il")
                                 else 2000)

@@ -1,7 +1,7 @@
-"""What each ``twoobserve`` subcommand does, given its parsed arguments (``cli.py`` parses).
+"""What each ``twoobserve`` subcommand does, given its parsed arguments (``cli.parser`` parses).
 
-Each ``cmd_*`` returns the exit status; bad input raises an error that ``cli.main`` turns into
-status 2 and a message naming the flag, before anything compiles.
+Each ``cmd_*`` returns the exit status; bad input raises an error that ``cli.parser.main`` turns
+into status 2 and a message naming the flag, before anything compiles.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
 LONG_RUN_SECONDS = 600.0
 STEP_SECONDS = 1e-7  # about one step of il or 2observe on one core (docs/speed.md)
 LARGE_METRICS_BYTES = 10 * 1000 ** 3
-# A sight table whose build is estimated longer than this (env.sight_table_seconds) is announced.
+# A sight table whose build is estimated longer than this (world.tables.sight_table_seconds)
+# is announced.
 LONG_TABLES_SECONDS = 10.0
 
 
@@ -48,7 +49,7 @@ def _assignments(items: list[str], flag: str, multi: bool) -> dict:
 
 def cmd_maps(args) -> int:
     from twoobserve_jax.world.dynamics import motion
-    from twoobserve_jax.world.search import joint_optimum, shortest_paths
+    from twoobserve_jax.world.search import joint_optimum_of, shortest_paths
 
     rows = []
     for name in BUNDLED_MAPS:
@@ -57,16 +58,16 @@ def cmd_maps(args) -> int:
         rows.append({"name": name, "free_cells": grid.n_free, "agents": grid.n_agents,
                      "height": grid.height, "width": grid.width,
                      "shortest_paths": shortest_paths(moves),
-                     "joint_optimum": joint_optimum(moves),
+                     "joint_optimum": joint_optimum_of(grid),
                      "description": grid.comments[0] if grid.comments else ""})
     if args.format == "json":
         print(json.dumps(rows, indent=2))
         return 0
-    print(f"{'name':16} {'cells':>5} {'agents':>6} {'shortest':>9} {'joint':>5}  description")
+    print(f"{'name':16} {'cells':>5} {'agents':>6} {'shortest':>11} {'joint':>5}  description")
     for r in rows:
         joint = "?" if r["joint_optimum"] is None else r["joint_optimum"]
         print(f"{r['name']:16} {r['free_cells']:5d} {r['agents']:6d} "
-              f"{','.join(map(str, r['shortest_paths'])):>9} {joint:>5}  "
+              f"{','.join(map(str, r['shortest_paths'])):>11} {joint:>5}  "
               f"{r['description'][:60]}")
     return 0
 

@@ -17,7 +17,7 @@ smoke test, not the paper's protocol: the cap keeps trapped lanes short).
 The jobs are independent, so they run in ``workers`` processes at once (default: one
 per core), the slowest kinds first; each job's results are the same as when run alone.
 Each job keeps a record in ``OUT/.programs/`` until the files are written, so the same
-command run again after a crash goes on where it stopped (``protocol.py``).
+command run again after a crash goes on where it stopped (``protocols.common``).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
 from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
                                              job_workers, run_jobs)
 from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
-from twoobserve_jax.world.search import joint_optimum
+from twoobserve_jax.world.search import joint_optimum_of
 from twoobserve_jax.world.tables import build_tables
 
 OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
@@ -68,8 +68,9 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     outcomes = run_jobs(jobs, proto, quiet, workers, pin, store)
     curves, rows, runs, gla_panels, optima = {}, [], [], {}, {}
     for map_name in maps:
-        tables = build_tables(load_map(map_name))
-        optima[map_name] = joint_optimum(tables)
+        grid = load_map(map_name)
+        tables = build_tables(grid)
+        optima[map_name] = joint_optimum_of(grid)
         curves[map_name] = {}
         gla_curves = {}
         for label, learner, params in configs:

@@ -16,7 +16,7 @@ unbounded episodes, float64). Writes into the output directory:
 protocol does not finish in reasonable time; the table says which cap each job ran with.
 Each job keeps a record in ``OUT/.programs/`` until the files are written, so the same
 command run again after a crash (or with a cap changed for one map) goes on where it stopped
-(``protocol.py``). ``--quick``: 2 seeds x
+(``protocols.common``). ``--quick``: 2 seeds x
 300 episodes, cap 2,000: the same files, fast (a smoke test).
 """
 
@@ -36,9 +36,8 @@ from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax.options import DEFAULT_DTYPE, EVAL_STEP_CAP, ConfigError
 from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
                                              job_workers, run_jobs)
-from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
-from twoobserve_jax.world.search import joint_optimum
-from twoobserve_jax.world.tables import build_tables
+from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS, load_map
+from twoobserve_jax.world.search import joint_optimum_of
 
 OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite.png")
 ONEHOT = "2observe (features=onehot)"
@@ -59,9 +58,9 @@ def parse_caps(items) -> dict[str, int]:
     for item in items or []:
         name, sep, value = item.partition("=")
         map_name, colon, program = name.partition(":")
-        if not sep or map_name not in BUNDLED_MAPS or (colon and program not in CAP_NAMES):
+        if not sep or map_name not in TWO_AGENT_MAPS or (colon and program not in CAP_NAMES):
             raise ConfigError(f"--cap {item!r}: expected MAP=STEPS or MAP:PROGRAM=STEPS with MAP "
-                              f"one of {', '.join(BUNDLED_MAPS)} and PROGRAM one of "
+                              f"one of {', '.join(TWO_AGENT_MAPS)} and PROGRAM one of "
                               f"{', '.join(CAP_NAMES)}")
         if colon:
             name = f"{map_name}:{CAP_NAMES[program]}"
@@ -77,7 +76,7 @@ def parse_caps(items) -> dict[str, int]:
 def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
               max_steps: int | None = None, caps: dict[str, int] | None = None,
-              maps=BUNDLED_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
+              maps=TWO_AGENT_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
               pin: bool = False, command: str | None = None,
               evaluation: int | None = None) -> dict:
     """Run every program and write the files; returns the machine-readable summary."""
@@ -99,7 +98,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     rows, curves, optima = [], {}, {}
     for name in maps:
         grid = load_map(name)
-        optima[name] = joint_optimum(build_tables(grid))
+        optima[name] = joint_optimum_of(grid)
         curves[name] = {}
         for label, learner, params in PROGRAMS:
             result = outcomes[(name, label)]

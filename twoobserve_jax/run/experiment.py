@@ -15,6 +15,7 @@ import jax
 import numpy as np
 
 from twoobserve_jax.engine import BLOCK_STEPS, n_metrics
+from twoobserve_jax.files import shards
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
                                     DEFAULT_SEEDS, TWO_AGENT_LEARNERS, ConfigError, describe)
 from twoobserve_jax.run import config as cfg
@@ -54,10 +55,10 @@ class Experiment:
         the longest single-agent shortest path. Real runs take several times it
         (exploration, the first episodes' search), trapped lanes far more."""
         from twoobserve_jax.world.dynamics import motion
-        from twoobserve_jax.world.search import fewest_steps, joint_optimum
+        from twoobserve_jax.world.search import fewest_steps, joint_optimum_of
 
         moves = motion(self.map)
-        optimum = joint_optimum(moves)
+        optimum = joint_optimum_of(self.map)
         if optimum is None:
             optimum = fewest_steps(moves)
         shortest = max(1, optimum)
@@ -90,7 +91,9 @@ class Experiment:
                 "points": [{k: describe(v) for k, v in p.items()} for p in self.points],
                 "save_tables": bool(self.save_tables), "init_state": initial,
                 "shard": None if shard is None else list(shard), "workers": workers,
-                "block_steps": BLOCK_STEPS, "version": __version__}
+                "block_steps": BLOCK_STEPS, "version": __version__,
+                **({"shard_rule": shards.SHARD_RULE} if shard is not None or workers > 1
+                   else {})}
 
 
 def seed_range(seeds: int | Sequence[int]) -> Sequence[int]:

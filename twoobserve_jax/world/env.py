@@ -9,15 +9,19 @@ it jits, vmaps and runs unchanged on CPU or GPU. Shapes: n agents, ``...`` any l
   (-1) and the agent stays;
 - two active agents collide if their proposed cells are equal and that cell
   is no agent's goal, or if they swap cells and neither cell is a goal; both
-  get -10 per collision and stay where they were;
+  get -10 per colliding pair and stay where they were;
 - an agent that reaches its goal gets +20, is absorbed and leaves the grid.
 
-For more than two agents the pairwise rule is applied once to the proposed
-cells; a bounced agent does not bounce others in turn (no cascade).
+Collisions cascade to a fixed point: an agent sent back proposes its own cell, so an agent
+that proposed that cell collides with it in the next round. With n agents n - 1 rounds
+reach the fixed point (each round after the first sends back at least one more mover), so
+two agents take one round, today's rule, and no two active agents ever end a step in one
+non-goal cell. A pair counts once per step, whichever round it collided in.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -101,6 +105,11 @@ def step(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> tuple[EnvS
     n = tables.n_agents
     prop, bumped, goal_prop, goal_pos = proposed_moves(tables, state, actions)
     pairs = collision_pairs(state.pos, prop, goal_prop, goal_pos, state.active)
+    for _ in range(n - 2):  # the cascade's later rounds (none for two agents)
+        back = sent_back(pairs, n)
+        later = collision_pairs(state.pos, jnp.where(back, state.pos, prop),
+                                jnp.where(back, goal_pos, goal_prop), goal_pos, state.active)
+        pairs = {pair: pairs[pair] | later[pair] for pair in pairs}
     hits = [sum((pairs[tuple(sorted((i, j)))].astype(jnp.int32) for j in range(n) if j != i),
                 jnp.zeros(state.pos.shape[:-1], jnp.int32)) for i in range(n)]
     hits = jnp.stack(hits, -1)
@@ -119,8 +128,16 @@ def step(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> tuple[EnvS
     return EnvState(pos=pos.astype(jnp.int32), active=active), result
 
 
+def sent_back(pairs: dict, n: int) -> jnp.ndarray:
+    """[..., n] bool: the agents in some colliding pair of ``pairs``."""
+    return jnp.stack([functools.reduce(jnp.logical_or, [pairs[tuple(sorted((i, j)))]
+                                                        for j in range(n) if j != i])
+                      for i in range(n)], -1)
+
+
 def would_collide(tables: EnvTables, state: EnvState, actions: jnp.ndarray) -> jnp.ndarray:
-    """[...] bool: the joint action would make some pair of active agents collide."""
+    """[...] bool: the joint action would make some pair of active agents collide (the
+    cascade's first round: a later round's collision needs one in the first)."""
     prop, _, goal_prop, goal_pos = proposed_moves(tables, state, actions)
     pairs = collision_pairs(state.pos, prop, goal_prop, goal_pos, state.active)
     out = jnp.zeros(state.pos.shape[:-1], bool)

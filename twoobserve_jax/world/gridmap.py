@@ -28,7 +28,10 @@ import numpy as np
 PAPER_MAPS = ("tunnel_to_goal", "two_robot", "isr")
 # The sparse-interaction benchmark (Melo & Veloso 2009) floor plans, smallest first.
 SUITE_MAPS = ("mit", "pentagon", "cit", "suny", "cmu")
-BUNDLED_MAPS = PAPER_MAPS + SUITE_MAPS
+TWO_AGENT_MAPS = PAPER_MAPS + SUITE_MAPS
+# Three and four agents: the tunnel family and the 2-robot game's rooms.
+N_AGENT_MAPS = ("tunnel_to_goal_3", "tunnel_to_goal_4", "four_robot")
+BUNDLED_MAPS = TWO_AGENT_MAPS + N_AGENT_MAPS
 
 # Actions N, E, S, W as (row, column) offsets.
 ACTION_OFFSETS = ((-1, 0), (0, 1), (1, 0), (0, -1))

@@ -1,0 +1,207 @@
+"""Three and four agents: the step's collisions cascade to a fixed point; for two agents the
+step is the pair rule, once."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from twoobserve_jax.world.dynamics import REWARD_COLLISION, REWARD_GOAL, REWARD_WALL
+from twoobserve_jax.world.env import EnvState, step
+from twoobserve_jax.world.gridmap import N_AGENT_MAPS, load_map, parse_map
+from twoobserve_jax.world.tables import EnvTables, build_tables
+
+N, E, S, W = range(4)
+
+
+def tables_of(grid):
+    return EnvTables(*map(jnp.asarray, build_tables(grid, pairs=False)))
+
+
+def one_step(grid, cells, actions, active=None):
+    """The step from agents on ``cells`` ((row, column) each) taking ``actions``."""
+    tables = tables_of(grid)
+    pos = jnp.asarray([[grid.cell_number(c) for c in cells]], jnp.int32)
+    active = jnp.ones_like(pos, bool) if active is None else jnp.asarray([active])
+    new, result = step(tables, EnvState(pos, active), jnp.asarray([actions], jnp.int32))
+    cells_after = [grid.free_cells[int(c)] for c in np.asarray(new.pos)[0]]
+    return cells_after, jax.tree.map(lambda x: np.asarray(x)[0], result)
+
+
+def reference_step(tables, pos, active, actions):
+    """The rules' cascade, one pair at a time, in plain Python (docs/rules.md)."""
+    n = len(pos)
+    prop = [int(tables.next_cell[p, a]) if alive else p
+            for p, a, alive in zip(pos, actions, active)]
+    bumped = [bool(tables.bump[p, a]) and alive for p, a, alive in zip(pos, actions, active)]
+    goal = np.asarray(tables.is_goal)
+    colliding = set()
+    while True:  # rounds: every pair colliding on the current proposals is sent back at once
+        fresh = {(i, j) for i, j in itertools.combinations(range(n), 2)
+                 if active[i] and active[j] and (
+                     (prop[i] == prop[j] and not goal[prop[i]])
+                     or (prop[i] == pos[j] and prop[j] == pos[i] and not goal[pos[i]]
+                         and not goal[pos[j]]))} - colliding
+        if not fresh:
+            break
+        colliding |= fresh
+        for i, j in fresh:
+            prop[i], prop[j] = pos[i], pos[j]
+    hits = [sum(k in pair for pair in colliding) for k in range(n)]
+    reached = [active[k] and hits[k] == 0 and prop[k] == int(tables.goal[k]) for k in range(n)]
+    reward = [REWARD_WALL * bumped[k] + REWARD_COLLISION * hits[k] + REWARD_GOAL * reached[k]
+              for k in range(n)]
+    return prop, reward, len(colliding), reached
+
+
+CORRIDOR = """
++---+---+---+
+| 1   2   3 |
++   +   +   +
+| a   b   c |
++---+---+---+
+"""
+
+
+def test_a_chain_behind_a_wall_bump_cascades():
+    grid = parse_map(CORRIDOR, "corridor")
+    cells, result = one_step(grid, [(0, 0), (0, 1), (0, 2)], [E, E, E])
+    assert cells == [(0, 0), (0, 1), (0, 2)]  # 3 bumps; 2 is sent back, then 1
+    assert result.collisions == 2
+    assert list(result.reward) == [REWARD_COLLISION, 2 * REWARD_COLLISION,
+                                   REWARD_WALL + REWARD_COLLISION]
+
+
+def test_a_follower_into_a_vacated_cell_moves():
+    grid = parse_map(CORRIDOR, "corridor")
+    cells, result = one_step(grid, [(0, 0), (0, 1), (1, 0)], [E, E, S])
+    assert cells == [(0, 1), (0, 2), (1, 0)]  # 1 follows 2; 3 bumps the edge
+    assert result.collisions == 0 and list(result.reward) == [0, 0, REWARD_WALL]
+
+
+def test_three_agents_into_one_cell_all_collide():
+    grid = parse_map("""
++---+---+---+
+| 1   .   2 |
++   +   +   +
+| a   3   b |
++   +   +   +
+| .   c   . |
++---+---+---+
+""", "three")
+    cells, result = one_step(grid, [(0, 0), (0, 2), (1, 1)], [E, W, N])
+    assert cells == [(0, 0), (0, 2), (1, 1)] and result.collisions == 3
+    assert list(result.reward) == [2 * REWARD_COLLISION] * 3
+
+
+def test_four_agents_rotating_around_a_block_move():
+    grid = parse_map("""
++---+---+---+
+| 1   2   ac|
++   +   +   +
+| 4   3   bd|
++---+---+---+
+""", "rotation")
+    cells, result = one_step(grid, [(0, 0), (0, 1), (1, 1), (1, 0)], [E, S, W, N])
+    assert cells == [(0, 1), (1, 1), (1, 0), (0, 0)]
+    assert result.collisions == 0 and not result.collided.any()
+
+
+def test_agents_entering_a_shared_goal_never_collide():
+    grid = parse_map("""
++---+---+---+
+| 1   G   2 |
++   +   +   +
+| .   3   . |
++---+---+---+
+""", "shared")
+    cells, result = one_step(grid, [(0, 0), (0, 2), (1, 1)], [E, W, N])
+    assert result.collisions == 0 and result.reached.all() and result.done
+    assert list(result.reward) == [REWARD_GOAL] * 3
+
+
+@pytest.mark.parametrize("name", N_AGENT_MAPS)
+def test_random_play_never_leaves_two_active_agents_in_one_cell(name):
+    grid = load_map(name)
+    tables = tables_of(grid)
+    n, lanes, steps = grid.n_agents, 10, 1_000
+    goal = np.asarray(tables.is_goal)
+
+    def body(state, key):
+        actions = jax.random.randint(key, (lanes, n), 0, 4, jnp.int32)
+        new, result = step(tables, state, actions)
+        start = EnvState(jnp.broadcast_to(tables.start, new.pos.shape),
+                         jnp.ones_like(new.active))
+        reset = jax.tree.map(lambda a, b: jnp.where(result.done[:, None], a, b), start, new)
+        return reset, (new.pos, new.active, result.collisions)
+
+    start = EnvState(jnp.broadcast_to(tables.start, (lanes, n)).astype(jnp.int32),
+                     jnp.ones((lanes, n), bool))
+    _, (pos, active, collisions) = jax.lax.scan(
+        body, start, jax.random.split(jax.random.PRNGKey(0), steps))
+    pos, active = np.asarray(pos), np.asarray(active)
+    for i, j in itertools.combinations(range(n), 2):
+        shared = (pos[..., i] == pos[..., j]) & active[..., i] & active[..., j]
+        assert not (shared & ~goal[pos[..., i]]).any(), (i, j)
+    assert np.asarray(collisions).sum() > 0  # the maps make them collide
+
+
+@pytest.mark.parametrize("name", ["tunnel_to_goal_3", "four_robot"])
+def test_the_step_equals_the_rules_cascade_on_random_states(name):
+    grid = load_map(name)
+    tables = tables_of(grid)
+    rng = np.random.default_rng(1)
+    n, count = grid.n_agents, 4_000
+    pos = np.stack([rng.permutation(grid.n_free)[:n] for _ in range(count)]).astype(np.int32)
+    active = rng.random((count, n)) < 0.9
+    actions = rng.integers(0, 4, (count, n)).astype(np.int32)
+    new, result = step(tables, EnvState(jnp.asarray(pos), jnp.asarray(active)),
+                       jnp.asarray(actions))
+    for k in range(count):
+        cells, reward, collisions, reached = reference_step(tables, list(pos[k]),
+                                                            list(active[k]), list(actions[k]))
+        assert list(np.asarray(new.pos)[k]) == cells, k
+        assert list(np.asarray(result.reward)[k]) == reward, k
+        assert int(result.collisions[k]) == collisions, k
+        assert list(np.asarray(result.reached)[k]) == reached, k
+
+
+def test_two_agents_step_by_the_pair_rule_on_every_cell_pair_and_joint_action():
+    grid = load_map("tunnel_to_goal")
+    tables = tables_of(grid)
+    cells = range(grid.n_free)
+    cases = [(p, q, a, b) for p in cells for q in cells if p != q
+             for a in range(4) for b in range(4)]
+    pos = jnp.asarray([c[:2] for c in cases], jnp.int32)
+    actions = jnp.asarray([c[2:] for c in cases], jnp.int32)
+    new, result = step(tables, EnvState(pos, jnp.ones_like(pos, bool)), actions)
+    for k, (p, q, a, b) in enumerate(cases):
+        cells_after, reward, collisions, _ = reference_step(tables, [p, q], [True, True], [a, b])
+        assert list(np.asarray(new.pos)[k]) == cells_after
+        assert list(np.asarray(result.reward)[k]) == reward and result.collisions[k] == collisions
+
+
+def test_the_learners_that_take_n_agents_run_and_the_others_say_why():
+    from twoobserve_jax.api import run_experiment
+    from twoobserve_jax.options import ConfigError
+
+    for learner in ("il", "js"):
+        result = run_experiment("tunnel_to_goal_3", learner, seeds=2, episodes=3,
+                                max_steps=500, evaluation_episodes=1)
+        assert result.metrics["returns"].shape == (1, 2, 3, 3)
+        assert result.evaluation["own_steps"].shape == (1, 2, 1, 3)
+    with pytest.raises(ConfigError, match=r"GB"):  # F^4 states x 4^4 joint actions a lane
+        run_experiment("tunnel_to_goal_4", "mmdp", seeds=1, episodes=1, max_steps=10)
+    for learner in ("2observe", "cq", "loc"):
+        with pytest.raises(ConfigError, match="needs two agents"):
+            run_experiment("four_robot", learner, seeds=1, episodes=1, max_steps=10)
+
+
+def test_show_lists_every_agent_of_a_four_agent_map(capsys):
+    from twoobserve_jax.cli import main
+
+    assert main(["show", "four_robot"]) == 0
+    out = capsys.readouterr().out
+    assert "4 agents" in out and all(f"agent {k}: start" in out for k in range(1, 5))
