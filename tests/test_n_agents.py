@@ -187,16 +187,15 @@ def test_the_learners_that_take_n_agents_run_and_the_others_say_why():
     from twoobserve_jax.api import run_experiment
     from twoobserve_jax.options import ConfigError
 
-    for learner in ("il", "js"):
+    for learner in ("il", "js", "cq", "loc"):
         result = run_experiment("tunnel_to_goal_3", learner, seeds=2, episodes=3,
                                 max_steps=500, evaluation_episodes=1)
         assert result.metrics["returns"].shape == (1, 2, 3, 3)
         assert result.evaluation["own_steps"].shape == (1, 2, 1, 3)
     with pytest.raises(ConfigError, match=r"GB"):  # F^4 states x 4^4 joint actions a lane
         run_experiment("tunnel_to_goal_4", "mmdp", seeds=1, episodes=1, max_steps=10)
-    for learner in ("2observe", "cq", "loc"):
-        with pytest.raises(ConfigError, match="needs two agents"):
-            run_experiment("four_robot", learner, seeds=1, episodes=1, max_steps=10)
+    with pytest.raises(ConfigError, match="needs two agents"):
+        run_experiment("four_robot", "2observe", seeds=1, episodes=1, max_steps=10)
 
 
 def test_show_lists_every_agent_of_a_four_agent_map(capsys):
@@ -205,3 +204,72 @@ def test_show_lists_every_agent_of_a_four_agent_map(capsys):
     assert main(["show", "four_robot"]) == 0
     out = capsys.readouterr().out
     assert "4 agents" in out and all(f"agent {k}: start" in out for k in range(1, 5))
+
+
+def test_loc_perceives_the_nearest_agent_in_sight_ties_at_random():
+    from twoobserve_jax.learners.loc import partners
+
+    grid = parse_map("""
++---+---+---+---+---+
+| 1   .   2   .   3 |
++   +   +   +   +   +
+| a   .   b   .   c |
++---+---+---+---+---+
+""", "row")
+    tables = EnvTables(*map(jnp.asarray, build_tables(grid)))
+    cell = grid.cell_number
+    pos = jnp.asarray([[cell((0, 0)), cell((0, 2)), cell((0, 3))]] * 256, jnp.int32)
+    words = jnp.asarray(np.random.default_rng(0).integers(0, 2**16, (256, 3)), jnp.uint32)
+    partner, seen = partners(tables, EnvState(pos, jnp.ones_like(pos, bool)), words)
+    partner, seen = np.asarray(partner), np.asarray(seen)
+    assert seen.all() and (partner[:, 0] == 1).all()  # 2 is nearer to 1 than 3 is
+    assert (partner[:, 1] == 2).all() and (partner[:, 2] == 1).all()
+    pos = jnp.asarray([[cell((0, 0)), cell((0, 2)), cell((0, 4))]] * 256, jnp.int32)
+    partner, _ = partners(tables, EnvState(pos, jnp.ones_like(pos, bool)), words)
+    middle = np.asarray(partner)[:, 1]  # 1 and 3 are both 2 cells from 2: either, at random
+    assert set(middle) == {0, 2} and 0.35 < (middle == 0).mean() < 0.65
+    active = jnp.asarray([[True, False, True]] * 256)
+    partner, seen = partners(tables, EnvState(pos, active), words)
+    assert (np.asarray(partner)[:, 0] == 2).all()  # an absorbed agent is no partner
+
+
+def test_loc_learns_on_three_agents():
+    from twoobserve_jax.api import run_experiment
+
+    result = run_experiment("tunnel_to_goal_3", "loc", seeds=2, episodes=40, max_steps=2_000,
+                            evaluation_episodes=1)
+    steps = result.metrics["steps"][0]
+    assert steps[:, -10:].mean() < steps[:, :10].mean()
+    assert result.metrics["coordinations"].sum() > 0
+
+
+def test_cq_acts_on_the_elementwise_minimum_of_the_matching_rows():
+    from helpers import hparams
+    from twoobserve_jax.learners import make_learner
+
+    grid = parse_map(CORRIDOR, "corridor")
+    tables = EnvTables(*map(jnp.asarray, build_tables(grid)))
+    learner = make_learner("cq", tables, dtype="float32", gamma=0.9)
+    hp = hparams(epsilon=0.0)
+    state = learner.init(jnp.zeros((1, 2), jnp.uint32), tables, hp)
+    cells = [grid.cell_number(c) for c in ((0, 0), (0, 1), (0, 2))]
+    rows = state.row_of.at[0, 0, cells[0], cells[1]].set(0)
+    augmented = state.augmented.at[0, 0, 0].set(jnp.asarray([0.0, 5.0, 3.0, 0.0]))
+    augmented = augmented.at[0, 0, 1].set(jnp.asarray([0.0, 1.0, 4.0, 0.0]))
+    env_state = EnvState(jnp.asarray([cells], jnp.int32), jnp.ones((1, 3), bool))
+    words = jnp.zeros((1, learner.n_words), jnp.uint32)
+    one = state._replace(row_of=rows, augmented=augmented)
+    actions, decision = learner.act(one, tables, env_state, words, hp)
+    assert int(actions[0, 0]) == E and bool(decision.coordinated[0])  # one match: its row
+    both = one._replace(row_of=rows.at[0, 0, cells[0], cells[2]].set(1))
+    actions, _ = learner.act(both, tables, env_state, words, hp)
+    assert int(actions[0, 0]) == S  # min([0, 5, 3, 0], [0, 1, 4, 0]) = [0, 1, 3, 0]
+
+
+def test_cq_learns_on_three_agents():
+    from twoobserve_jax.api import run_experiment
+
+    result = run_experiment("tunnel_to_goal_3", "cq", seeds=2, episodes=40, max_steps=2_000,
+                            evaluation_episodes=1)
+    assert result.metrics["augmented"].shape == (1, 2, 40, 3)
+    assert np.isfinite(result.metrics["steps"]).all() and result.evaluation is not None

@@ -4,17 +4,20 @@ Each agent k starts from what it learned alone and never forgets it: Q_k, its op
 single-agent Q on the map, and R_k, its single-agent reward (``learners.single_agent``).
 Per step (docs/rules.md, "cq"):
 
-1. Acting: if the other agent is active and (own cell, other's cell) is an augmented state,
-   agent k acts epsilon-greedily on that state's own row (a coordination), else on Q_k(s).
+1. Acting: if another agent is active and (own cell, its cell) is an augmented state, agent k
+   acts epsilon-greedily on that state's own row (a coordination), else on Q_k(s). The other
+   agents are anonymous: with several matching states k acts on the elementwise minimum of
+   their rows, and every matching row learns.
 2. Detection, stage one: every step k does a at s adds its reward to a window of the last
    ``window`` rewards of (s, a), until (s, a) is flagged. Once the window holds at least
    ``min_samples``, a one-sided one-sample t-test at level ``significance`` asks whether their
    mean is below R_k(s, a) (a window of equal samples rejects iff they are below R_k); if so,
    (s, a) is flagged for good.
-3. Stage two: each step k does a flagged a at s while the other agent is active (the flagging
-   sample is the first) adds the reward to a window for (s, a, c), c the other's cell before
-   the step; the same test makes (s, c) augmented, its row a copy of Q_k(s). Once (s, c) is
-   augmented its contexts take no more samples (their tests could change nothing).
+3. Stage two: each step k does a flagged a at s while another agent is active (the flagging
+   sample is the first) adds the reward to a window for (s, a, c), c that agent's cell before
+   the step, for every other active agent; the same test makes (s, c) augmented, its row a copy of
+   Q_k(s). Once (s, c) is augmented its contexts take no more samples (their tests could change
+   nothing).
 4. Learning: the augmented row acted on moves towards r (at the goal) or r + gamma max
    Q_k(s'); a row made this step learns from its next use. ``learn_prior="on"``: steps that
    act on Q_k update it too (off in the reading followed here).
@@ -93,14 +96,14 @@ def t_test_rejects(window, fill, mean_bound, critical, min_samples):
 def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance: float,
             reward_noise: float, learn_prior: str, flag_capacity: int, context_capacity: int,
             augment_capacity: int, dtype) -> Learner:
-    """CQ-learning for two agents (see the module docstring); ``gamma`` fixes the prior (the
+    """CQ-learning for n agents (see the module docstring); ``gamma`` fixes the prior (the
     single-agent value iteration), so each gamma is its own program; the options' defaults
     live in ``learners.STATIC_OPTIONS``."""
-    if tables.n_agents != 2:
-        raise ValueError(f"cq is written for two agents; this map has {tables.n_agents}")
     if learn_prior not in LEARN_PRIOR:
         raise ValueError(f"learn_prior={learn_prior!r}: use one of {', '.join(LEARN_PRIOR)}")
-    n, n_cells, size = 2, tables.n_cells, int(window)
+    n, n_cells, size = tables.n_agents, tables.n_cells, int(window)
+    # Agent k's others, by offset: agent (k + o) % n for o = 1 .. n - 1 (two agents: the other).
+    others = [(np.arange(n) + offset) % n for offset in range(1, n)]
     if n_cells > INDEX_LIMIT:
         raise ValueError(f"cq indexes cells in 16 bits: {n_cells} cells is over {INDEX_LIMIT}")
     prior = jnp.asarray(prior_q(tables, gamma), dtype)
@@ -125,20 +128,29 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
                        **{f: zeros(dt=jnp.int32) for f in ("n_flagged", "n_contexts",
                                                             "n_augmented", "overflow")})
 
-    def augmented_row_at(state, env_state):
-        """[B, n] the augmented row each agent acts on (-1: its own Q_k)."""
+    def augmented_rows_at(state, env_state):
+        """[B, n, n - 1]: the augmented row of each agent's state with each other agent (-1:
+        none, or that agent absorbed)."""
         pos, active = env_state.pos, env_state.active
-        row = lt.read(state.row_of, pos, pos[:, ::-1]).astype(jnp.int32)
-        return jnp.where(active & active[:, ::-1], row, -1)
+        rows = [jnp.where(active & active[:, other],
+                          lt.read(state.row_of, pos, pos[:, other]).astype(jnp.int32), -1)
+                for other in others]
+        return jnp.stack(rows, -1)
 
     def act(state, tables, env_state, words, hp):
         words = words.reshape(words.shape[0], n, words_per_agent)
-        row = augmented_row_at(state, env_state)
-        values = jnp.where((row >= 0)[..., None],
-                           lt.read(state.augmented, lt.clip_index(row, augment_rows)),
-                           lt.read(state.q, env_state.pos))
+        rows = augmented_rows_at(state, env_state)
+        matched = rows >= 0
+        values = lt.read(state.augmented, lt.clip_index(rows[..., 0], augment_rows))
+        for o in range(1, n - 1):  # several matching states: their rows' elementwise minimum
+            more = lt.read(state.augmented, lt.clip_index(rows[..., o], augment_rows))
+            values = jnp.where(matched[..., o, None] & ~matched[..., :o].any(-1)[..., None],
+                               more, jnp.where(matched[..., o, None],
+                                               jnp.minimum(values, more), values))
+        values = jnp.where(matched.any(-1)[..., None], values, lt.read(state.q, env_state.pos))
         actions = epsilon_greedy(values, hp.epsilon[:, None], words[..., 0])
-        coordinated = ((row >= 0) & env_state.active).any(-1)
+        coordinated = (matched.any(-1) & env_state.active).any(-1)
+        row = rows[..., 0] if n == 2 else rows
         noise = ()
         if noisy:  # the step's reward noise, drawn now from the step's words
             unit = (words[..., 1].astype(dtype) + 0.5) * (1.0 / 4294967296.0)
@@ -208,24 +220,30 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
         target = reward + jnp.where(result.reached, 0.0, hp.gamma[:, None]
                                     * row_max(lt.read(state.q, next_env_state.pos)))
         alpha = hp.alpha[:, None]
-        on_row = acting & (row >= 0)
-        row_c = lt.clip_index(row, augment_rows)
-        old = lt.read(state.augmented, row_c, actions)
-        state = state._replace(augmented=lt.masked_write(
-            state.augmented, on_row, old + alpha * (target - old), row_c, actions))
+        rows = row[..., None] if n == 2 else row
+        for o in range(n - 1):  # every matching row learns
+            row_c = lt.clip_index(rows[..., o], augment_rows)
+            old = lt.read(state.augmented, row_c, actions)
+            state = state._replace(augmented=lt.masked_write(
+                state.augmented, acting & (rows[..., o] >= 0), old + alpha * (target - old),
+                row_c, actions))
         if learn_prior == "on":
             old = lt.read(state.q, pos, actions)
-            state = state._replace(q=lt.masked_write(state.q, acting & (row < 0),
-                                                     old + alpha * (target - old), pos, actions))
+            state = state._replace(q=lt.masked_write(
+                state.q, acting & (rows < 0).all(-1), old + alpha * (target - old), pos,
+                actions))
         test_bound = bound[jnp.arange(n)[None, :], pos, actions]
         state, flag = stage_one(state, acting, pos, actions, reward, test_bound)
-        # A context whose joint state is augmented already takes no more samples: its test
-        # can change nothing.
-        other = pos[:, ::-1]
-        sampling = (acting & (flag >= 0) & active[:, ::-1]
-                    & (lt.read(state.row_of, pos, other) < 0))
-        return only_where(sampling.any(-1), lambda: stage_two(
-            state, sampling, pos, other, flag, reward, test_bound), state)
+        # Each other active agent's context takes the sample; one whose joint state is
+        # augmented already takes no more (its test can change nothing).
+        for other in others:
+            cells = pos[:, other]
+            sampling = (acting & (flag >= 0) & active[:, other]
+                        & (lt.read(state.row_of, pos, cells) < 0))
+            state = only_where(sampling.any(-1), lambda state=state, sampling=sampling,
+                               cells=cells: stage_two(state, sampling, pos, cells, flag, reward,
+                                                      test_bound), state)
+        return state
 
     def episode_counts(state):
         return jnp.concatenate([state.n_augmented, state.overflow], -1)

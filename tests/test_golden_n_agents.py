@@ -1,0 +1,39 @@
+"""Golden hashes of the learners after the paper (cq, loc) on two agents, and of every learner
+that takes n agents on a three-agent map: recorded once, as tests/test_golden.py's, and not
+edited when the code changes (a hash that changes is a bug or a decision to change the
+science, and then it is a new test). The two-agent cq and loc hashes were recorded on the
+code before the learners took n agents; its results were the same bit for bit."""
+
+import pytest
+
+from test_golden import EPISODES, SEEDS, digest
+from twoobserve_jax.api import run_experiment
+
+# name -> (map, learner, params, max_steps)
+CASES = {
+    "cq": ("tunnel_to_goal", "cq", {}, None),
+    "cq isr noise prior": ("isr", "cq", {"reward_noise": 0.5, "learn_prior": "on"}, None),
+    "loc": ("isr", "loc", {}, None),
+    "il 3 agents": ("tunnel_to_goal_3", "il", {}, 2_000),
+    "js 3 agents": ("tunnel_to_goal_3", "js", {}, 2_000),
+    "cq 3 agents": ("tunnel_to_goal_3", "cq", {}, 2_000),
+    "loc 4 agents": ("four_robot", "loc", {}, 2_000),
+}
+
+GOLDEN = {
+    'cq': '9b005e87f1a040540036e419e02c6c79e10a2ae16a31bdb045eb54030e215efb',
+    'cq isr noise prior': '947b9c18b49d32a9deb3350b6f638157af0ebbfba8336227ce89e9ebd1de68ef',
+    'loc': '683b1fc1bd671222891760cd1fe276ae619b0f98120797866ac395acc998d91e',
+    'il 3 agents': 'ddbdea3b16cbcad07a2416b0a7a58c3c5be7c54473f45ab8d33236ba3ebf5aa4',
+    'js 3 agents': 'b49cae2ca58944b27cc19d379142f26e9992e38c44adfa37faed204bfcb8e1f6',
+    'cq 3 agents': '7d240de72199539d5c2ec63ec7ae54f952f050515f8e44c1bdc2840af0911657',
+    'loc 4 agents': '9e296c9b90bfa4902a88dee5bf47d9c91f75c8e5601a3aa1c40cd917940fbcd7',
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_golden_hash(name):
+    map_name, learner, params, max_steps = CASES[name]
+    result = run_experiment(map_name, learner, seeds=SEEDS, episodes=EPISODES, params=params,
+                            max_steps=max_steps, save_tables=True)
+    assert digest(result.metrics, result.learned) == GOLDEN[name]
