@@ -29,6 +29,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from twoobserve_jax.files.outputs import write_atomically
 from twoobserve_jax.files.reading import read_arrays, read_json
 from twoobserve_jax.options import ConfigError
 from twoobserve_jax.engine.lanes import Position
@@ -96,7 +97,7 @@ class RunCheckpoint:
                 self.metrics = np.lib.format.open_memmap(self.directory / "metrics.npy",
                                                          mode="w+", dtype=np.int64,
                                                          shape=tuple(shape))
-                _write_atomically(self.directory / "identity.json",
+                write_atomically(self.directory / "identity.json",
                                   lambda f: f.write(json.dumps(identity, indent=1).encode()))
         except BaseException:
             self.close()
@@ -156,7 +157,7 @@ class ProgramCheckpoint:
         def write(handle):
             np.savez(handle, counters=np.asarray(position[:3], np.int64),
                      elapsed=np.float64(position.elapsed), **leaves)
-        _write_atomically(self.path, write)
+        write_atomically(self.path, write)
         self.last = time.monotonic()
 
     def restore(self, like) -> tuple[Any, Position] | None:
@@ -203,14 +204,6 @@ def _same(directory: Path, saved: dict, identity: dict) -> None:
                 f"({_short(identity.get(key))} against {_short(saved.get(key))}); resume with "
                 f"the original arguments")
 
-
-def _write_atomically(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as handle:
-        write(handle)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
 
 
 def _short(value) -> str:

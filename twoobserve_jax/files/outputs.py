@@ -232,6 +232,23 @@ def replace_files(out, names, write) -> Path:
     return out
 
 
+def write_atomically(path, write) -> None:
+    """``write(handle)`` into a temporary sibling of ``path`` (opened as ``open`` opens a new
+    file, so the umask applies), flushed to disk, then renamed onto ``path``: a reader finds
+    the old file or the whole new one, never a part. The one atomic write of the package's
+    own files (checkpoints, hand-offs, records); a user's outputs go through ``write_file``."""
+    path = Path(path)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(temporary, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
 def csv_text(rows: list[dict]) -> str:
     """Rows of one table as CSV: a header of the first row's keys, then one line per row (no
     rows: empty). The one CSV writer of the package's outputs."""

@@ -93,6 +93,84 @@ def t_test_rejects(window, fill, mean_bound, critical, min_samples):
     return (fill >= min_samples) & (gap * jnp.sqrt(count) < -critical[fill] * sd) & (gap < 0)
 
 
+class CqPools(NamedTuple):
+    """What the detection stages need of a cq learner: the window length N, the critical
+    values, the samples a test needs, and the pools' capacities."""
+
+    size: int
+    critical: jnp.ndarray
+    min_samples: int
+    flag_slots: int
+    context_slots: int
+    augment_rows: int
+
+
+def windowed(pools, samples, seen, reward, *index):
+    """A window with ``reward`` at its head [B, n, N], its fill and the samples taken with
+    this one [B, n]; ``record`` writes the whole window back (see ``lanetables``)."""
+    taken = lt.read(seen, *index)
+    window = jnp.where(jnp.arange(pools.size) == (taken % pools.size)[..., None],
+                       reward[..., None], lt.read(samples, *index))
+    return window, jnp.minimum(taken + 1, pools.size), taken + 1
+
+
+def record(state, mask, window, taken, samples_field, seen_field, *index):
+    """The window and its count written where ``mask``."""
+    samples = lt.masked_write(getattr(state, samples_field), mask, window, *index)
+    seen = lt.masked_write(getattr(state, seen_field), mask, taken, *index)
+    return state._replace(**{samples_field: samples, seen_field: seen})
+
+
+def allocate(used, want, capacity):
+    """(slot [B, n], made [B, n], used, lacked [B, n]): a new pool slot where ``want``."""
+    made = want & (used < capacity)
+    return used, made, used + made, want & ~made
+
+
+def stage_one(pools, state, acting, cell, action, reward, test_bound):
+    """Stage one of detection for every agent ([B, n] inputs): the reward joins the window of
+    (cell, action) until that pair is flagged, and a rejecting test flags it. Returns the
+    state and each agent's flag slot (-1: not flagged)."""
+    flag = lt.read(state.flag, cell, action).astype(jnp.int32)
+    sampling = acting & (flag < 0)
+    window, fill, taken = windowed(pools, state.samples, state.seen, reward, cell, action)
+    rejects = sampling & t_test_rejects(window, fill, test_bound, pools.critical,
+                                        pools.min_samples)
+    state = record(state, sampling, window, taken, "samples", "seen", cell, action)
+    slot, made, n_flagged, lacked = allocate(state.n_flagged, rejects, pools.flag_slots)
+    state = state._replace(flag=lt.masked_write(state.flag, made, slot, cell, action),
+                           n_flagged=n_flagged, overflow=state.overflow + lacked)
+    return state, jnp.where(made, slot, flag)
+
+
+def stage_two(pools, state, sampling, cell, other, flag, reward, test_bound):
+    """Stage two where ``sampling`` [B, n]: the reward joins the window of (flag slot, the
+    other agent's cell), and a rejecting test augments (cell, other), its row a copy of Q_k."""
+    flag = lt.clip_index(flag, pools.flag_slots)
+    window_slot = lt.read(state.window_of, flag, other).astype(jnp.int32)
+    slot, made, n_contexts, lacked = allocate(state.n_contexts, sampling & (window_slot < 0),
+                                              pools.context_slots)
+    state = state._replace(window_of=lt.masked_write(state.window_of, made, slot, flag, other),
+                           n_contexts=n_contexts, overflow=state.overflow + lacked)
+    window_slot = jnp.where(made, slot, window_slot)
+    sampling = sampling & (window_slot >= 0)
+    window_slot = lt.clip_index(window_slot, pools.context_slots)
+    window, fill, taken = windowed(pools, state.context_samples, state.context_seen, reward,
+                                   window_slot)
+    rejects = sampling & t_test_rejects(window, fill, test_bound, pools.critical,
+                                        pools.min_samples)
+    state = record(state, sampling, window, taken, "context_samples", "context_seen",
+                   window_slot)
+    # ``sampling`` holds only contexts whose joint state is not augmented yet.
+    row, made, n_augmented, lacked = allocate(state.n_augmented, rejects, pools.augment_rows)
+    row = lt.clip_index(row, pools.augment_rows)
+    return state._replace(row_of=lt.masked_write(state.row_of, made, row, cell, other),
+                          augmented=lt.masked_write(state.augmented, made,
+                                                    lt.read(state.q, cell), row),
+                          n_augmented=n_augmented,
+                          overflow=state.overflow + lacked)
+
+
 def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance: float,
             reward_noise: float, learn_prior: str, flag_capacity: int, context_capacity: int,
             augment_capacity: int, dtype) -> Learner:
@@ -113,6 +191,7 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
     words_per_agent = 2 if noisy else 1
     flag_slots, context_slots, augment_rows = (int(flag_capacity), int(context_capacity),
                                                int(augment_capacity))
+    pools = CqPools(size, critical, min_samples, flag_slots, context_slots, augment_rows)
 
     def init(keys, tables, hp):
         batch = keys.shape[0]
@@ -157,60 +236,6 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
             noise = reward_noise * jax.scipy.special.ndtri(unit)
         return actions, Decision(coordinated=coordinated, extra=(row, noise))
 
-    def windowed(samples, seen, reward, *index):
-        """A window with ``reward`` at its head [B, n, N], its fill and the samples taken with
-        this one [B, n]; ``record`` writes the whole window back (see ``lanetables``)."""
-        taken = lt.read(seen, *index)
-        window = jnp.where(jnp.arange(size) == (taken % size)[..., None], reward[..., None],
-                           lt.read(samples, *index))
-        return window, jnp.minimum(taken + 1, size), taken + 1
-
-    def record(state, mask, window, taken, samples_field, seen_field, *index):
-        """The window and its count written where ``mask``."""
-        samples = lt.masked_write(getattr(state, samples_field), mask, window, *index)
-        seen = lt.masked_write(getattr(state, seen_field), mask, taken, *index)
-        return state._replace(**{samples_field: samples, seen_field: seen})
-
-    def allocate(used, want, capacity):
-        """(slot [B, n], made [B, n], used, lacked [B, n]): a new pool slot where ``want``."""
-        made = want & (used < capacity)
-        return used, made, used + made, want & ~made
-
-    def stage_one(state, acting, cell, action, reward, test_bound):
-        flag = lt.read(state.flag, cell, action).astype(jnp.int32)
-        sampling = acting & (flag < 0)
-        window, fill, taken = windowed(state.samples, state.seen, reward, cell, action)
-        rejects = sampling & t_test_rejects(window, fill, test_bound, critical, min_samples)
-        state = record(state, sampling, window, taken, "samples", "seen", cell, action)
-        slot, made, n_flagged, lacked = allocate(state.n_flagged, rejects, flag_slots)
-        state = state._replace(flag=lt.masked_write(state.flag, made, slot, cell, action),
-                               n_flagged=n_flagged, overflow=state.overflow + lacked)
-        return state, jnp.where(made, slot, flag)
-
-    def stage_two(state, sampling, cell, other, flag, reward, test_bound):
-        flag = lt.clip_index(flag, flag_slots)
-        window_slot = lt.read(state.window_of, flag, other).astype(jnp.int32)
-        slot, made, n_contexts, lacked = allocate(state.n_contexts, sampling & (window_slot < 0),
-                                                  context_slots)
-        state = state._replace(window_of=lt.masked_write(state.window_of, made, slot, flag, other),
-                               n_contexts=n_contexts, overflow=state.overflow + lacked)
-        window_slot = jnp.where(made, slot, window_slot)
-        sampling = sampling & (window_slot >= 0)
-        window_slot = lt.clip_index(window_slot, context_slots)
-        window, fill, taken = windowed(state.context_samples, state.context_seen, reward,
-                                       window_slot)
-        rejects = sampling & t_test_rejects(window, fill, test_bound, critical, min_samples)
-        state = record(state, sampling, window, taken, "context_samples", "context_seen",
-                       window_slot)
-        # ``sampling`` holds only contexts whose joint state is not augmented yet.
-        row, made, n_augmented, lacked = allocate(state.n_augmented, rejects, augment_rows)
-        row = lt.clip_index(row, augment_rows)
-        return state._replace(row_of=lt.masked_write(state.row_of, made, row, cell, other),
-                              augmented=lt.masked_write(state.augmented, made,
-                                                        lt.read(state.q, cell), row),
-                              n_augmented=n_augmented,
-                              overflow=state.overflow + lacked)
-
     def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
                ended=None):
         row, noise = decision.extra
@@ -233,7 +258,7 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
                 state.q, acting & (rows < 0).all(-1), old + alpha * (target - old), pos,
                 actions))
         test_bound = bound[jnp.arange(n)[None, :], pos, actions]
-        state, flag = stage_one(state, acting, pos, actions, reward, test_bound)
+        state, flag = stage_one(pools, state, acting, pos, actions, reward, test_bound)
         # Each other active agent's context takes the sample; one whose joint state is
         # augmented already takes no more (its test can change nothing).
         for other in others:
@@ -241,8 +266,8 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
             sampling = (acting & (flag >= 0) & active[:, other]
                         & (lt.read(state.row_of, pos, cells) < 0))
             state = only_where(sampling.any(-1), lambda state=state, sampling=sampling,
-                               cells=cells: stage_two(state, sampling, pos, cells, flag, reward,
-                                                      test_bound), state)
+                               cells=cells: stage_two(pools, state, sampling, pos, cells, flag,
+                                                      reward, test_bound), state)
         return state
 
     def episode_counts(state):

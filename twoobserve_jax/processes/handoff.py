@@ -22,14 +22,12 @@ import jax
 import numpy as np
 
 from twoobserve_jax.engine import Position
+from twoobserve_jax.files.outputs import write_atomically
 from twoobserve_jax.run.host import ProgramRun
 
 
 def _save(path: Path, arrays: dict) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    with open(temporary, "wb") as handle:
-        np.savez(handle, **arrays)
-    os.replace(temporary, path)
+    write_atomically(path, lambda handle: np.savez(handle, **arrays))
 
 
 def _leaves(data) -> list:

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import pickle
 import shutil
 from pathlib import Path
 
 import numpy as np
 
+from twoobserve_jax.files.outputs import write_atomically
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
                                     DEFAULT_SEEDS, DEFAULT_TAIL, DEFAULT_WINDOW)
 from twoobserve_jax.run.config import check_counts, check_dtype, check_evaluation
@@ -91,10 +91,7 @@ def run_job(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
                "useful_steps": result.useful_steps,
                "executed_lane_steps": result.executed_lane_steps,
                "utilisation": result.utilisation}
-    temporary = record / f".outcome.{os.getpid()}.tmp"
-    with open(temporary, "wb") as handle:
-        pickle.dump(outcome, handle)
-    os.replace(temporary, finished)
+    write_atomically(finished, lambda handle: pickle.dump(outcome, handle))
     return outcome
 
 
