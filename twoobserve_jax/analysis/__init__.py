@@ -5,3 +5,16 @@ settling point; ``report`` turns a result directory into tables and curves; ``pl
 figures from arrays. It imports ``files`` and ``options`` only, and no JAX: a reader's
 machine needs none to look at results.
 """
+
+
+
+def __getattr__(name):
+    """``twoobserve_jax.analysis`` was one module: a name of its statistics is refused with
+    its new place (a submodule is found as usual)."""
+    import importlib
+
+    statistics = importlib.import_module(f"{__name__}.statistics")
+    if hasattr(statistics, name) and not name.startswith("_"):
+        raise ImportError(f"twoobserve_jax.analysis.{name} moved to "
+                          f"twoobserve_jax.analysis.statistics.{name}", name=name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

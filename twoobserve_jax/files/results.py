@@ -158,6 +158,11 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
     if missing:
         raise MergeError(f"missing shard(s) {', '.join(f'{i}/{count}' for i in missing)}")
     shape = first["metrics_shape"]  # [G, S, E]
+    ran = np.concatenate([metrics["lane_index"] for _, metrics, _ in parts])
+    if len(ran) != shape[0] * shape[1] or set(ran.tolist()) != set(range(len(ran))):
+        raise MergeError(f"the parts' lanes do not cover the grid once each ({len(ran)} lanes "
+                         f"for {shape[0] * shape[1]}, {len(set(ran.tolist()))} distinct): were "
+                         f"they run by different versions of twoobserve-jax?")
     merged = _merge_partial([metrics for _, metrics, _ in parts], shape)
     evaluations = [load_evaluation(d) for d, _, _ in parts]
     if any(e is not None for e in evaluations) and not all(e is not None for e in evaluations):

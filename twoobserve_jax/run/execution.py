@@ -63,6 +63,11 @@ class ExperimentResult:
         return sum(p.compile_seconds for p in self.programs)
 
     @property
+    def final_state(self):
+        raise AttributeError("ExperimentResult.final_state is now ExperimentResult.learned "
+                             "(the learned state: Q tables, GLA parameters)")
+
+    @property
     def useful_steps(self) -> int:
         return sum(p.useful_steps for p in self.programs)
 
