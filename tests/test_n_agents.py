@@ -273,3 +273,24 @@ def test_cq_learns_on_three_agents():
                             evaluation_episodes=1)
     assert result.metrics["augmented"].shape == (1, 2, 40, 3)
     assert np.isfinite(result.metrics["steps"]).all() and result.evaluation is not None
+
+
+@pytest.mark.parametrize("cell, where, message", [
+    ("1 ", "3:11", "agent 3 has no goal"),        # three starts, two goals
+    ("12", "3:4", "two agents start in one cell"),
+    ("10", "3:4", "unknown character '0'"),       # agents are the digits 1-9: at most 9
+])
+def test_a_map_with_bad_agents_is_refused_where_it_is_wrong(cell, where, message):
+    from twoobserve_jax.world.gridmap import MapError
+
+    text = f"""
++---+---+---+
+| {cell}  2   3 |
++   +   +   +
+| a   b   . |
++---+---+---+
+"""
+    if cell != "1 ":
+        text = text.replace("  2   3 |", "  .   . |")
+    with pytest.raises(MapError, match=rf"bad:{where}: {message}"):
+        parse_map(text, "bad")
