@@ -172,6 +172,57 @@ def consulted_at(tables, env_state) -> jnp.ndarray:
     return env_state.active[:, 0] & env_state.active[:, 1] & tables.sight[pos[:, 0], pos[:, 1]]
 
 
+def per_lane(mask, leaf):
+    """A [B] value shaped to broadcast against a [B, ...] leaf."""
+    return mask.reshape(mask.shape + (1,) * (leaf.ndim - 1))
+
+
+def per_agent_value(value, leaf):
+    """A [B, n] value shaped to broadcast against a [B, n, ...] leaf."""
+    return value.reshape(value.shape + (1,) * (leaf.ndim - 2))
+
+
+def delayed_feedback(state, elig, in_span, close, reward, gamma, with_baseline: bool):
+    """The delayed feedback's online sums for one step (``gla_feedback`` return or
+    return_baseline, docs/gla.md).
+
+    Args:
+      state: the TwoObserveState before the step (its trace, gain and baseline).
+      elig: this step's eligibilities (like u); in_span [B]: the lane's span is open;
+      close [B]: the span closes with this step; reward [B, n]; gamma [B].
+    Returns:
+      (the ascent direction, like u; the carried fields trace, gain and baseline, reset where
+      the span closes)."""
+    trace = jax.tree.map(lambda z, e: jnp.where(per_lane(in_span, z),
+                                                per_lane(gamma, z) * z + e, 0.0),
+                         state.trace, elig)
+    gain = jax.tree.map(lambda g, z: jnp.where(per_lane(in_span, g),
+                                               g + per_agent_value(reward, z) * z, 0.0),
+                        state.gain, trace)
+    scale = (1.0 - gamma) / MAX_STEP_REWARD
+    direction = jax.tree.map(lambda g: per_lane(scale, g) * g, gain)
+    reset = lambda v: jnp.where(per_lane(close, v), 0.0, v)  # noqa: E731
+    baseline = ()
+    if with_baseline:
+        # sum_t (s G_t - b) e_t = s * gain - b * sum_t e_t
+        old = state.baseline
+        span = in_span[:, None]
+        elig_sum = jax.tree.map(lambda a, e: jnp.where(per_lane(in_span, a), a + e, 0.0),
+                                old.elig_sum, elig)
+        discount = jnp.where(span, gamma[:, None] * old.discount + 1.0, 0.0)
+        return_sum = jnp.where(span, old.return_sum + reward * discount, 0.0)
+        decisions = jnp.where(span, old.decisions + 1.0, 0.0)
+        direction = jax.tree.map(lambda d, a: d - per_agent_value(old.value, a) * a, direction,
+                                 elig_sum)
+        seen = old.seen + decisions * close[:, None]
+        mean = (old.value * old.seen + scale[:, None] * return_sum) / jnp.maximum(seen, 1.0)
+        value = jnp.where(close[:, None], mean, old.value)
+        baseline = Baseline(jax.tree.map(reset, elig_sum), reset(discount),
+                            reset(return_sum), reset(decisions), value, seen)
+    return direction, dict(trace=jax.tree.map(reset, trace), gain=jax.tree.map(reset, gain),
+                           baseline=baseline)
+
+
 def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network,
                     gla_optimizer, gla_feedback: str, dtype) -> Learner:
     """2observe for two agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
@@ -270,14 +321,6 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
         step = GlaStep(consulted=consulted, record=record, beta=beta, x=x)
         return actions, Decision(coordinated=coordinated, extra=step)
 
-    def per_lane(mask, leaf):
-        """A [B] value shaped to broadcast against a [B, ...] leaf."""
-        return mask.reshape(mask.shape + (1,) * (leaf.ndim - 1))
-
-    def per_agent_value(value, leaf):
-        """A [B, n] value shaped to broadcast against a [B, n, ...] leaf."""
-        return value.reshape(value.shape + (1,) * (leaf.ndim - 2))
-
     def learn(state, direction, mask, hp):
         """Apply the learning rule with ascent ``direction`` (like u) where ``mask`` [B]."""
         if fused_eq5:
@@ -311,38 +354,12 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
             u, opt = only_where(in_span, updated, (state.u, state.opt))
             return TwoObserveState(**q, u=u, opt=opt)
         ended = result.done if ended is None else ended
-        reward = result.reward.astype(dtype)
-        gamma = hp.gamma
-        trace = jax.tree.map(lambda z, e: jnp.where(per_lane(in_span, z),
-                                                    per_lane(gamma, z) * z + e, 0.0),
-                             state.trace, elig)
-        gain = jax.tree.map(lambda g, z: jnp.where(per_lane(in_span, g),
-                                                   g + per_agent_value(reward, z) * z, 0.0),
-                            state.gain, trace)
         close = in_span & (ended | ~consulted_at(tables, next_env_state))
-        scale = (1.0 - gamma) / MAX_STEP_REWARD
-        direction = jax.tree.map(lambda g: per_lane(scale, g) * g, gain)
-        reset = lambda v: jnp.where(per_lane(close, v), 0.0, v)  # noqa: E731
-        baseline = ()
-        if with_baseline:
-            # sum_t (s G_t - b) e_t = s * gain - b * sum_t e_t
-            old = state.baseline
-            span = in_span[:, None]
-            elig_sum = jax.tree.map(lambda a, e: jnp.where(per_lane(in_span, a), a + e, 0.0),
-                                    old.elig_sum, elig)
-            discount = jnp.where(span, gamma[:, None] * old.discount + 1.0, 0.0)
-            return_sum = jnp.where(span, old.return_sum + reward * discount, 0.0)
-            decisions = jnp.where(span, old.decisions + 1.0, 0.0)
-            direction = jax.tree.map(lambda d, a: d - per_agent_value(old.value, a) * a, direction,
-                                     elig_sum)
-            seen = old.seen + decisions * close[:, None]
-            mean = (old.value * old.seen + scale[:, None] * return_sum) / jnp.maximum(seen, 1.0)
-            value = jnp.where(close[:, None], mean, old.value)
-            baseline = Baseline(jax.tree.map(reset, elig_sum), reset(discount),
-                                reset(return_sum), reset(decisions), value, seen)
+        direction, carried = delayed_feedback(state, elig, in_span, close,
+                                              result.reward.astype(dtype), hp.gamma,
+                                              with_baseline)
         u, opt = learn(state, direction, close, hp)
-        return TwoObserveState(**q, u=u, opt=opt, trace=jax.tree.map(reset, trace),
-                               gain=jax.tree.map(reset, gain), baseline=baseline)
+        return TwoObserveState(**q, u=u, opt=opt, **carried)
 
     static = {"danger": danger, "features": feature_map.name, "fallback": fallback,
               "gla_network": model.name, "gla_optimizer": describe(gla_optimizer),
