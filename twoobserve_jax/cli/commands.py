@@ -58,7 +58,7 @@ def cmd_maps(args) -> int:
         rows.append({"name": name, "free_cells": grid.n_free, "agents": grid.n_agents,
                      "height": grid.height, "width": grid.width,
                      "shortest_paths": shortest_paths(moves),
-                     "joint_optimum": joint_optimum_of(grid),
+                     "joint_optimum": joint_optimum_of(grid, moves),
                      "description": grid.comments[0] if grid.comments else ""})
     if args.format == "json":
         print(json.dumps(rows, indent=2))

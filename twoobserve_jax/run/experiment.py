@@ -58,7 +58,7 @@ class Experiment:
         from twoobserve_jax.world.search import fewest_steps, joint_optimum_of
 
         moves = motion(self.map)
-        optimum = joint_optimum_of(self.map)
+        optimum = joint_optimum_of(self.map, moves)
         if optimum is None:
             optimum = fewest_steps(moves)
         shortest = max(1, optimum)

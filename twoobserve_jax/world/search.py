@@ -133,7 +133,10 @@ def layout_digest(grid) -> str:
     return digest.hexdigest()
 
 
-def joint_optimum_of(grid) -> int | None:
-    """A map's joint optimum: the kept one, or the bounded search's (None past its bound)."""
+def joint_optimum_of(grid, moves=None) -> int | None:
+    """A map's joint optimum: the kept one, or the bounded search's (None past its bound)
+    over ``moves``, the map's ``motion`` if the caller has it already."""
     known = KNOWN_JOINT_OPTIMA.get(layout_digest(grid))
-    return known if known is not None else joint_optimum(motion(grid))
+    if known is not None:
+        return known
+    return joint_optimum(motion(grid) if moves is None else moves)
