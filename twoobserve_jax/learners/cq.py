@@ -171,6 +171,29 @@ def stage_two(pools, state, sampling, cell, other, flag, reward, test_bound):
                           overflow=state.overflow + lacked)
 
 
+def augmented_rows_at(state, env_state, others) -> jnp.ndarray:
+    """[B, n, n - 1]: the augmented row of each agent's state with each other agent (-1: none,
+    or that agent absorbed); ``others``: agent k's others by offset."""
+    pos, active = env_state.pos, env_state.active
+    rows = [jnp.where(active & active[:, other],
+                      lt.read(state.row_of, pos, pos[:, other]).astype(jnp.int32), -1)
+            for other in others]
+    return jnp.stack(rows, -1)
+
+
+def acting_values(state, env_state, rows, augment_rows: int) -> jnp.ndarray:
+    """[B, n, 4]: the values each agent acts on: the elementwise minimum of its matching
+    augmented ``rows`` [B, n, n - 1] (one match: its row), else its prior Q_k(s)."""
+    matched = rows >= 0
+    values = lt.read(state.augmented, lt.clip_index(rows[..., 0], augment_rows))
+    for o in range(1, rows.shape[-1]):
+        more = lt.read(state.augmented, lt.clip_index(rows[..., o], augment_rows))
+        values = jnp.where(matched[..., o, None] & ~matched[..., :o].any(-1)[..., None],
+                           more, jnp.where(matched[..., o, None],
+                                           jnp.minimum(values, more), values))
+    return jnp.where(matched.any(-1)[..., None], values, lt.read(state.q, env_state.pos))
+
+
 def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance: float,
             reward_noise: float, learn_prior: str, flag_capacity: int, context_capacity: int,
             augment_capacity: int, dtype) -> Learner:
@@ -207,26 +230,11 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
                        **{f: zeros(dt=jnp.int32) for f in ("n_flagged", "n_contexts",
                                                             "n_augmented", "overflow")})
 
-    def augmented_rows_at(state, env_state):
-        """[B, n, n - 1]: the augmented row of each agent's state with each other agent (-1:
-        none, or that agent absorbed)."""
-        pos, active = env_state.pos, env_state.active
-        rows = [jnp.where(active & active[:, other],
-                          lt.read(state.row_of, pos, pos[:, other]).astype(jnp.int32), -1)
-                for other in others]
-        return jnp.stack(rows, -1)
-
     def act(state, tables, env_state, words, hp):
         words = words.reshape(words.shape[0], n, words_per_agent)
-        rows = augmented_rows_at(state, env_state)
+        rows = augmented_rows_at(state, env_state, others)
         matched = rows >= 0
-        values = lt.read(state.augmented, lt.clip_index(rows[..., 0], augment_rows))
-        for o in range(1, n - 1):  # several matching states: their rows' elementwise minimum
-            more = lt.read(state.augmented, lt.clip_index(rows[..., o], augment_rows))
-            values = jnp.where(matched[..., o, None] & ~matched[..., :o].any(-1)[..., None],
-                               more, jnp.where(matched[..., o, None],
-                                               jnp.minimum(values, more), values))
-        values = jnp.where(matched.any(-1)[..., None], values, lt.read(state.q, env_state.pos))
+        values = acting_values(state, env_state, rows, augment_rows)
         actions = epsilon_greedy(values, hp.epsilon[:, None], words[..., 0])
         coordinated = (matched.any(-1) & env_state.active).any(-1)
         row = rows[..., 0] if n == 2 else rows
