@@ -25,7 +25,9 @@
    warm-up, the best of 8 further calls, unbounded episodes, pinned, float64); and a 1000-lane
    cq sweep on CMU (10 alphas x 10 epsilons x 10 seeds, 20 episodes, every core): its memory
    estimate, peak memory and step rate.
-8. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
+8. agents (not in the default parts): il and 2observe with two, three and four agents on the
+   tunnel family, one lane and a 1000-lane sweep (scripts/benchmark_agents.py).
+9. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
    time, from the JAX profiler's trace of one block.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
@@ -43,6 +45,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+import benchmark_agents
 
 MAPS = ("tunnel_to_goal", "two_robot", "isr")
 LEARNERS = ("il", "js", "mmdp", "2observe")
@@ -401,6 +405,13 @@ def main() -> int:
     if args._part == "sweep":
         print(json.dumps(measure_sweep(args._learner, args.sweep_episodes, args.sweep_max_steps)))
         return 0
+    if args._part == "agents_one_lane":
+        print(json.dumps(benchmark_agents.measure_one_lane()))
+        return 0
+    if args._part == "agents_sweep":
+        learner, n = args._learner.split(":")
+        print(json.dumps(benchmark_agents.measure_sweep(learner, int(n))))
+        return 0
 
     import jax
     report = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
@@ -432,6 +443,12 @@ def main() -> int:
         if "sparse" in parts:
             report["sparse"] = in_subprocess(["--_part", "sparse", *common], env)
             report["cq_sweep"] = in_subprocess(["--_part", "cq_sweep", *common], env)
+        if "agents" in parts:
+            report["agents_one_lane"] = in_subprocess(["--_part", "agents_one_lane"], env)
+            report["agents_sweep"] = [
+                in_subprocess(["--_part", "agents_sweep", "--_learner", f"{learner}:{n}"], env)
+                for learner in benchmark_agents.AGENT_LEARNERS
+                for n in benchmark_agents.AGENT_MAPS]
         if "profile" in parts:
             traced = {**env, "XLA_FLAGS": "--xla_cpu_enable_xprof_traceme=true"}
             report["profile"] = in_subprocess(["--_part", "profile", *common], traced)
@@ -507,6 +524,7 @@ def print_report(report: dict) -> None:
               f"worker(s): {c['wall_seconds']:.1f}s (compile {c['compile_seconds']:.1f}s), "
               f"{c['useful_steps_per_second'] / 1e6:.2f}M steps/s, estimated device "
               f"{c['estimated_device_bytes'] / 1e9:.2f} GB, peak RSS {c['peak_rss_mb']:.0f} MB")
+    benchmark_agents.print_agents(report)
     for row in report.get("sweep", []):
         print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes, "
               f"{row.get('workers', 1)} workers: "

@@ -81,8 +81,9 @@ def test_lanes_dealt_into_chunks_give_each_lane_its_own_run(menu, first, monkeyp
 # speed issue's targets are 8 (il, js, mmdp) and 16 (2observe). A change that adds kernels to
 # the step fails here, whatever the machine's noise. 2observe's count rose from 52 to 58 when each step began choosing the next
 # step's actions (the choice carried, not fused into its consumers): 1.7-2x faster at every
-# batch size measured, so the count is not the only cost.
-STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 58}
+# batch size measured, so the count is not the only cost. It rose to 59 with the agents' pair
+# axis (n agents), one lane's step level with before in alternating runs (docs/speed.md).
+STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 59}
 
 
 # The paper's smallest map and the suite's largest (133 cells, 17,689 joint states): the

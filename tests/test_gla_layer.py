@@ -17,7 +17,8 @@ from twoobserve_jax.files.results import result_config
 from twoobserve_jax.learners import gla, glanet, make_learner
 from twoobserve_jax.learners.base import Decision
 from twoobserve_jax.learners.features import make_feature_map
-from twoobserve_jax.learners.twoobserve import MAX_STEP_REWARD, GlaStep
+from twoobserve_jax.learners.delayed import MAX_STEP_REWARD
+from twoobserve_jax.learners.twoobserve import GlaStep
 from twoobserve_jax.options import ConfigError
 from twoobserve_jax.primitives import rng
 from twoobserve_jax.run.config import resolve_points
@@ -161,8 +162,10 @@ def one_decision_step(learner, tables, grid, state, cells, record, beta, actions
     pos = env_state.pos
     fm = make_feature_map("distance", tables)
     x = jnp.stack([fm.fn(tables, pos[0, 0], pos[0, 1]), fm.fn(tables, pos[0, 1], pos[0, 0])])
-    step = GlaStep(consulted=jnp.asarray([True]), record=jnp.asarray([record], jnp.int32)[..., None],
-                   beta=jnp.asarray([beta], jnp.float32), x=x[None])
+    # One pair per agent (two agents): [B, n, 1, ...]
+    step = GlaStep(consulted=jnp.ones((1, 2, 1), bool),
+                   record=jnp.asarray([record], jnp.int32)[:, :, None, None],
+                   beta=jnp.asarray([beta], jnp.float32)[:, :, None], x=x[None, :, None])
     acts, nxt, result = transition(tables, env_state, actions)
     return env_state, acts, Decision(coordinated=jnp.asarray([False]), extra=step), nxt, result
 
@@ -178,7 +181,7 @@ def test_the_optimizer_is_selected_by_configuration():
     new = learner.update(state, tables, *args, hp, LIVE)
     u = np.asarray(state.u[0])
     for agent, (choice, beta) in enumerate([(1, 1.0), (0, -1.0)]):
-        e = np.asarray(gla.grad_log_prob(jnp.asarray(u[agent]), args[2].extra.x[0, agent],
+        e = np.asarray(gla.grad_log_prob(jnp.asarray(u[agent]), args[2].extra.x[0, agent, 0],
                                          choice))
         np.testing.assert_allclose(np.asarray(new.u[0, agent]),
                                    u[agent] + 0.05 * np.sign(beta * e), atol=1e-6)
@@ -227,7 +230,7 @@ def test_return_feedback_on_a_hand_built_two_step_episode():
         if t == 0:  # the span is open: no update yet
             np.testing.assert_array_equal(np.asarray(state.u), np.asarray(u0))
         rewards.append(np.asarray(result.reward[0], np.float64))
-        xs.append(decision.extra.x[0])
+        xs.append(decision.extra.x[0, :, 0])  # [n, dim]: the one pair of each agent
         records.append(record)
     assert list(rewards[0]) == [-1, 0] and list(rewards[1]) == [-10, -10]
     scale = (1 - GAMMA) / MAX_STEP_REWARD
@@ -281,7 +284,7 @@ def test_return_feedback_with_a_baseline():
         state = learner.update(state, tables, env_state, acts, decision, nxt, result, hp,
                                LIVE, jnp.asarray([t == 1]))
         rewards.append(np.asarray(result.reward[0], np.float64))
-        xs.append(decision.extra.x[0])
+        xs.append(decision.extra.x[0, :, 0])  # [n, dim]: the one pair of each agent
     scale = (1 - GAMMA) / MAX_STEP_REWARD
     for agent in range(2):
         returns = [scale * (rewards[0][agent] + GAMMA * rewards[1][agent]),

@@ -12,7 +12,7 @@ from helpers import hparams, one_lane_state, tables_of, td, transition
 from twoobserve_jax.learners import make_learner, sizes
 from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy
 from twoobserve_jax.learners.tabular import QState, joint_index, no_coordination
-from twoobserve_jax.learners.twoobserve import coordinate
+from twoobserve_jax.learners import pairs
 from twoobserve_jax.world.env import EnvState, would_collide
 
 N, E, S, W = range(4)
@@ -167,6 +167,16 @@ def test_epsilon_greedy_explores_at_rate_epsilon(epsilon):
         assert ((counts - n / 4) ** 2 / (n / 4)).sum() < 16.3
 
 
+def coordinate(q_rows, tables, state, preferred, keeper_field, tie_field, fallback="swap"):
+    """The coordination mechanism for two coordinating agents, the fields read as the two-agent
+    rule reads them: keeper_field's lowest bit is the agent that keeps, tie_field breaks ties."""
+    keeper = (keeper_field & 1).astype(jnp.int32)
+    order = jnp.stack([keeper, 1 - keeper], -1)
+    ties = jnp.stack([tie_field, tie_field], -1)
+    both = jnp.broadcast_to(~jnp.eye(2, dtype=bool), (preferred.shape[0], 2, 2))
+    return pairs.coordinate(tables, state, preferred, q_rows, both, order, ties, fallback)
+
+
 @pytest.mark.parametrize("name", ["tunnel_to_goal", "two_robot", "isr"])
 def test_coordinated_step_never_collides(name):
     grid, tables = tables_of(name)
@@ -229,7 +239,7 @@ def test_gla_is_consulted_only_in_sight_and_while_both_active():
         state = one_lane_state(grid, cells, active)
         words = jax.random.bits(jax.random.PRNGKey(1), (1, 4), jnp.uint32)
         actions, decision = learner.act(state0, tables, state, words, hparams())
-        assert bool(decision.extra.consulted[0]) == expect, cells
+        assert (np.asarray(decision.extra.consulted[0]) == expect).all(), cells  # [n, 1]
         nxt, result = transition(tables, state, list(np.asarray(actions[0])))[1:]
         new = learner.update(state0, tables, state, actions, decision, nxt, result, hparams(), LIVE)
         assert bool((new.u != state0.u).any()) == expect, cells

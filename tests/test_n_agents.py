@@ -183,19 +183,25 @@ def test_two_agents_step_by_the_pair_rule_on_every_cell_pair_and_joint_action():
         assert list(np.asarray(result.reward)[k]) == reward and result.collisions[k] == collisions
 
 
-def test_the_learners_that_take_n_agents_run_and_the_others_say_why():
+def test_every_learner_runs_on_three_agents_and_js_mmdp_on_four_are_refused_at_once():
+    import time
+
     from twoobserve_jax.api import run_experiment
     from twoobserve_jax.options import ConfigError
 
-    for learner in ("il", "js", "cq", "loc"):
+    for learner in ("il", "js", "cq", "loc", "2observe"):
         result = run_experiment("tunnel_to_goal_3", learner, seeds=2, episodes=3,
                                 max_steps=500, evaluation_episodes=1)
         assert result.metrics["returns"].shape == (1, 2, 3, 3)
         assert result.evaluation["own_steps"].shape == (1, 2, 1, 3)
-    with pytest.raises(ConfigError, match=r"GB"):  # F^4 states x 4^4 joint actions a lane
-        run_experiment("tunnel_to_goal_4", "mmdp", seeds=1, episodes=1, max_steps=10)
-    with pytest.raises(ConfigError, match="needs two agents"):
-        run_experiment("four_robot", "2observe", seeds=1, episodes=1, max_steps=10)
+    # 55^4 states x 4 actions x 4 agents (js) or x 4^4 joint actions (mmdp), 8 bytes each,
+    # four copies, at 100 and 10 lanes: more than any machine here has
+    for learner, seeds in (("js", 100), ("mmdp", 10)):
+        begin = time.perf_counter()
+        with pytest.raises(ConfigError, match=r"needs an estimated \d+\.\d GB of memory"):
+            run_experiment("tunnel_to_goal_4", learner, seeds=seeds, episodes=1, max_steps=10,
+                           workers=2)
+        assert time.perf_counter() - begin < 5
 
 
 def test_show_lists_every_agent_of_a_four_agent_map(capsys):

@@ -8,8 +8,6 @@ import re
 LEARNER_NAMES = ("il", "js", "mmdp", "2observe", "cq", "loc")
 # The paper's own four (its Figure 3); cq and loc came after it.
 PAPER_LEARNERS = LEARNER_NAMES[:4]
-# The learners written for two agents (a map of other agent counts is refused before compiling).
-TWO_AGENT_LEARNERS = ("2observe",)
 # The learners that read the map's [F, F] tables (distance, sight, danger); the others run
 # without them, so their start does not grow with the square of the map.
 PAIR_TABLE_LEARNERS = ("2observe", "loc")

@@ -324,9 +324,11 @@ def cmd_suite(args) -> int:
     from twoobserve_jax.protocols.suite import parse_caps, run_suite
 
     caps = parse_caps(args.cap)
+    maps = BUNDLED_MAPS if args.maps is None else tuple(args.maps.split(","))
     _cache(args)
     run_suite(args.out, quick=args.quick, force=args.force, quiet=args.quiet, seeds=args.seeds,
               episodes=args.episodes, max_steps=args.max_steps, caps=caps, dtype=args.dtype,
+              maps=maps,
               evaluation=args.eval,
               workers=args.workers, pin=args.pin,
               command=" ".join(["twoobserve", *sys.argv[1:]]) if args.pin else None)

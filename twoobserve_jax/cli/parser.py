@@ -7,7 +7,7 @@
     twoobserve report RUN_DIR [--tail 500] [--by NAME] [--sort COLUMN] [--csv F] [--json F]
     twoobserve plot RUN_DIR --out FILE.png [--metric steps] [--window 100] [--heatmap A,B]
     twoobserve paper [--quick] [--out results]
-    twoobserve suite [--quick] [--cap MAP=STEPS ...] [--out results/suite]
+    twoobserve suite [--quick] [--maps MAP,...] [--cap MAP=STEPS ...] [--out results/suite]
 
 Bad input exits with status 2 and a message before anything compiles; a worker process that
 dies exits with status 1 naming it; Ctrl-C or SIGTERM exits with status 130 and writes
@@ -193,6 +193,9 @@ def _protocol_parsers(sub) -> None:
                                 "js, mmdp, 2observe, cq, loc, onehot), where unbounded episodes "
                                 "take "
                                 "too long; the table says which cap each program ran with")
+            p.add_argument("--maps", default=None, metavar="MAP,MAP,...",
+                           help="the bundled maps to run, comma-separated (default: all "
+                                f"{len(BUNDLED_MAPS)})")
         _evaluation(p)
         p.add_argument("--workers", type=int, default=None,
                        help="worker processes, one core each, each running whole programs "

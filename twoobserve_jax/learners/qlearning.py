@@ -68,8 +68,11 @@ def td_delta(q_sa: jnp.ndarray, reward: jnp.ndarray, q_next_max: jnp.ndarray,
 def _flat_rows(q: jnp.ndarray, states: jnp.ndarray) -> jnp.ndarray:
     """[B, K] row numbers of q.reshape(-1, A) for each lane's and table's state."""
     lanes, tables, n_states, _ = q.shape
-    base = (jnp.arange(lanes, dtype=jnp.int32)[:, None] * tables
-            + jnp.arange(tables, dtype=jnp.int32)[None, :]) * n_states
+    # int64 only past int32's range (a batch of huge joint tables, shaped to be refused by
+    # the memory estimate); int32 otherwise, XLA's faster gather.
+    index = jnp.int64 if lanes * tables * n_states >= 2**31 else jnp.int32
+    base = (jnp.arange(lanes, dtype=index)[:, None] * tables
+            + jnp.arange(tables, dtype=index)[None, :]) * n_states
     return base + states
 
 

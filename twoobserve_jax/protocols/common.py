@@ -95,6 +95,28 @@ def run_job(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
     return outcome
 
 
+def memory_refusal(job, proto: dict):
+    """The ``run.memory.InsufficientMemory`` a job alone is refused with (its estimate over
+    its lanes, before anything compiles), or None where it fits."""
+    import jax
+
+    from twoobserve_jax.files.shards import lane_mask
+    from twoobserve_jax.run.execution import checked_plan
+    from twoobserve_jax.run.experiment import prepare
+    from twoobserve_jax.run.memory import InsufficientMemory
+
+    map_name, _, learner, params, cap = job
+    experiment = prepare(map_name, learner, proto["seeds"], proto["episodes"], params, None,
+                         cap, proto["dtype"], learner == "2observe", None, proto["evaluation"])
+    try:
+        with jax.enable_x64(True):
+            checked_plan(experiment, lane_mask(len(experiment.points), len(experiment.seeds),
+                                               None))
+    except InsufficientMemory as refusal:
+        return refusal
+    return None
+
+
 def run_jobs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
                  store: Path) -> dict:
     """{(map, label): run_job(...)} for every job, ``workers`` at a time, each worker

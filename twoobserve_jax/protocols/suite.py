@@ -1,9 +1,11 @@
 """`twoobserve suite`: every learner on every bundled map, one table and one figure.
 
-The three maps of the paper plus the five floor plans of the sparse-interaction benchmark
-(Melo & Veloso 2009; docs/rules.md, "Maps"), each with il, js, mmdp, 2observe and the
-onehot-feature 2observe, on the paper's protocol and defaults (10 seeds x 10,000 episodes,
-unbounded episodes, float64). Writes into the output directory:
+The three maps of the paper, the five floor plans of the sparse-interaction benchmark
+(Melo & Veloso 2009; docs/rules.md, "Maps") and the three maps with three and four agents,
+each with every learner and the onehot-feature 2observe, on the paper's protocol and defaults
+(10 seeds x 10,000 episodes, unbounded episodes, float64); ``maps`` chooses some of them. A
+job that would not fit in memory (js and mmdp on four agents) is not run: its row says
+"refused" with the estimate's figure. Writes into the output directory:
 
 - suite.md / suite.csv / suite.json: per map and learner, over the last episodes of each
   seed, steps, collisions and coordinations (IQM over seeds with its 95% bootstrap
@@ -34,9 +36,9 @@ from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_f
 from twoobserve_jax.files.results import versions
 from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax.options import DEFAULT_DTYPE, EVAL_STEP_CAP, ConfigError
-from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
-                                             job_workers, run_jobs)
-from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS, load_map
+from twoobserve_jax.protocols.common import (job_workers, jsonable, memory_refusal, protocol,
+                                             remove_records, run_jobs)
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.world.search import joint_optimum_of
 
 OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite.png")
@@ -58,9 +60,9 @@ def parse_caps(items) -> dict[str, int]:
     for item in items or []:
         name, sep, value = item.partition("=")
         map_name, colon, program = name.partition(":")
-        if not sep or map_name not in TWO_AGENT_MAPS or (colon and program not in CAP_NAMES):
+        if not sep or map_name not in BUNDLED_MAPS or (colon and program not in CAP_NAMES):
             raise ConfigError(f"--cap {item!r}: expected MAP=STEPS or MAP:PROGRAM=STEPS with MAP "
-                              f"one of {', '.join(TWO_AGENT_MAPS)} and PROGRAM one of "
+                              f"one of {', '.join(BUNDLED_MAPS)} and PROGRAM one of "
                               f"{', '.join(CAP_NAMES)}")
         if colon:
             name = f"{map_name}:{CAP_NAMES[program]}"
@@ -73,13 +75,24 @@ def parse_caps(items) -> dict[str, int]:
     return caps
 
 
+def check_maps(maps) -> tuple[str, ...]:
+    """The suite's maps, bundled names in their own order; a ConfigError names a bad one."""
+    maps = tuple(maps)
+    unknown = [m for m in maps if m not in BUNDLED_MAPS]
+    if unknown or not maps or len(set(maps)) != len(maps):
+        raise ConfigError(f"--maps {','.join(maps)!r}: give distinct bundled maps, one or more "
+                          f"of {', '.join(BUNDLED_MAPS)}")
+    return maps
+
+
 def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
               max_steps: int | None = None, caps: dict[str, int] | None = None,
-              maps=TWO_AGENT_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
+              maps=BUNDLED_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
               pin: bool = False, command: str | None = None,
               evaluation: int | None = None) -> dict:
     """Run every program and write the files; returns the machine-readable summary."""
+    maps = check_maps(maps)
     out = check_protocol_dir(out, OUTPUT_FILES, force)
     proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     caps = dict(caps or {})
@@ -93,20 +106,27 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     start = time.perf_counter()
     jobs = [(name, label, learner, params, cap_of(name, label))
             for name in maps for label, learner, params in PROGRAMS]
+    refused = {(j[0], j[1]): r for j in jobs if (r := memory_refusal(j, proto)) is not None}
     store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
-    outcomes = run_jobs(jobs, proto, quiet, workers, pin, store)
+    outcomes = run_jobs([j for j in jobs if (j[0], j[1]) not in refused], proto, quiet,
+                        workers, pin, store)
     rows, curves, optima = [], {}, {}
     for name in maps:
         grid = load_map(name)
         optima[name] = joint_optimum_of(grid)
         curves[name] = {}
         for label, learner, params in PROGRAMS:
+            cap = cap_of(name, label)
+            head = {"map": name, "cells": grid.n_free, "agents": grid.n_agents,
+                    "learner": label, "joint_optimum": optima[name], "max_steps": cap,
+                    "refused": None}
+            if (name, label) in refused:
+                rows.append({**head, "refused": refused[(name, label)].needed})
+                continue
             result = outcomes[(name, label)]
             metrics = result["metrics"]
             curves[name][label] = metrics
-            cap = cap_of(name, label)
-            rows.append({"map": name, "cells": grid.n_free, "learner": label,
-                         "joint_optimum": optima[name], "max_steps": cap,
+            rows.append({**head,
                          **summarise(metrics, proto["tail"], proto["window"]),
                          **(greedy_summary(result["evaluation"]) if result.get("evaluation")
                             else {}),
@@ -139,13 +159,17 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     return summary
 
 
+def maps_text(maps) -> str:
+    return "every bundled map" if tuple(maps) == BUNDLED_MAPS else ", ".join(maps)
+
+
 def markdown(summary: dict) -> str:
     proto = summary["protocol"]
     cap = ("unbounded episodes" if proto["max_steps"] is None
            else f"a {proto['max_steps']:,}-step cap")
     caps = summary["caps"]
     lines = ["# The sparse-interaction suite", "",
-             f"Every learner on every bundled map: {proto['seeds']} seeds x "
+             f"Every learner on {maps_text(summary['maps'])}: {proto['seeds']} seeds x "
              f"{proto['episodes']:,} episodes, {cap}"
              + (" except " + ", ".join(f"{m} (cap {c:,})" for m, c in caps.items())
                 + " (column 'cap')" if caps else "")
@@ -167,16 +191,24 @@ def markdown(summary: dict) -> str:
                 f"own steps' is the mean over agents of their own steps to the goal (the cap "
                 f"for an agent that never arrives), mean over seeds [95% bootstrap interval], "
                 f"with the share of episodes in which every agent arrived; 'greedy "
-                f"collisions' per episode." if proto.get("evaluation") else ""), "",
-             "| map | cells | learner | cap | steps (optimum) | collisions | coordinations | "
-             "greedy own steps (arrived) | greedy collisions | settles | useful steps | "
-             "longest episode | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                f"collisions' per episode." if proto.get("evaluation") else "")
+             + (" 'refused: N GB': the job was not run, its memory estimate (N) exceeds the "
+                "memory available." if any(r["refused"] for r in summary["rows"]) else ""), "",
+             "| map | cells | agents | learner | cap | steps (optimum) | collisions | "
+             "coordinations | greedy own steps (arrived) | greedy collisions | settles | "
+             "useful steps | longest episode | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary["rows"]:
+        if r["refused"]:
+            lines.append(f"| {r['map']} | {r['cells']} | {r['agents']} | {r['learner']} | - | "
+                         f"refused: {r['refused']} ({r['joint_optimum']}) |"
+                         + " - |" * 8)
+            continue
+
         def cell(name):
             return (f"{r[name + '_iqm']:.2f} [{r[name + '_iqm_low']:.2f}, "
                     f"{r[name + '_iqm_high']:.2f}]")
-        lines.append(f"| {r['map']} | {r['cells']} | {r['learner']} | "
+        lines.append(f"| {r['map']} | {r['cells']} | {r['agents']} | {r['learner']} | "
                      f"{'none' if r['max_steps'] is None else format(r['max_steps'], ',')} | "
                      f"{cell('steps')} ({r['joint_optimum']}) | {cell('collisions')} | "
                      f"{cell('coordinations')} | "

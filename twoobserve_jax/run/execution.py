@@ -158,6 +158,17 @@ class CompiledEvaluations:
 EVALUATIONS = CompiledEvaluations()
 
 
+def checked_plan(experiment: Experiment, mask: np.ndarray, sink_given: bool = False):
+    """The programs of the lanes in ``mask`` and the memory they need, refused (a ConfigError
+    with the figure) before anything compiles where they do not fit. A split run checks the
+    whole run this way before it starts its workers, which then run side by side."""
+    planned = plan_programs(experiment, mask)
+    need = memory.estimate([p for _, p, _ in planned], experiment.metrics_shape,
+                           experiment.save_tables, sink_given=sink_given)
+    memory.check(need, jax.devices()[0])
+    return planned, need
+
+
 def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
               sink: np.ndarray | None = None,
               progress: Callable[[int, int, dict, Any], None] | None = None,
@@ -180,11 +191,8 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     start = time.perf_counter()
     n_points, n_seeds = len(experiment.points), len(experiment.seeds)
     mask = shards.lane_mask(n_points, n_seeds, shard)
-    planned = plan_programs(experiment, mask)
+    planned, need = checked_plan(experiment, mask, sink_given=sink is not None)
     shape = experiment.metrics_shape
-    need = memory.estimate([p for _, p, _ in planned], shape, experiment.save_tables,
-                           sink_given=sink is not None)
-    memory.check(need, jax.devices()[0])
     if sink is None:
         sink = memory.temporary_memmap(shape) if need.streamed else np.zeros(shape, np.int64)
     learned_pieces, evaluated, programs = [], [], []

@@ -17,7 +17,7 @@ import numpy as np
 from twoobserve_jax.engine import BLOCK_STEPS, n_metrics
 from twoobserve_jax.files import shards
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
-                                    DEFAULT_SEEDS, TWO_AGENT_LEARNERS, ConfigError, describe)
+                                    DEFAULT_SEEDS, ConfigError, describe)
 from twoobserve_jax.run import config as cfg
 from twoobserve_jax.world.gridmap import GridMap, load_map
 
@@ -144,9 +144,6 @@ def prepare(map_or_path, learner: str, seeds: int | Sequence[int] = DEFAULT_SEED
     points = cfg.resolve_points(learner, params, grid)
     cfg.check_episodes_end(points, max_steps)
     axes = {name: list(dict.fromkeys(p[name] for p in points)) for name in (grid or {})}
-    if learner in TWO_AGENT_LEARNERS and grid_map.n_agents != 2:
-        raise ConfigError(f"learner={learner!r} needs two agents; {grid_map.name} has "
-                              f"{grid_map.n_agents}")
     return Experiment(map=grid_map, learner=learner, seeds=tuple(int(s) for s in seed_list),
                       episodes=int(episodes), points=tuple(points), grid=axes,
                       max_steps=max_steps, dtype=dtype, save_tables=bool(save_tables),

@@ -23,14 +23,21 @@ from twoobserve_jax.options import ConfigError
 
 # Metrics go to a memory map once they would take more than this share of available memory.
 HOST_SHARE = 0.5
-# A call's working set besides its state: the host's copy of every lane beside the device's
-# chunks, and drawing the random words holds about twice their size.
-STATE_COPIES = 2
+# A run's working set is this many copies of its lane state: the initial state, the host's
+# lanes, a call's input chunk and its output (measured: js on tunnel_to_goal_4, one lane of
+# 1.17 GB, peaks at 4.85 GB); drawing the random words holds about twice their size.
+STATE_COPIES = 4
+# A map's pair tables: the host's copy and the device's.
+TABLE_COPIES = 2
 WORD_COPIES = 2
 
 
 class InsufficientMemory(ConfigError):
-    pass
+    """A run that does not fit; ``needed``: the figure it needs, as text ('46.9 GB')."""
+
+    def __init__(self, message: str, needed: str = ""):
+        super().__init__(message)
+        self.needed = needed
 
 
 class MemoryEstimate(NamedTuple):
@@ -132,13 +139,14 @@ def check(need: MemoryEstimate, device, disk_path: str | os.PathLike | None = No
         raise InsufficientMemory(f"this run needs an estimated {human(need.device_bytes)} of "
                                  f"device memory ({need.describe()}); {device} has "
                                  f"{human(device_limit)} free. Run fewer lanes per program "
-                                 f"(--shard I/N, or the API's shard argument)")
+                                 f"(--shard I/N, or the API's shard argument)",
+                                 human(need.device_bytes))
     if host_need > host_available:
         raise InsufficientMemory(f"this run needs an estimated {human(host_need)} of memory "
                                  f"({need.describe()}); this machine has "
                                  f"{human(host_available)} available. Run fewer lanes or "
                                  f"episodes, or split it into shards (--shard I/N, or the API's "
-                                 f"shard argument)")
+                                 f"shard argument)", human(host_need))
     if need.disk_bytes:
         path = disk_path or tempfile.gettempdir()
         free = shutil.disk_usage(_existing(path)).free if disk_free is None else disk_free
@@ -181,7 +189,7 @@ def check_map_tables(n_cells: int, learner: str, host_available: int | None = No
 
     if learner not in PAIR_TABLE_LEARNERS:
         return
-    need = STATE_COPIES * pair_table_bytes(n_cells)  # the host's tables and the device's
+    need = TABLE_COPIES * pair_table_bytes(n_cells)
     host_available = available_host_bytes() if host_available is None else host_available
     if need > host_available:
         raise InsufficientMemory(
