@@ -3,7 +3,7 @@ three and four agents (tunnel_to_goal, tunnel_to_goal_3, tunnel_to_goal_4), floa
 
 - one lane: 1 seed x 2,000 episodes, cap 10,000, (wall - compile) / useful steps, in a process
   pinned to one core, after an untimed one-episode run; per step and per agent-step;
-- sweep: 1,000 lanes (seeds) x 100 episodes, cap 2,000, on every core (``workers="auto"``),
+- sweep: 1,000 lanes (seeds) x 100 episodes, cap 2,000, on both cores (two worker processes),
   a new compilation cache: useful steps per second past the compile.
 
 The ratios to the two-agent step are the figures that matter: the aim is a three-agent il step
@@ -44,7 +44,7 @@ def measure_sweep(learner: str, n: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="twoobserve-benchmark-cache-") as cache:
         enable_compilation_cache(cache)
         result = run_experiment(AGENT_MAPS[n], learner, seeds=1_000, episodes=100,
-                                max_steps=2_000, workers="auto")
+                                max_steps=2_000, workers=2)
     compile_wait = max(p.compile_seconds for p in result.programs)
     run_seconds = max(result.wall_seconds - compile_wait, 1e-9)
     return {"learner": learner, "agents": n, "map": AGENT_MAPS[n], "lanes": 1_000,

@@ -16,7 +16,7 @@ from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("suite")
     assert main(["suite", "--quick", "--quiet", "--cap", "cmu=1500", "--cap", "mit:il=1000",
-                 "--out", str(out)]) == 0
+                 "--maps", ",".join(TWO_AGENT_MAPS), "--out", str(out)]) == 0
     return out
 
 
@@ -63,3 +63,28 @@ def test_refuses_existing_files_and_bad_caps(quick, capsys):
     for bad in (["nowhere=10"], ["mit=ten"], ["mit=0"], ["mit"], ["mit:nope=3"]):
         with pytest.raises(ConfigError):
             parse_caps(bad)
+
+
+def test_three_agents_and_a_job_refused_by_its_memory_estimate(tmp_path, monkeypatch, capsys):
+    """On tunnel_to_goal_3 with 300 MB available: mmdp's two lanes (55^3 states x 64 joint
+    actions, 8 bytes, four copies: 681 MB) are refused and say so; the others run."""
+    from twoobserve_jax.run import memory
+
+    monkeypatch.setattr(memory, "available_host_bytes", lambda: 300_000_000)
+    out = tmp_path / "suite"
+    assert main(["suite", "--quick", "--quiet", "--maps", "tunnel_to_goal_3", "--episodes", "20",
+                 "--workers", "1", "--out", str(out)]) == 0
+    rows = {r["learner"]: r for r in json.loads((out / "suite.json").read_text())["rows"]}
+    assert set(rows) == {label for label, _, _ in PROGRAMS}
+    assert rows["mmdp"]["refused"] == "682.3 MB" and "steps_iqm" not in rows["mmdp"]
+    for label, r in rows.items():
+        assert r["agents"] == 3
+        if label != "mmdp":
+            assert r["refused"] is None and math.isfinite(r["steps_iqm"]), label
+    assert "| tunnel_to_goal_3 | 55 | 3 | mmdp | - | refused: 682.3 MB (12) |" in \
+        (out / "suite.md").read_text()
+    capsys.readouterr()
+    assert main(["suite", "--quick", "--maps", "tunnel_to_goal_5", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "--maps 'tunnel_to_goal_5'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -111,7 +111,9 @@ def test_the_coordination_mechanism_is_the_rule(n, name):
     lanes = 1500
     pos, preferred, q, coordinating, order, tie = random_lanes(numpy_tables, n, lanes, n)
     state = EnvState(jnp.asarray(pos), jnp.ones(pos.shape, bool))
-    mechanism = jax.jit(pairs.coordinate, static_argnums=7)
+    # The general mechanism, for any n; ``pairs.coordinate`` takes its two-agent form for two.
+    mechanism = jax.jit(pairs.visiting_in_order, static_argnums=7)
+    two_agent_form = jax.jit(pairs.coordinate, static_argnums=7)
     moved_aside, by_fallback = 0, []
     for fallback in ("swap", "keep"):
         got = np.asarray(mechanism(tables, state, jnp.asarray(preferred), jnp.asarray(q),
@@ -124,15 +126,20 @@ def test_the_coordination_mechanism_is_the_rule(n, name):
             assert list(got[lane]) == expected, (fallback, lane)
         moved_aside += int((got != preferred).any(-1).sum())
         by_fallback.append(got)
-        if n == 2:  # the two-agent rule, the keeper first and agent 1's field for the ties
+        if n == 2:  # the two-agent rule, the keeper first and agent 1's field for the ties:
+            # the general mechanism and the two-agent form both give it
             both = np.ones((lanes, 2, 2), bool) & ~np.eye(2, dtype=bool)
-            keeper_first = np.asarray(mechanism(
-                tables, state, jnp.asarray(preferred), jnp.asarray(q), jnp.asarray(both),
-                jnp.asarray(order), jnp.asarray(np.repeat(tie[:, 1:], 2, 1)), fallback))
+            args = (tables, state, jnp.asarray(preferred), jnp.asarray(q), jnp.asarray(both),
+                    jnp.asarray(order), jnp.asarray(np.repeat(tie[:, 1:], 2, 1)), fallback)
+            general, two_agent = np.asarray(mechanism(*args)), np.asarray(two_agent_form(*args))
             for lane in range(lanes):
-                assert list(keeper_first[lane]) == two_agent_rule(
-                    numpy_tables, pos[lane], preferred[lane], q[lane], order[lane, 0],
-                    tie[lane, 1], fallback), (fallback, lane)
+                rule = two_agent_rule(numpy_tables, pos[lane], preferred[lane], q[lane],
+                                      order[lane, 0], tie[lane, 1], fallback)
+                assert list(general[lane]) == rule, (fallback, lane)
+                # the two-agent form runs only where the preferred actions clash
+                if collide(numpy_tables, pos[lane], 0, preferred[lane][0], 1,
+                           preferred[lane][1]):
+                    assert list(two_agent[lane]) == rule, (fallback, lane)
     assert moved_aside > lanes // 4  # the rule is exercised, its fallbacks too
     assert (by_fallback[0] != by_fallback[1]).any(-1).sum() > 10
 
@@ -205,3 +212,18 @@ def test_2observe_learns_on_three_and_four_agents():
     result = run_experiment("four_robot", "2observe", seeds=1, episodes=3, max_steps=500,
                             evaluation_episodes=1)
     assert result.evaluation["own_steps"].shape == (1, 1, 1, 4)
+
+
+def test_the_visit_order_is_a_uniform_permutation_by_the_order_fields():
+    from twoobserve_jax.learners.twoobserve import field_layout, resolution_fields
+
+    for n in (3, 4):
+        layout = field_layout(n, 1)
+        fields = jnp.asarray(np.random.default_rng(n).integers(0, 2**16, (20_000, n, 8)),
+                             jnp.uint32)
+        order, ties = map(np.asarray, resolution_fields(fields, layout))
+        keys = np.asarray(fields[..., layout.order]).astype(np.int64) * n + np.arange(n)
+        np.testing.assert_array_equal(order, np.argsort(keys, -1))
+        np.testing.assert_array_equal(ties, np.asarray(fields[..., 1]))
+        first = np.bincount(order[:, 0], minlength=n) / len(order)
+        assert np.abs(first - 1 / n).max() < 0.02  # each agent first about 1/n of the time

@@ -41,6 +41,7 @@ import jax.scipy.special
 import numpy as np
 
 from twoobserve_jax.learners import lanetables as lt
+from twoobserve_jax.learners import pairs
 from twoobserve_jax.learners.base import Decision, Learner, only_where
 from twoobserve_jax.learners.qlearning import epsilon_greedy, row_max
 from twoobserve_jax.learners.single_agent import critical_values, prior_q, prior_reward
@@ -204,7 +205,7 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
         raise ValueError(f"learn_prior={learn_prior!r}: use one of {', '.join(LEARN_PRIOR)}")
     n, n_cells, size = tables.n_agents, tables.n_cells, int(window)
     # Agent k's others, by offset: agent (k + o) % n for o = 1 .. n - 1 (two agents: the other).
-    others = [(np.arange(n) + offset) % n for offset in range(1, n)]
+    others = list(pairs.others_by_offset(n).T)
     if n_cells > INDEX_LIMIT:
         raise ValueError(f"cq indexes cells in 16 bits: {n_cells} cells is over {INDEX_LIMIT}")
     prior = jnp.asarray(prior_q(tables, gamma), dtype)

@@ -134,7 +134,13 @@ def resolution_fields(fields, layout: FieldLayout):
         keeper = (ties[:, 0] & 1).astype(jnp.int32)
         return jnp.stack([keeper, 1 - keeper], -1), jnp.broadcast_to(ties[:, 1:], ties.shape)
     keys = fields[..., layout.order].astype(jnp.int32) * n + jnp.arange(n)[None, :]
-    return jnp.argsort(keys, -1).astype(jnp.int32), ties
+    # The sort by ranks (each agent's count of smaller keys; the keys are distinct): elementwise
+    # over n x n pairs, where XLA's sort would be a kernel of its own.
+    rank = (keys[:, None, :] < keys[:, :, None]).sum(-1)  # [B, n]: agent k's place
+    agents = jnp.arange(n, dtype=jnp.int32)
+    order = (jnp.where(rank[:, None, :] == agents[None, :, None], agents[None, None, :], 0)
+             .sum(-1))  # [B, n]: the agent in each place
+    return order.astype(jnp.int32), ties
 
 
 def consulted_pairs(tables, env_state, others) -> jnp.ndarray:
