@@ -27,7 +27,9 @@
    estimate, peak memory and step rate.
 8. agents (not in the default parts): il and 2observe with two, three and four agents on the
    tunnel family, one lane and a 1000-lane sweep (scripts/benchmark_agents.py).
-9. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
+9. marl (not in the default parts): the JaxMARL environment's throughput and IPPO's
+   (scripts/benchmark_marl.py).
+10. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
    time, from the JAX profiler's trace of one block.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
@@ -47,6 +49,7 @@ import tempfile
 import time
 
 import benchmark_agents
+import benchmark_marl
 
 MAPS = ("tunnel_to_goal", "two_robot", "isr")
 LEARNERS = ("il", "js", "mmdp", "2observe")
@@ -405,6 +408,9 @@ def main() -> int:
     if args._part == "sweep":
         print(json.dumps(measure_sweep(args._learner, args.sweep_episodes, args.sweep_max_steps)))
         return 0
+    if args._part == "marl":
+        print(json.dumps(benchmark_marl.measure()))
+        return 0
     if args._part == "agents_one_lane":
         print(json.dumps(benchmark_agents.measure_one_lane()))
         return 0
@@ -449,6 +455,8 @@ def main() -> int:
                 in_subprocess(["--_part", "agents_sweep", "--_learner", f"{learner}:{n}"], env)
                 for learner in benchmark_agents.AGENT_LEARNERS
                 for n in benchmark_agents.AGENT_MAPS]
+        if "marl" in parts:
+            report["marl"] = in_subprocess(["--_part", "marl"], env)
         if "profile" in parts:
             traced = {**env, "XLA_FLAGS": "--xla_cpu_enable_xprof_traceme=true"}
             report["profile"] = in_subprocess(["--_part", "profile", *common], traced)
@@ -525,6 +533,7 @@ def print_report(report: dict) -> None:
               f"{c['useful_steps_per_second'] / 1e6:.2f}M steps/s, estimated device "
               f"{c['estimated_device_bytes'] / 1e9:.2f} GB, peak RSS {c['peak_rss_mb']:.0f} MB")
     benchmark_agents.print_agents(report)
+    benchmark_marl.print_marl(report)
     for row in report.get("sweep", []):
         print(f"\nsweep {row['learner']}: {row['lanes']} lanes x {row['episodes']:,} episodes, "
               f"{row.get('workers', 1)} workers: "
