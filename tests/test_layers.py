@@ -10,7 +10,7 @@ import twoobserve_jax
 
 PACKAGE = pathlib.Path(twoobserve_jax.__file__).parent
 # Bottom to top; a module may import its own layer and those below (docs/architecture.md).
-LAYERS = [("options",), ("primitives", "world"), ("learners",), ("engine",), ("files",),
+LAYERS = [("options",), ("primitives", "world"), ("learners", "marl"), ("engine",), ("files",),
           ("analysis",), ("run",), ("processes",), ("api",), ("protocols",),
           ("cli", "__main__")]
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}

@@ -1,0 +1,145 @@
+"""The maps as JaxMARL and PettingZoo environments, and IPPO on them.
+
+JaxMARL's base-API checks (spaces, ``contains`` on reset and step observations, the 5-tuple of
+agent dicts, ``"__all__"``) and its LogWrapper; the same trajectories as the engine's step and
+as the rules written out in plain Python, for 2, 3 and 4 agents; PettingZoo's parallel API and
+seed tests on every bundled map; bad input; a short IPPO run that improves."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_n_agents import reference_step
+
+from twoobserve_jax.world import env as world_env
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS
+
+pytest.importorskip("jaxmarl")
+from jaxmarl.environments.spaces import Box, Discrete  # noqa: E402
+from jaxmarl.wrappers.baselines import LogWrapper  # noqa: E402
+
+from twoobserve_jax.marl.jaxmarl_env import GridworldEnv  # noqa: E402
+from twoobserve_jax.marl.observations import OBSERVATIONS  # noqa: E402
+from twoobserve_jax.marl.pettingzoo_env import GridworldParallelEnv  # noqa: E402
+
+
+@pytest.mark.parametrize("name", BUNDLED_MAPS)
+def test_the_base_api_on_every_map(name):
+    key = jax.random.PRNGKey(0)
+    for observation in OBSERVATIONS if name in ("isr", "four_robot") else ("own",):
+        env = GridworldEnv(name, observation, max_steps=5)
+        assert env.num_agents == len(env.agents) and env.agents[0] == "agent_0"
+        obs, state = env.reset(key)
+        for agent in env.agents:
+            assert isinstance(env.observation_space(agent), Box)
+            assert isinstance(env.action_space(agent), Discrete)
+            assert env.observation_space(agent).contains(obs[agent])
+        for t in range(6):  # past the cap: the auto-reset
+            key, *keys = jax.random.split(key, env.num_agents + 1)
+            actions = {a: env.action_space(a).sample(k) for a, k in zip(env.agents, keys)}
+            out = env.step(key, state, actions)
+            assert len(out) == 5
+            obs, state, rewards, dones, infos = out
+            assert set(obs) == set(rewards) == set(env.agents)
+            assert set(dones) == {*env.agents, "__all__"} and isinstance(infos, dict)
+            for agent in env.agents:
+                assert env.observation_space(agent).contains(obs[agent])
+                assert rewards[agent].shape == () and dones[agent].dtype == bool
+            if t == 4:
+                assert bool(dones["__all__"]) and bool(infos["truncated"].all()) \
+                    or not state.active.any()
+        avail = env.get_avail_actions(state)
+        assert all(avail[a].shape == (4,) for a in env.agents)
+        assert env.world_state(state).shape == (env.num_agents * (env.grid.n_free + 1),)
+
+
+def test_the_log_wrapper_runs_and_it_jits_and_vmaps():
+    env = LogWrapper(GridworldEnv("tunnel_to_goal", "sight", max_steps=50))
+    keys = jax.random.split(jax.random.PRNGKey(1), 512)
+    obs, state = jax.vmap(env.reset)(keys)
+    step = jax.jit(jax.vmap(env.step))
+    for t in range(60):
+        actions = {a: jax.random.randint(jax.random.fold_in(keys[0], t * 2 + k), (512,), 0, 4)
+                   for k, a in enumerate(env.agents)}
+        obs, state, rewards, dones, infos = step(keys, state, actions)
+    assert obs["agent_0"].shape == (512, env.observation_space("agent_0").shape[0])
+    assert (np.asarray(infos["returned_episode_lengths"]) > 0).all()  # every lane ended once
+
+
+@pytest.mark.parametrize("name", BUNDLED_MAPS)
+def test_the_same_trajectory_as_the_engine_and_the_rules(name):
+    """Random joint actions for 300 steps (no reset): positions, rewards, collisions and done
+    equal the engine's step and the plain-Python rules."""
+    env = GridworldEnv(name, "own", max_steps=10_000)
+    tables = env.tables
+    numpy_tables = jax.tree.map(np.asarray, tables)
+    rng = np.random.default_rng(len(name))
+    _, state = env.reset(jax.random.PRNGKey(0))
+    engine = world_env.reset(tables)
+    step_env = jax.jit(env.step_env)
+    engine_step = jax.jit(world_env.step)
+    pos, active = list(np.asarray(engine.pos)), list(np.asarray(engine.active))
+    for _ in range(300):
+        joint = rng.integers(0, 4, env.num_agents).astype(np.int32)
+        _, state, rewards, dones, infos = step_env(jax.random.PRNGKey(0), state,
+                                                   dict(zip(env.agents, joint)))
+        engine, result = engine_step(tables, engine, jnp.asarray(joint))
+        prop, reward, collisions, _ = reference_step(numpy_tables, pos, active, list(joint))
+        active = [a and not r for a, r in zip(active, np.asarray(result.reached))]
+        pos = prop
+        np.testing.assert_array_equal(np.asarray(state.pos), np.asarray(engine.pos))
+        np.testing.assert_array_equal(np.asarray(state.pos), pos)
+        assert [float(rewards[a]) for a in env.agents] == list(np.asarray(result.reward)) \
+            == [float(r) for r in reward]
+        assert int(infos["collisions"][0]) == int(result.collisions) == collisions
+        assert bool(dones["__all__"]) == bool(result.done)
+        assert [bool(dones[a]) for a in env.agents] == list(~np.asarray(engine.active))
+
+
+@pytest.mark.parametrize("name", BUNDLED_MAPS)
+def test_pettingzoo_parallel_api_and_seed_tests(name):
+    from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+    parallel_api_test(GridworldParallelEnv(name, "sight", max_steps=30), num_cycles=60)
+    parallel_seed_test(lambda: GridworldParallelEnv(name, "own", max_steps=30), num_cycles=30)
+
+
+def test_bad_input_is_refused_by_name():
+    with pytest.raises(ValueError, match="observation='pixels': use one of own, sight, joint"):
+        GridworldEnv("isr", "pixels")
+    for cap in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="max_steps"):
+            GridworldEnv("isr", max_steps=cap)
+    env = GridworldEnv("isr")
+    key = jax.random.PRNGKey(0)
+    _, state = env.reset(key)
+    with pytest.raises(ValueError, match=r"actions\['agent_0'\] = 4: use 0..3"):
+        env.step(key, state, {"agent_0": 4, "agent_1": 0})
+    with pytest.raises(ValueError, match="one for each of agent_0, agent_1"):
+        env.step(key, state, {"agent_0": 1})
+    with pytest.raises(ValueError, match="one integer action"):  # at trace time, in a jit
+        jax.jit(env.step)(key, state, {"agent_0": jnp.zeros(2, jnp.int32), "agent_1": 0})
+    zoo = GridworldParallelEnv("isr")
+    zoo.reset(seed=0)
+    for bad, message in (({"agent_0": -1, "agent_1": 0}, "use 0..3"),
+                         ({"agent_0": 1.0, "agent_1": 0}, "one integer"),
+                         ({"agent_1": 0}, "each live agent")):
+        with pytest.raises(ValueError, match=message):
+            zoo.step(bad)
+
+
+def test_ippo_improves_on_tunnel_to_goal():
+    from twoobserve_jax.marl.ippo import evaluate_greedy, make_train
+
+    config = {"MAP": "tunnel_to_goal", "TOTAL_TIMESTEPS": 60_000, "NUM_ENVS": 8,
+              "NUM_STEPS": 64}
+    out = jax.jit(make_train(config))(jax.random.PRNGKey(0))
+    returns = np.asarray(out["returns"])
+    assert returns[-10:].mean() > returns[:10].mean() + 20  # from about -80 to above -20
+    greedy = evaluate_greedy(config, jax.tree.map(lambda leaf: leaf[None], out["params"]),
+                             episodes=2, cap=50)
+    assert greedy["own_steps"].shape == (1, 2, 2) and greedy["steps"].shape == (1, 2)
+    with pytest.raises(ValueError, match="unknown key"):
+        make_train({"LEARNING_RATE": 1e-3})
+    with pytest.raises(ValueError, match="less than one rollout"):
+        make_train({"TOTAL_TIMESTEPS": 10})

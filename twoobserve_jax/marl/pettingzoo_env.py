@@ -1,0 +1,105 @@
+"""A bundled map (or any map file) as a PettingZoo ``ParallelEnv``: NumPy in and out, over the
+same step as :class:`~twoobserve_jax.marl.jaxmarl_env.GridworldEnv` (one jitted call a step).
+
+    env = GridworldParallelEnv("isr", observation="own", max_steps=1000)
+    observations, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {agent: env.action_space(agent).sample() for agent in env.agents}
+        observations, rewards, terminations, truncations, infos = env.step(actions)
+
+An agent that reaches its goal is terminated and leaves ``env.agents``; at the step cap every
+agent still on its way is truncated. The dynamics have no randomness: ``seed`` seeds the
+action spaces' ``sample`` only. Every call's actions are checked: one for each live agent, an
+integer in 0..3.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from twoobserve_jax.marl.jaxmarl_env import GridworldEnv, check_agents
+from twoobserve_jax.world.dynamics import N_ACTIONS
+
+
+class GridworldParallelEnv(ParallelEnv):
+    metadata = {"name": "twoobserve_gridworld_v0", "render_modes": ["ansi"]}
+
+    def __init__(self, map_or_path="tunnel_to_goal", observation: str = "own",
+                 max_steps: int = 1000, render_mode: str | None = None):
+        if render_mode not in (None, "ansi"):
+            raise ValueError(f"render_mode={render_mode!r}: use None or 'ansi'")
+        self.env = GridworldEnv(map_or_path, observation, max_steps)
+        self.render_mode = render_mode
+        self.possible_agents = list(self.env.agents)
+        self.agents = []
+        self._step = jax.jit(self.env.step_env)
+        self._reset = jax.jit(self.env.reset)
+        self._state = None
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019  one space object per agent, as the API asks
+    def observation_space(self, agent):
+        size = self.env.observation_space(agent).shape
+        return spaces.Box(0.0, 1.0, size, np.float32)
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def action_space(self, agent):
+        return spaces.Discrete(N_ACTIONS)
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            for k, agent in enumerate(self.possible_agents):
+                self.action_space(agent).seed(seed + k)
+        obs, self._state = self._reset(jax.random.PRNGKey(0))
+        self.agents = list(self.possible_agents)
+        return {a: np.asarray(obs[a]) for a in self.agents}, {a: {} for a in self.agents}
+
+    def step(self, actions):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        self.check_actions(actions)
+        joint = {a: np.int32(actions.get(a, 0)) for a in self.possible_agents}
+        obs, self._state, rewards, dones, infos = self._step(jax.random.PRNGKey(0), self._state,
+                                                             joint)
+        live = list(self.agents)
+        truncated = bool(infos["truncated"][0])
+        arrived = {a: bool(infos["reached"][k]) for k, a in enumerate(self.possible_agents)}
+        observations = {a: np.asarray(obs[a]) for a in live}
+        reward = {a: float(rewards[a]) for a in live}
+        terminations = {a: arrived[a] for a in live}
+        truncations = {a: truncated and not arrived[a] for a in live}
+        details = {a: {"collided": bool(infos["collided"][k]), "bumped": bool(infos["bumped"][k]),
+                       "collisions": int(infos["collisions"][k])}
+                   for k, a in enumerate(self.possible_agents) if a in live}
+        self.agents = [a for a in live if not terminations[a] and not truncations[a]]
+        return observations, reward, terminations, truncations, details
+
+    def check_actions(self, actions) -> None:
+        check_agents(actions, self.agents, "each live agent:")
+        for agent, action in actions.items():
+            if isinstance(action, bool) or not isinstance(action, (int, np.integer)) \
+                    and not (isinstance(action, np.ndarray) and action.shape == ()
+                             and np.issubdtype(action.dtype, np.integer)):
+                raise ValueError(f"actions[{agent!r}] = {action!r}: one integer in 0..3")
+            if not 0 <= int(action) < N_ACTIONS:
+                raise ValueError(f"actions[{agent!r}] = {int(action)}: use 0..3 (N, E, S, W)")
+
+    def state(self) -> np.ndarray:
+        return np.asarray(self.env.world_state(self._state))
+
+    def render(self):
+        """``ansi``: the map's text, then each live agent's (row, column)."""
+        if self.render_mode is None or self._state is None:
+            return None
+        cells = self.env.grid.free_cells
+        where = [f"{a}: {cells[int(p)]}" for a, p, alive in zip(
+            self.possible_agents, np.asarray(self._state.pos), np.asarray(self._state.active))
+            if alive]
+        return self.env.grid.render(numbering=False) + "\n" + "\n".join(where)
+
+    def close(self):
+        pass
