@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -50,6 +52,23 @@ def train_and_evaluate(name: str, observation: str, timesteps: int, seeds: int) 
     return row
 
 
+def in_subprocess(name: str, observation: str, args) -> dict:
+    """One map and observation in a process of its own, given ``args.timeout`` seconds: a
+    run that does not finish by then is recorded as such."""
+    command = [sys.executable, __file__, "--_one", name, observation, "--timesteps",
+               str(args.timesteps), "--seeds", str(args.seeds)]
+    begin = time.perf_counter()
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=args.timeout)
+    except subprocess.TimeoutExpired:
+        return {"map": name, "learner": f"IPPO ({observation})", "seeds": args.seeds,
+                "unfinished": f"did not finish in {args.timeout} s",
+                "wall_seconds": time.perf_counter() - begin}
+    if done.returncode != 0:
+        raise RuntimeError(f"{name} {observation} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def tabular_rows(suite: Path) -> list[dict]:
     summary = json.loads(suite.read_text())
     rows = []
@@ -80,6 +99,9 @@ def markdown(rows: list[dict], timesteps: int) -> str:
              "| map | learner | greedy steps | own | collisions | arrived | sampled steps | "
              "sampled arrived | env steps / seed | wall s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        if "unfinished" in r:
+            lines.append(f"| {r['map']} | {r['learner']} | {r['unfinished']} |" + " - |" * 7)
+            continue
         sampled = (f"{r['sampled_steps']:.1f} | {r['sampled_arrived']:.0%}"
                    if "sampled_steps" in r else "- | -")
         lines.append(f"| {r['map']} | {r['learner']} | {r['greedy_steps']:.1f} | "
@@ -94,13 +116,19 @@ def main() -> int:
     parser.add_argument("--timesteps", type=int, default=500_000)
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--out", default="results")
+    parser.add_argument("--timeout", type=int, default=400,
+                        help="seconds for one map and observation's training and evaluation")
+    parser.add_argument("--_one", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args._one:
+        print(json.dumps(train_and_evaluate(*args._one, args.timesteps, args.seeds)))
+        return 0
     root = Path(__file__).resolve().parents[1]
     rows = []
     for name in MAPS:
         rows += [r for r in tabular_rows(root / "results/suite/suite.json") if r["map"] == name]
         for observation in ("own", "sight", "joint"):
-            rows.append(train_and_evaluate(name, observation, args.timesteps, args.seeds))
+            rows.append(in_subprocess(name, observation, args))
             print(json.dumps(rows[-1]), flush=True)
     out = Path(args.out)
     text = markdown(rows, args.timesteps)

@@ -18,6 +18,15 @@ CASES = {
     "js 3 agents": ("tunnel_to_goal_3", "js", {}, 2_000),
     "cq 3 agents": ("tunnel_to_goal_3", "cq", {}, 2_000),
     "loc 4 agents": ("four_robot", "loc", {}, 2_000),
+    # recorded when 2observe took n agents (its two-agent hashes in test_golden.py unchanged)
+    "mmdp 3 agents": ("tunnel_to_goal_3", "mmdp", {}, 2_000),
+    "loc 3 agents": ("tunnel_to_goal_3", "loc", {}, 2_000),
+    "2observe 3 agents": ("tunnel_to_goal_3", "2observe", {}, 2_000),
+    "2observe 4 agents keep onehot": ("tunnel_to_goal_4", "2observe",
+                                      {"fallback": "keep", "features": "onehot"}, 2_000),
+    "2observe 3 agents baseline network": ("tunnel_to_goal_3", "2observe",
+                                           {"gla_feedback": "return_baseline",
+                                            "gla_network": "2-1"}, 2_000),
 }
 
 GOLDEN = {
@@ -28,6 +37,13 @@ GOLDEN = {
     'js 3 agents': 'b49cae2ca58944b27cc19d379142f26e9992e38c44adfa37faed204bfcb8e1f6',
     'cq 3 agents': '7d240de72199539d5c2ec63ec7ae54f952f050515f8e44c1bdc2840af0911657',
     'loc 4 agents': '9e296c9b90bfa4902a88dee5bf47d9c91f75c8e5601a3aa1c40cd917940fbcd7',
+    'mmdp 3 agents': 'f695bb14b012702324f67dbd2205e6f188c7e5f62939b5cad9e3e6285de27f64',
+    'loc 3 agents': '22e7c68e7cf1296f3ab3a606168b0f3cddadfb40e9354b7b574b125efe3e958b',
+    '2observe 3 agents': '5ab6a33f5afae3d054ab96bc5a8bb5af01b44243937b00af69236c9f6dbf9e86',
+    '2observe 4 agents keep onehot':
+        '0e5a5bd2732d3dd0e5c8bc13e66026ab6f89d0f73300429c80059fc9ed2b4c40',
+    '2observe 3 agents baseline network':
+        'ebdd4bb8cc4868481220e380abe1adb7af0fe91622ad7c2c4927d93993ae2884',
 }
 
 

@@ -129,7 +129,7 @@ def test_a_100x100_map_starts_il_at_once_and_refuses_js_at_once(tmp_path):
     path.write_text(open_map(100, 100))
     done, seconds = _run("run", "--map", str(path), "--learner", "js",
                          "--out", str(tmp_path / "js"))
-    assert done.returncode == 2 and "128.0 GB of memory" in done.stderr, done.stderr
+    assert done.returncode == 2 and "256.0 GB of memory" in done.stderr, done.stderr
     assert seconds < 15  # about 3 s of work; the margin is for a loaded machine
     done, seconds = _run("run", "--map", str(path), "--learner", "il", "--seeds", "1",
                          "--episodes", "1", "--max-steps", "50", "--eval", "0",

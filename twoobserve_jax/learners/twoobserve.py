@@ -171,6 +171,50 @@ def summed_over_pairs(weights, elig):
                                    * e).sum(2), elig)
 
 
+def per_agent_hp(f, n_args):
+    """f(*args, *hp) over [B, n] args and [B] hyperparameters."""
+    def with_hp(*values):
+        return jax.vmap(jax.vmap(f, (0,) * n_args + (None,) * (len(values) - n_args)),
+                        (0,) * len(values))(*values)
+    return with_hp
+
+
+class LearningRule:
+    """The GLA's learning rule: eq. (5) itself (``eq5``, fused) or an optax chain ending in its
+    bounded step (:func:`twoobserve_jax.learners.gla.make_optimizer`), per lane and agent."""
+
+    def __init__(self, gla_optimizer):
+        self.gla_optimizer = gla_optimizer
+        self.fused_eq5 = isinstance(gla_optimizer, str) and gla_optimizer == "eq5"
+
+    def init(self, u, hp):
+        """The rule's state for parameters u ([B, n, ...] leaves): () for eq. (5)."""
+        if self.fused_eq5:
+            return ()
+        return per_agent_hp(lambda u, lam, K, L: gla.make_optimizer(
+            self.gla_optimizer, lam, K, L).init(u), 1)(u, hp.lam, hp.K, hp.L)
+
+    def apply(self, u, opt, direction, mask, hp):
+        """(u, opt) after a step with ascent ``direction`` (like u) where ``mask`` [B, n]."""
+        if self.fused_eq5:
+            new_u = jax.tree.map(lambda u, d: gla.eq5_step(u, d, per_lane(hp.lam, u),
+                                                           per_lane(hp.K, u), per_lane(hp.L, u)),
+                                 u, direction)
+            new_opt = ()
+        else:
+            new_u, new_opt = per_agent_hp(self._optax_step, 3)(u, opt, direction, hp.lam, hp.K,
+                                                                hp.L)
+        keep = lambda new, old: jnp.where(per_agent_value(mask, old), new, old)  # noqa: E731
+        return jax.tree.map(keep, new_u, u), jax.tree.map(keep, new_opt, opt)
+
+    def _optax_step(self, u, opt, direction, lam, K, L):
+        import optax
+
+        tx = gla.make_optimizer(self.gla_optimizer, lam, K, L)
+        updates, opt = tx.update(jax.tree.map(jnp.negative, direction), opt, u)
+        return optax.apply_updates(u, updates), opt
+
+
 def check_options(danger: str, fallback: str, gla_feedback: str) -> None:
     if danger not in DANGER_MODES:
         raise ValueError(f"unknown danger mode {danger!r}: use one of {', '.join(DANGER_MODES)}")
@@ -195,7 +239,6 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
     feature_map = make_feature_map(features, tables)
     model = glanet.make_gla_model(gla_network, feature_map.dim)
     gla.check_optimizer(gla_optimizer)  # a bad name fails here, not in a trace
-    fused_eq5 = isinstance(gla_optimizer, str) and gla_optimizer == "eq5"
     delayed = gla_feedback in ("return", "return_baseline")
     with_baseline = gla_feedback == "return_baseline"
     n, n_cells = tables.n_agents, tables.n_cells
@@ -204,27 +247,12 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
     features_of_pairs = jax.vmap(jax.vmap(jax.vmap(feature_map.fn, (None, 0, 0)),
                                           (None, 0, 0)), (None, 0, 0))
 
-    def per_agent_hp(f, n_args):
-        """f(*args, *hp) over [B, n] args and [B] hyperparameters."""
-        def with_hp(*values):
-            return jax.vmap(jax.vmap(f, (0,) * n_args + (None,) * (len(values) - n_args)),
-                            (0,) * len(values))(*values)
-        return with_hp
-
-    def optimizer_init(u, lam, K, L):
-        return gla.make_optimizer(gla_optimizer, lam, K, L).init(u)
-
-    def optimizer_step(u, opt, direction, lam, K, L):
-        import optax
-
-        tx = gla.make_optimizer(gla_optimizer, lam, K, L)
-        updates, opt = tx.update(jax.tree.map(jnp.negative, direction), opt, u)
-        return optax.apply_updates(u, updates), opt
+    rule = LearningRule(gla_optimizer)
 
     def init(keys, tables, hp):
         u = jax.vmap(lambda key: jax.vmap(model.init)(jax.random.split(key, n)))(keys)
         u = jax.tree.map(lambda leaf: leaf.astype(dtype), u)
-        opt = () if fused_eq5 else per_agent_hp(optimizer_init, 1)(u, hp.lam, hp.K, hp.L)
+        opt = rule.init(u, hp)
         zeros = (lambda: jax.tree.map(jnp.zeros_like, u)) if delayed else (lambda: ())
         per_agent_zeros = lambda: jnp.zeros((keys.shape[0], n), dtype)  # noqa: E731
         baseline = Baseline(zeros(), *(per_agent_zeros() for _ in range(5))) \
@@ -280,19 +308,6 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
                             preferred)
         return actions, Decision(coordinated=coordinated, extra=step)
 
-    def learn(state, direction, mask, hp):
-        """Apply the learning rule with ascent ``direction`` (like u) where ``mask`` [B, n]."""
-        if fused_eq5:
-            new_u = jax.tree.map(lambda u, d: gla.eq5_step(u, d, per_lane(hp.lam, u),
-                                                           per_lane(hp.K, u), per_lane(hp.L, u)),
-                                 state.u, direction)
-            new_opt = ()
-        else:
-            new_u, new_opt = per_agent_hp(optimizer_step, 3)(state.u, state.opt, direction,
-                                                             hp.lam, hp.K, hp.L)
-        keep = lambda new, old: jnp.where(per_agent_value(mask, old), new, old)  # noqa: E731
-        return jax.tree.map(keep, new_u, state.u), jax.tree.map(keep, new_opt, state.opt)
-
     def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
                ended=None):
         cached = independent_update(state.cached_q, env_state.pos, actions, next_env_state.pos,
@@ -308,7 +323,8 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
         if not delayed:
             def updated():
                 weights = jnp.where(step.consulted, step.beta, 0.0) if n > 2 else step.beta
-                return learn(state, summed_over_pairs(weights, elig), in_span, hp)
+                return rule.apply(state.u, state.opt, summed_over_pairs(weights, elig),
+                                  in_span, hp)
 
             u, opt = only_where(in_span.any(-1), updated, (state.u, state.opt))
             return TwoObserveState(**q, u=u, opt=opt)
@@ -323,7 +339,7 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
         direction, carried = delayed_feedback(state, elig, *spans,
                                               result.reward.astype(dtype), hp.gamma,
                                               with_baseline)
-        u, opt = learn(state, direction, close, hp)
+        u, opt = rule.apply(state.u, state.opt, direction, close, hp)
         return TwoObserveState(**q, u=u, opt=opt, **carried)
 
     static = {"danger": danger, "features": feature_map.name, "fallback": fallback,

@@ -64,11 +64,12 @@ class Transition(NamedTuple):
 def configure(config: dict | None = None) -> dict:
     """DEFAULTS with ``config``'s entries; an unknown key or a count that leaves no update is
     refused by name."""
-    unknown = set(config or {}) - set(DEFAULTS)
+    config = {k: v for k, v in (config or {}).items() if k != "NUM_UPDATES"}  # derived here
+    unknown = set(config) - set(DEFAULTS)
     if unknown:
         raise ValueError(f"IPPO config: unknown key(s) {', '.join(sorted(unknown))}; known: "
                          f"{', '.join(DEFAULTS)}")
-    config = {**DEFAULTS, **(config or {})}
+    config = {**DEFAULTS, **config}
     config["NUM_UPDATES"] = config["TOTAL_TIMESTEPS"] // (config["NUM_STEPS"] * config["NUM_ENVS"])
     if config["NUM_UPDATES"] < 1:
         raise ValueError(f"IPPO config: TOTAL_TIMESTEPS={config['TOTAL_TIMESTEPS']} is less "
