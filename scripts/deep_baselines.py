@@ -74,7 +74,8 @@ def tabular_rows(suite: Path) -> list[dict]:
     rows = []
     for r in summary["rows"]:
         if r["map"] in MAPS and r["learner"] in TABULAR:
-            rows.append({"map": r["map"], "learner": r["learner"], "seeds": summary["protocol"]["seeds"],
+            rows.append({"map": r["map"], "learner": r["learner"],
+                         "seeds": summary["protocol"]["seeds"],
                          "env_steps_per_seed": r["useful_steps"] // summary["protocol"]["seeds"],
                          "wall_seconds": r["wall_seconds"], "greedy_steps": r["greedy_steps"],
                          "greedy_own_steps": r["greedy_own_steps"],
@@ -97,7 +98,8 @@ def markdown(rows: list[dict], timesteps: int) -> str:
              "(tabular: the useful steps of training); wall: the whole job on this machine's "
              "two cores.", "",
              "| map | learner | greedy steps | own | collisions | arrived | sampled steps | "
-             "sampled arrived | env steps / seed | wall s |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "sampled arrived | env steps / seed | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "unfinished" in r:
             lines.append(f"| {r['map']} | {r['learner']} | {r['unfinished']} |" + " - |" * 7)

@@ -84,7 +84,8 @@ def human(n: float) -> str:
 
 def result_table(rows: list[dict]) -> list[str]:
     lines = ["| map | agents | learner | steps (optimum) | collisions | coordinations | "
-             "greedy own steps (arrived) | greedy collisions |", "|---|---|---|---|---|---|---|---|"]
+             "greedy own steps (arrived) | greedy collisions |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["refused"]:
             lines.append(f"| {r['map']} | {r['agents']} | {r['learner']} | refused: "
