@@ -128,17 +128,40 @@ def test_bad_input_is_refused_by_name():
             zoo.step(bad)
 
 
-def test_ippo_improves_on_tunnel_to_goal():
-    from twoobserve_jax.marl.ippo import evaluate_greedy, make_train
+IPPO_RUN = """
+import json, jax, numpy as np
+from twoobserve_jax.marl.ippo import evaluate_greedy, make_train
+config = {"MAP": "tunnel_to_goal", "TOTAL_TIMESTEPS": 60_000, "NUM_ENVS": 8, "NUM_STEPS": 64}
+out = jax.jit(make_train(config))(jax.random.PRNGKey(0))
+greedy = evaluate_greedy(config, jax.tree.map(lambda leaf: leaf[None], out["params"]),
+                         episodes=2, cap=50)
+print(json.dumps({"returns": np.asarray(out["returns"]).tolist(),
+                  "shapes": [list(greedy["own_steps"].shape), list(greedy["steps"].shape)]}))
+"""
 
-    config = {"MAP": "tunnel_to_goal", "TOTAL_TIMESTEPS": 60_000, "NUM_ENVS": 8,
-              "NUM_STEPS": 64}
-    out = jax.jit(make_train(config))(jax.random.PRNGKey(0))
+
+def test_ippo_improves_on_tunnel_to_goal():
+    """In a process of its own with a time limit, tried twice: XLA:CPU has been seen to hang
+    (every thread idle) on IPPO's training program now and then (results/deep_baselines.md)."""
+    import json
+    import subprocess
+    import sys
+
+    from twoobserve_jax.marl.ippo import make_train
+
+    for attempt in range(2):
+        try:
+            done = subprocess.run([sys.executable, "-c", IPPO_RUN], capture_output=True,
+                                  text=True, timeout=180)
+            break
+        except subprocess.TimeoutExpired:
+            if attempt == 1:
+                raise
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
     returns = np.asarray(out["returns"])
     assert returns[-10:].mean() > returns[:10].mean() + 20  # from about -80 to above -20
-    greedy = evaluate_greedy(config, jax.tree.map(lambda leaf: leaf[None], out["params"]),
-                             episodes=2, cap=50)
-    assert greedy["own_steps"].shape == (1, 2, 2) and greedy["steps"].shape == (1, 2)
+    assert out["shapes"] == [[1, 2, 2], [1, 2]]
     with pytest.raises(ValueError, match="unknown key"):
         make_train({"LEARNING_RATE": 1e-3})
     with pytest.raises(ValueError, match="less than one rollout"):
