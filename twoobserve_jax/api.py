@@ -20,8 +20,7 @@ from twoobserve_jax.files.checkpoint import Checkpointing, RunCheckpoint
 from twoobserve_jax.files.reading import read_arrays
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
                                     DEFAULT_SEEDS, ConfigError)
-from twoobserve_jax.files.shards import lane_mask
-from twoobserve_jax.run.execution import ExperimentResult, checked_plan, run_lanes
+from twoobserve_jax.run.execution import ExperimentResult, check_whole_run, run_lanes
 from twoobserve_jax.run.experiment import Experiment, prepare
 from twoobserve_jax.run.host import Progress
 
@@ -101,9 +100,7 @@ def run_prepared(experiment: Experiment, workers: int = 1, shard=None, progress=
     try:
         if workers > 1:
             from twoobserve_jax.processes.split import run_split
-            with jax.enable_x64(True):  # the workers run side by side: the whole run must fit
-                checked_plan(experiment, lane_mask(len(experiment.points), len(experiment.seeds),
-                                                  None))
+            check_whole_run(experiment)  # the workers run side by side: the whole run must fit
             return run_split(experiment, workers, progress is not None, run_checkpoint)
         with jax.enable_x64(True):
             if run_checkpoint is None:

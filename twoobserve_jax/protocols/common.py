@@ -98,10 +98,7 @@ def run_job(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
 def memory_refusal(job, proto: dict):
     """The ``run.memory.InsufficientMemory`` a job alone is refused with (its estimate over
     its lanes, before anything compiles), or None where it fits."""
-    import jax
-
-    from twoobserve_jax.files.shards import lane_mask
-    from twoobserve_jax.run.execution import checked_plan
+    from twoobserve_jax.run.execution import check_whole_run
     from twoobserve_jax.run.experiment import prepare
     from twoobserve_jax.run.memory import InsufficientMemory
 
@@ -109,9 +106,7 @@ def memory_refusal(job, proto: dict):
     experiment = prepare(map_name, learner, proto["seeds"], proto["episodes"], params, None,
                          cap, proto["dtype"], learner == "2observe", None, proto["evaluation"])
     try:
-        with jax.enable_x64(True):
-            checked_plan(experiment, lane_mask(len(experiment.points), len(experiment.seeds),
-                                               None))
+        check_whole_run(experiment)
     except InsufficientMemory as refusal:
         return refusal
     return None

@@ -169,6 +169,14 @@ def checked_plan(experiment: Experiment, mask: np.ndarray, sink_given: bool = Fa
     return planned, need
 
 
+def check_whole_run(experiment: Experiment) -> None:
+    """``checked_plan`` over every lane of the run, in 64-bit types: the memory a run needs
+    when all its lanes run side by side (a split run's workers, a protocol's job)."""
+    with jax.enable_x64(True):
+        checked_plan(experiment, shards.lane_mask(len(experiment.points),
+                                                  len(experiment.seeds), None))
+
+
 def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
               sink: np.ndarray | None = None,
               progress: Callable[[int, int, dict, Any], None] | None = None,
