@@ -70,7 +70,7 @@ def test_a_cq_sweep_and_its_report(tmp_path, capsys):
 def test_wide_chunks_give_the_serial_chunks_results(monkeypatch):
     """A GPU's wide chunks (gathers and one scatter a table) against the CPU's serial ones
     (one-lane slices and updates), forced on the CPU: bit for bit. cq reads and writes both
-    entries and rows through ``learners.lanetables``; loc's accesses differ only in how
+    entries and rows through ``learners.qlearning``; loc's accesses differ only in how
     many axes they index."""
     learner = "cq"
     from twoobserve_jax.engine import program

@@ -40,8 +40,8 @@ import jax.numpy as jnp
 import jax.scipy.special
 import numpy as np
 
-from twoobserve_jax.learners import lanetables as lt
 from twoobserve_jax.learners import pairs
+from twoobserve_jax.learners import qlearning as ql
 from twoobserve_jax.learners.base import Decision, Learner, only_where
 from twoobserve_jax.learners.qlearning import epsilon_greedy, row_max
 from twoobserve_jax.learners.single_agent import critical_values, prior_q, prior_reward
@@ -108,17 +108,17 @@ class CqPools(NamedTuple):
 
 def windowed(pools, samples, seen, reward, *index):
     """A window with ``reward`` at its head [B, n, N], its fill and the samples taken with
-    this one [B, n]; ``record`` writes the whole window back (see ``lanetables``)."""
-    taken = lt.read(seen, *index)
+    this one [B, n]; ``record`` writes the whole window back (see ``qlearning``)."""
+    taken = ql.read(seen, *index)
     window = jnp.where(jnp.arange(pools.size) == (taken % pools.size)[..., None],
-                       reward[..., None], lt.read(samples, *index))
+                       reward[..., None], ql.read(samples, *index))
     return window, jnp.minimum(taken + 1, pools.size), taken + 1
 
 
 def record(state, mask, window, taken, samples_field, seen_field, *index):
     """The window and its count written where ``mask``."""
-    samples = lt.masked_write(getattr(state, samples_field), mask, window, *index)
-    seen = lt.masked_write(getattr(state, seen_field), mask, taken, *index)
+    samples = ql.masked_write(getattr(state, samples_field), mask, window, *index)
+    seen = ql.masked_write(getattr(state, seen_field), mask, taken, *index)
     return state._replace(**{samples_field: samples, seen_field: seen})
 
 
@@ -132,14 +132,14 @@ def stage_one(pools, state, acting, cell, action, reward, test_bound):
     """Stage one of detection for every agent ([B, n] inputs): the reward joins the window of
     (cell, action) until that pair is flagged, and a rejecting test flags it. Returns the
     state and each agent's flag slot (-1: not flagged)."""
-    flag = lt.read(state.flag, cell, action).astype(jnp.int32)
+    flag = ql.read(state.flag, cell, action).astype(jnp.int32)
     sampling = acting & (flag < 0)
     window, fill, taken = windowed(pools, state.samples, state.seen, reward, cell, action)
     rejects = sampling & t_test_rejects(window, fill, test_bound, pools.critical,
                                         pools.min_samples)
     state = record(state, sampling, window, taken, "samples", "seen", cell, action)
     slot, made, n_flagged, lacked = allocate(state.n_flagged, rejects, pools.flag_slots)
-    state = state._replace(flag=lt.masked_write(state.flag, made, slot, cell, action),
+    state = state._replace(flag=ql.masked_write(state.flag, made, slot, cell, action),
                            n_flagged=n_flagged, overflow=state.overflow + lacked)
     return state, jnp.where(made, slot, flag)
 
@@ -147,15 +147,15 @@ def stage_one(pools, state, acting, cell, action, reward, test_bound):
 def stage_two(pools, state, sampling, cell, other, flag, reward, test_bound):
     """Stage two where ``sampling`` [B, n]: the reward joins the window of (flag slot, the
     other agent's cell), and a rejecting test augments (cell, other), its row a copy of Q_k."""
-    flag = lt.clip_index(flag, pools.flag_slots)
-    window_slot = lt.read(state.window_of, flag, other).astype(jnp.int32)
+    flag = ql.clip_index(flag, pools.flag_slots)
+    window_slot = ql.read(state.window_of, flag, other).astype(jnp.int32)
     slot, made, n_contexts, lacked = allocate(state.n_contexts, sampling & (window_slot < 0),
                                               pools.context_slots)
-    state = state._replace(window_of=lt.masked_write(state.window_of, made, slot, flag, other),
+    state = state._replace(window_of=ql.masked_write(state.window_of, made, slot, flag, other),
                            n_contexts=n_contexts, overflow=state.overflow + lacked)
     window_slot = jnp.where(made, slot, window_slot)
     sampling = sampling & (window_slot >= 0)
-    window_slot = lt.clip_index(window_slot, pools.context_slots)
+    window_slot = ql.clip_index(window_slot, pools.context_slots)
     window, fill, taken = windowed(pools, state.context_samples, state.context_seen, reward,
                                    window_slot)
     rejects = sampling & t_test_rejects(window, fill, test_bound, pools.critical,
@@ -164,10 +164,10 @@ def stage_two(pools, state, sampling, cell, other, flag, reward, test_bound):
                    window_slot)
     # ``sampling`` holds only contexts whose joint state is not augmented yet.
     row, made, n_augmented, lacked = allocate(state.n_augmented, rejects, pools.augment_rows)
-    row = lt.clip_index(row, pools.augment_rows)
-    return state._replace(row_of=lt.masked_write(state.row_of, made, row, cell, other),
-                          augmented=lt.masked_write(state.augmented, made,
-                                                    lt.read(state.q, cell), row),
+    row = ql.clip_index(row, pools.augment_rows)
+    return state._replace(row_of=ql.masked_write(state.row_of, made, row, cell, other),
+                          augmented=ql.masked_write(state.augmented, made,
+                                                    ql.read(state.q, cell), row),
                           n_augmented=n_augmented,
                           overflow=state.overflow + lacked)
 
@@ -177,7 +177,7 @@ def augmented_rows_at(state, env_state, others) -> jnp.ndarray:
     or that agent absorbed); ``others``: agent k's others by offset."""
     pos, active = env_state.pos, env_state.active
     rows = [jnp.where(active & active[:, other],
-                      lt.read(state.row_of, pos, pos[:, other]).astype(jnp.int32), -1)
+                      ql.read(state.row_of, pos, pos[:, other]).astype(jnp.int32), -1)
             for other in others]
     return jnp.stack(rows, -1)
 
@@ -186,13 +186,44 @@ def acting_values(state, env_state, rows, augment_rows: int) -> jnp.ndarray:
     """[B, n, 4]: the values each agent acts on: the elementwise minimum of its matching
     augmented ``rows`` [B, n, n - 1] (one match: its row), else its prior Q_k(s)."""
     matched = rows >= 0
-    values = lt.read(state.augmented, lt.clip_index(rows[..., 0], augment_rows))
+    values = ql.read(state.augmented, ql.clip_index(rows[..., 0], augment_rows))
     for o in range(1, rows.shape[-1]):
-        more = lt.read(state.augmented, lt.clip_index(rows[..., o], augment_rows))
+        more = ql.read(state.augmented, ql.clip_index(rows[..., o], augment_rows))
         values = jnp.where(matched[..., o, None] & ~matched[..., :o].any(-1)[..., None],
                            more, jnp.where(matched[..., o, None],
                                            jnp.minimum(values, more), values))
-    return jnp.where(matched.any(-1)[..., None], values, lt.read(state.q, env_state.pos))
+    return jnp.where(matched.any(-1)[..., None], values, ql.read(state.q, env_state.pos))
+
+
+def learned(state, acting, rows, td, pos, actions, learn_prior: str):
+    """Step 4 (learning): every matching augmented row ``rows`` [B, n, n - 1] (-1: none)
+    moves by its TD step ``td`` (reward, next max, terminal, alpha, gamma) where ``acting``;
+    with ``learn_prior="on"``, Q_k where no row matched."""
+    augment_rows = state.augmented.shape[2]
+    for o in range(rows.shape[-1]):  # every matching row learns
+        state = state._replace(augmented=ql.td_learned(
+            state.augmented, acting & (rows[..., o] >= 0), *td,
+            ql.clip_index(rows[..., o], augment_rows), actions))
+    if learn_prior == "on":
+        state = state._replace(q=ql.td_learned(state.q, acting & (rows < 0).all(-1), *td,
+                                               pos, actions))
+    return state
+
+
+def detected(pools, state, acting, env_state, actions, reward, test_bound, others):
+    """Steps 2 and 3 (detection) for every acting agent."""
+    pos, active = env_state.pos, env_state.active
+    state, flag = stage_one(pools, state, acting, pos, actions, reward, test_bound)
+    # Each other active agent's context takes the sample; one whose joint state is augmented
+    # already takes no more (its test can change nothing).
+    for other in others:
+        cells = pos[:, other]
+        sampling = (acting & (flag >= 0) & active[:, other]
+                    & (ql.read(state.row_of, pos, cells) < 0))
+        state = only_where(sampling.any(-1), lambda state=state, sampling=sampling,
+                           cells=cells: stage_two(pools, state, sampling, pos, cells, flag,
+                                                  reward, test_bound), state)
+    return state
 
 
 def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance: float,
@@ -251,33 +282,12 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
         pos, active = env_state.pos, env_state.active
         acting = active & live[:, None]
         reward = result.reward.astype(dtype) + (noise if noisy else 0.0)
-        target = reward + jnp.where(result.reached, 0.0, hp.gamma[:, None]
-                                    * row_max(lt.read(state.q, next_env_state.pos)))
-        alpha = hp.alpha[:, None]
-        rows = row[..., None] if n == 2 else row
-        for o in range(n - 1):  # every matching row learns
-            row_c = lt.clip_index(rows[..., o], augment_rows)
-            old = lt.read(state.augmented, row_c, actions)
-            state = state._replace(augmented=lt.masked_write(
-                state.augmented, acting & (rows[..., o] >= 0), old + alpha * (target - old),
-                row_c, actions))
-        if learn_prior == "on":
-            old = lt.read(state.q, pos, actions)
-            state = state._replace(q=lt.masked_write(
-                state.q, acting & (rows < 0).all(-1), old + alpha * (target - old), pos,
-                actions))
+        td = (reward, row_max(ql.read(state.q, next_env_state.pos)), result.reached,
+              hp.alpha[:, None], hp.gamma[:, None])
+        state = learned(state, acting, row[..., None] if n == 2 else row, td, pos, actions,
+                        learn_prior)
         test_bound = bound[jnp.arange(n)[None, :], pos, actions]
-        state, flag = stage_one(pools, state, acting, pos, actions, reward, test_bound)
-        # Each other active agent's context takes the sample; one whose joint state is
-        # augmented already takes no more (its test can change nothing).
-        for other in others:
-            cells = pos[:, other]
-            sampling = (acting & (flag >= 0) & active[:, other]
-                        & (lt.read(state.row_of, pos, cells) < 0))
-            state = only_where(sampling.any(-1), lambda state=state, sampling=sampling,
-                               cells=cells: stage_two(pools, state, sampling, pos, cells, flag,
-                                                      reward, test_bound), state)
-        return state
+        return detected(pools, state, acting, env_state, actions, reward, test_bound, others)
 
     def episode_counts(state):
         return jnp.concatenate([state.n_augmented, state.overflow], -1)

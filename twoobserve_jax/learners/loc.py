@@ -25,7 +25,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from twoobserve_jax.learners import lanetables as lt
+from twoobserve_jax.learners import qlearning as ql
 from twoobserve_jax.learners.base import Decision, Learner
 from twoobserve_jax.learners.qlearning import argmax_random_ties, epsilon_greedy, row_max
 from twoobserve_jax.primitives import rng
@@ -83,10 +83,10 @@ def make_loc(tables, *, dtype) -> Learner:
         pos, active = env_state.pos, env_state.active
         partner, in_sight = partners(tables, env_state, rng.high16(words[..., -1]))
         other = jnp.take_along_axis(pos, partner, 1)
-        rows = lt.read(state.q, pos)
+        rows = ql.read(state.q, pos)
         choice = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
         perceived = (choice == COORDINATE) & active & in_sight
-        coordinated_move = epsilon_greedy(lt.read(state.coordinated_q, pos, other),
+        coordinated_move = epsilon_greedy(ql.read(state.coordinated_q, pos, other),
                                           hp.epsilon[:, None], words[..., 1])
         best_move = argmax_random_ties(rows[..., :N_ACTIONS], rng.high16(words[..., 1]))
         move = jnp.where(choice == COORDINATE, jnp.where(perceived, coordinated_move, best_move),
@@ -104,14 +104,11 @@ def make_loc(tables, *, dtype) -> Learner:
         acting = env_state.active & live[:, None]
         reward = result.reward.astype(dtype) - jnp.where(choice == COORDINATE,
                                                          hp.coordinate_cost[:, None], 0.0)
-        target = reward + jnp.where(result.reached, 0.0, hp.gamma[:, None]
-                                    * row_max(lt.read(state.q, next_env_state.pos)))
-        alpha = hp.alpha[:, None]
-        old = lt.read(state.q, pos, choice)
-        q = lt.masked_write(state.q, acting, old + alpha * (target - old), pos, choice)
-        old = lt.read(state.coordinated_q, pos, other, actions)
-        coordinated_q = lt.masked_write(state.coordinated_q, acting & perceived,
-                                        old + alpha * (target - old), pos, other, actions)
+        td = (reward, row_max(ql.read(state.q, next_env_state.pos)), result.reached,
+              hp.alpha[:, None], hp.gamma[:, None])
+        q = ql.td_learned(state.q, acting, *td, pos, choice)
+        coordinated_q = ql.td_learned(state.coordinated_q, acting & perceived, *td, pos, other,
+                                      actions)
         return LocState(q=q, coordinated_q=coordinated_q)
 
     return Learner(name="loc", n_words=words_per_agent * n, init=init, act=act, update=update,

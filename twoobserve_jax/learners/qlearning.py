@@ -1,15 +1,22 @@
-"""Tabular Q-learning pieces shared by every learner.
+"""Tabular Q-learning for every learner: acting, the one TD update, and the one way to read
+and write a learner's tables.
 
-epsilon-greedy with uniform random tie-breaking, read from one 32-bit word:
-the low 16 bits decide whether to explore, the high 16 bits pick either the
-random action (when exploring) or one of the tied greedy actions (when not);
-only one of the two is used in any step, so they can share bits.
+- Acting: epsilon-greedy with uniform random tie-breaking, read from one 32-bit word: the low
+  16 bits decide whether to explore, the high 16 bits pick either the random action (when
+  exploring) or one of the tied greedy actions (when not); only one of the two is used in any
+  step, so they can share bits.
+- Learning: ``td_delta``, the step alpha * (target - Q(s, a)) of every learner's values.
+- Tables: every table's leading axes are [B lanes, K tables] (one table per agent, or one).
+  il, js, mmdp and 2observe keep Q tables [B, K, S, A] with their rows at the current and
+  start states cached (``CachedQ``, ``cached_update``); cq and loc read and write one entry
+  or row per lane and agent of several tables (``read``, ``write``, ``masked_write``).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from twoobserve_jax.primitives import rng, writes
@@ -52,33 +59,53 @@ def epsilon_greedy(q_row: jnp.ndarray, epsilon: jnp.ndarray, word: jnp.ndarray) 
 
 
 def td_delta(q_sa: jnp.ndarray, reward: jnp.ndarray, q_next_max: jnp.ndarray,
-             terminal: jnp.ndarray, alpha: jnp.ndarray, gamma: jnp.ndarray) -> jnp.ndarray:
-    """alpha * (target - Q(s, a)), target = r at termination, r + gamma max Q(s') otherwise.
+             terminal: jnp.ndarray, alpha: jnp.ndarray, gamma: jnp.ndarray, *,
+             round_bootstrap: bool = False) -> jnp.ndarray:
+    """alpha * (target - Q(s, a)), target = r at termination, r + gamma max Q(s') otherwise:
+    the TD step of every learner's values.
 
-    Truncation is not termination: a capped episode's last step still bootstraps."""
-    target = reward + gamma * jnp.where(terminal, 0.0, q_next_max)
+    Truncation is not termination: a capped episode's last step still bootstraps.
+    ``round_bootstrap``: gamma max Q(s') is rounded before r is added (cq, loc); otherwise
+    XLA:CPU fuses the multiply and the add into one multiply-add, one rounding (il, js, mmdp,
+    2observe). The two differ by at most one rounding of the target; the golden hashes fix
+    each learner's form."""
+    if round_bootstrap:  # the select between the multiply and the add keeps them apart
+        target = reward + jnp.where(terminal, 0.0, gamma * q_next_max)
+    else:
+        target = reward + gamma * jnp.where(terminal, 0.0, q_next_max)
     return alpha * (target - q_sa)
 
 
-# Q tables are [B, K, S, A]: B lanes, K tables per lane (one per agent, or one), S states,
-# A actions. Reads go through flat indices, which XLA's CPU gather handles faster than
-# batched index dimensions; writes through ``writes.add_at``.
+# Reads go through flat indices, which XLA's CPU gather handles faster than batched index
+# dimensions; writes through ``writes.add_at`` (an added delta) or ``write`` (a set value).
 
 
-def _flat_rows(q: jnp.ndarray, states: jnp.ndarray) -> jnp.ndarray:
-    """[B, K] row numbers of q.reshape(-1, A) for each lane's and table's state."""
-    lanes, tables, n_states, _ = q.shape
+def _flat_index(table: jnp.ndarray, index: tuple) -> jnp.ndarray:
+    """[B, K] numbers of the entries (or rows) table[b, k, *index[b, k]] in the table
+    flattened over its first 2 + len(index) axes."""
+    lanes, tables = table.shape[:2]
+    sizes = table.shape[2:2 + len(index)]
+    n_entries = lanes * tables
+    for size in sizes:
+        n_entries *= size
     # int64 only past int32's range (a batch of huge joint tables, shaped to be refused by
     # the memory estimate); int32 otherwise, XLA's faster gather.
-    index = jnp.int64 if lanes * tables * n_states >= 2**31 else jnp.int32
-    base = (jnp.arange(lanes, dtype=index)[:, None] * tables
-            + jnp.arange(tables, dtype=index)[None, :]) * n_states
-    return base + states
+    dtype = jnp.int64 if n_entries >= 2**31 else jnp.int32
+    flat = (jnp.arange(lanes, dtype=dtype)[:, None] * tables
+            + jnp.arange(tables, dtype=dtype)[None, :])
+    for size, i in zip(sizes, index):
+        flat = flat * size + i.astype(dtype)
+    return flat
+
+
+def _gather(table: jnp.ndarray, *index: jnp.ndarray) -> jnp.ndarray:
+    rest = table.shape[2 + len(index):]
+    return table.reshape(-1, *rest)[_flat_index(table, index)]
 
 
 def q_rows(q: jnp.ndarray, states: jnp.ndarray) -> jnp.ndarray:
-    """[B, K, A]: each table's Q values at its state (states [B, K])."""
-    return q.reshape(-1, q.shape[-1])[_flat_rows(q, states)]
+    """[B, K, A]: each table's Q values at its state (q [B, K, S, A], states [B, K])."""
+    return _gather(q, states)
 
 
 def q_add(q: jnp.ndarray, states: jnp.ndarray, actions: jnp.ndarray,
@@ -140,3 +167,74 @@ def cached_update(cached: CachedQ, states, actions, rewards, next_states, start_
     start_rows = patched(start_rows, start_states == states)
     rows = jnp.where(reset[..., None], start_rows, next_rows)
     return CachedQ(q=q, rows=rows, start_rows=start_rows)
+
+
+# One entry (or row) per lane and table of tables shaped [B, n, ...], as cq and loc keep them
+# (Q rows, sample windows, index maps). For a few lanes (``writes.sequential``) reads are
+# dynamic slices and writes unrolled dynamic updates, which XLA:CPU runs in place inside a
+# block's one-kernel loop; for a batch, a gather through flat indices and one scatter. A write
+# must depend on every read of its table in the step (write back what was read, changed or
+# not, and read each entry once: a read is materialised, not fused into its consumers): XLA
+# otherwise copies the whole table to keep the read's operand intact, a copy that costs more
+# than the step.
+
+
+def _start(b: int, k: int, index, n_rest: int) -> tuple:
+    return (jnp.int32(b), jnp.int32(k), *(i[b, k].astype(jnp.int32) for i in index),
+            *(jnp.int32(0),) * n_rest)
+
+
+def read(table: jnp.ndarray, *index: jnp.ndarray) -> jnp.ndarray:
+    """table[b, k, *index[b, k]] for every lane b and agent k: [B, n, *rest] (``index``: one
+    [B, n] int array per axis after the first two; rest: the axes not indexed)."""
+    lanes, agents = table.shape[:2]
+    rest = table.shape[2 + len(index):]
+    if not writes.sequential(lanes):
+        return _gather(table, *index)
+    sizes = (1, 1) + (1,) * len(index) + rest
+    entries = [jax.lax.dynamic_slice(table, _start(b, k, index, len(rest)), sizes)
+               .reshape(rest) for b in range(lanes) for k in range(agents)]
+    # Materialised once: fused into each of its consumers, the slice would be read again by
+    # consumers that the table's write does not wait for.
+    return jax.lax.optimization_barrier(jnp.stack(entries).reshape(lanes, agents, *rest))
+
+
+def write(table: jnp.ndarray, values: jnp.ndarray, *index: jnp.ndarray) -> jnp.ndarray:
+    """``table`` with entry (or row) [b, k, *index[b, k]] set to values[b, k] ([B, n, *rest])
+    for every lane b and agent k."""
+    lanes, agents = table.shape[:2]
+    rest = table.shape[2 + len(index):]
+    values = values.astype(table.dtype)
+    if writes.sequential(lanes):
+        shape = (1, 1) + (1,) * len(index) + rest
+        for b in range(lanes):
+            for k in range(agents):
+                table = jax.lax.dynamic_update_slice(table, values[b, k].reshape(shape),
+                                                     _start(b, k, index, len(rest)))
+        return table
+    lane = jnp.broadcast_to(jnp.arange(lanes, dtype=jnp.int32)[:, None], (lanes, agents))
+    agent = jnp.broadcast_to(jnp.arange(agents, dtype=jnp.int32)[None, :], (lanes, agents))
+    return table.at[(lane, agent, *(i.astype(jnp.int32) for i in index))].set(
+        values, unique_indices=True)
+
+
+def clip_index(index: jnp.ndarray, size: int) -> jnp.ndarray:
+    """``index`` clipped into [0, size): where a masked write goes when the mask is off."""
+    return jnp.clip(index, 0, size - 1).astype(jnp.int32)
+
+
+def masked_write(table, mask, values, *index):
+    """``write`` where ``mask`` [B, n], the old entry (or row) elsewhere; ``index`` must be in
+    range (``clip_index``)."""
+    old = read(table, *index)
+    mask = mask.reshape(mask.shape + (1,) * (old.ndim - mask.ndim))
+    return write(table, jnp.where(mask, values, old), *index)
+
+
+def td_learned(table, mask, reward, next_max, terminal, alpha, gamma, *index):
+    """``table`` with entry [b, k, *index[b, k]] moved by its ``td_delta`` (the bootstrap
+    rounded) where ``mask`` [B, n] (reward, next_max, terminal: [B, n]; alpha, gamma: [B, 1]
+    or [B, n]); the TD update of cq's and loc's tables."""
+    old = read(table, *index)
+    delta = td_delta(old, reward, next_max, terminal, alpha, gamma, round_bootstrap=True)
+    return masked_write(table, mask, old + delta, *index)
