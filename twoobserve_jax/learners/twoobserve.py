@@ -225,6 +225,97 @@ def check_options(danger: str, fallback: str, gla_feedback: str) -> None:
                          f"{', '.join(FEEDBACKS)}")
 
 
+class PairGla(NamedTuple):
+    """The static parts of 2observe's GLAs: the automaton (``glanet`` model), the feature map
+    over pairs ([B, n, n - 1] cells -> [B, n, n - 1, dim]), each agent's others by offset, the
+    fields' layout, the danger mode, the arithmetic and the learning rule."""
+
+    model: Any
+    features: Any
+    others: np.ndarray
+    layout: FieldLayout
+    danger: str
+    dtype: Any
+    rule: LearningRule
+
+
+def gla_step(g: PairGla, state, tables, env_state, fields, preferred):
+    """The GLAs' samples and danger feedback for every consulted pair, and the pairs whose
+    preferred actions clash ([B, n, n])."""
+    pos, others = env_state.pos, g.others
+    consulted = consulted_pairs(tables, env_state, others)
+    other = pos[:, others]
+    own = jnp.broadcast_to(pos[:, :, None], other.shape)
+    x = g.features(tables, own, other)
+    record = only_where(consulted.any((1, 2)), lambda: over_pairs(g.model.sample, 2)(
+        state.u, x, fields[..., g.layout.units]) * consulted[..., None], 0)
+    clash = pairs.clashing_pairs(tables, env_state, preferred)
+    if g.danger == "possible":
+        in_danger = tables.collision_possible[own, other]
+    else:
+        in_danger = jnp.take_along_axis(clash, jnp.asarray(others)[None], 2)
+    beta = jnp.where((record[..., 0] == 1) == in_danger, 1.0, -1.0).astype(g.dtype)
+    return GlaStep(consulted=consulted, record=record, beta=beta, x=x), clash
+
+
+def choose_actions(g: PairGla, fallback: str, state, tables, env_state, words, hp):
+    """2observe's act (steps 1-3 of the module docstring): the executed actions [B, n] and
+    the Decision (coordinated [B], the step's GlaStep)."""
+    n = env_state.pos.shape[1]
+    words = words.reshape(env_state.pos.shape[0], n, g.layout.words)
+    fields = fields_of(words)
+    rows = state.rows
+    preferred = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
+    step, clash = gla_step(g, state, tables, env_state, fields, preferred)
+    says = step.choice == 1
+    coordinated = says.any((1, 2))  # some pair coordinates: some sample says so
+    coordinating = pairs.pair_matrix(says, g.others)
+    coordinating = coordinating | coordinating.transpose(0, 2, 1)
+    # two agents: their one pair coordinates and clashes
+    resolve = coordinated & clash[:, 0, 1] if n == 2 else (coordinating & clash).any((1, 2))
+
+    def resolved():
+        order, ties = resolution_fields(fields, g.layout)
+        return pairs.coordinate(tables, env_state, preferred, rows, coordinating, order,
+                                ties, fallback)
+
+    actions = jnp.where(resolve[:, None], only_where(resolve, resolved, preferred),
+                        preferred)
+    return actions, Decision(coordinated=coordinated, extra=step)
+
+
+def gla_learned(g: PairGla, gla_feedback: str, state, tables, step: GlaStep, next_env_state,
+                result, hp, live, ended):
+    """The GLAs' step (eq. (5) through the learning rule) after a step: (u, opt, the delayed
+    feedback's carried fields, {} for the immediate danger feedback)."""
+    n = step.consulted.shape[1]
+    in_span = step.consulted.any(-1) & live[:, None]  # [B, n]
+    # Read only where a lane is in its span (the trace and gain are zeroed elsewhere).
+    elig = only_where(in_span.any(-1), lambda: over_pairs(
+        lambda u, x, r, L: glanet.eligibility(g.model, u, x, r, L), 2)(
+            state.u, step.x, step.record, hp.L), 0)
+    if gla_feedback == "danger":
+        def updated():
+            weights = jnp.where(step.consulted, step.beta, 0.0) if n > 2 else step.beta
+            return g.rule.apply(state.u, state.opt, summed_over_pairs(weights, elig),
+                                in_span, hp)
+
+        u, opt = only_where(in_span.any(-1), updated, (state.u, state.opt))
+        return u, opt, {}
+    ended = result.done if ended is None else ended
+    still = consulted_pairs(tables, next_env_state, g.others).any(-1)
+    close = in_span & (ended[:, None] | ~still)
+    weights = step.consulted.astype(g.dtype)
+    elig = jax.tree.map(lambda e: e[:, :, 0], elig) if n == 2 else \
+        summed_over_pairs(weights, elig)
+    # Two agents share their span: given as [B, 1], as the two-agent rule computes it.
+    spans = (in_span[:, :1], close[:, :1]) if n == 2 else (in_span, close)
+    direction, carried = delayed_feedback(state, elig, *spans, result.reward.astype(g.dtype),
+                                          hp.gamma, gla_feedback == "return_baseline")
+    u, opt = g.rule.apply(state.u, state.opt, direction, close, hp)
+    return u, opt, carried
+
+
 def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network,
                     gla_optimizer, gla_feedback: str, dtype) -> Learner:
     """2observe for n agents; ``danger`` in DANGER_MODES, ``features`` a feature-map name or a
@@ -242,17 +333,16 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
     delayed = gla_feedback in ("return", "return_baseline")
     with_baseline = gla_feedback == "return_baseline"
     n, n_cells = tables.n_agents, tables.n_cells
-    others = pairs.others_by_offset(n)
-    layout = field_layout(n, model.n_units)
-    features_of_pairs = jax.vmap(jax.vmap(jax.vmap(feature_map.fn, (None, 0, 0)),
-                                          (None, 0, 0)), (None, 0, 0))
-
-    rule = LearningRule(gla_optimizer)
+    g = PairGla(model=model,
+                features=jax.vmap(jax.vmap(jax.vmap(feature_map.fn, (None, 0, 0)),
+                                           (None, 0, 0)), (None, 0, 0)),
+                others=pairs.others_by_offset(n), layout=field_layout(n, model.n_units),
+                danger=danger, dtype=dtype, rule=LearningRule(gla_optimizer))
 
     def init(keys, tables, hp):
         u = jax.vmap(lambda key: jax.vmap(model.init)(jax.random.split(key, n)))(keys)
         u = jax.tree.map(lambda leaf: leaf.astype(dtype), u)
-        opt = rule.init(u, hp)
+        opt = g.rule.init(u, hp)
         zeros = (lambda: jax.tree.map(jnp.zeros_like, u)) if delayed else (lambda: ())
         per_agent_zeros = lambda: jnp.zeros((keys.shape[0], n), dtype)  # noqa: E731
         baseline = Baseline(zeros(), *(per_agent_zeros() for _ in range(5))) \
@@ -268,83 +358,22 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
         cached = cache_rows(state.q, env_state.pos, start)
         return state._replace(rows=cached.rows, start_rows=cached.start_rows)
 
-    def gla_step(state, tables, env_state, fields, preferred):
-        """The GLAs' samples and danger feedback for every consulted pair, and the pairs whose
-        preferred actions clash ([B, n, n])."""
-        pos = env_state.pos
-        consulted = consulted_pairs(tables, env_state, others)
-        other = pos[:, others]
-        own = jnp.broadcast_to(pos[:, :, None], other.shape)
-        x = features_of_pairs(tables, own, other)
-        record = only_where(consulted.any((1, 2)), lambda: over_pairs(model.sample, 2)(
-            state.u, x, fields[..., layout.units]) * consulted[..., None], 0)
-        clash = pairs.clashing_pairs(tables, env_state, preferred)
-        if danger == "possible":
-            in_danger = tables.collision_possible[own, other]
-        else:
-            in_danger = jnp.take_along_axis(clash, jnp.asarray(others)[None], 2)
-        beta = jnp.where((record[..., 0] == 1) == in_danger, 1.0, -1.0).astype(dtype)
-        return GlaStep(consulted=consulted, record=record, beta=beta, x=x), clash
-
     def act(state, tables, env_state, words, hp):
-        words = words.reshape(env_state.pos.shape[0], n, layout.words)
-        fields = fields_of(words)
-        rows = state.rows
-        preferred = epsilon_greedy(rows, hp.epsilon[:, None], words[..., 0])
-        step, clash = gla_step(state, tables, env_state, fields, preferred)
-        says = step.choice == 1
-        coordinated = says.any((1, 2))  # some pair coordinates: some sample says so
-        coordinating = pairs.pair_matrix(says, others)
-        coordinating = coordinating | coordinating.transpose(0, 2, 1)
-        # two agents: their one pair coordinates and clashes
-        resolve = coordinated & clash[:, 0, 1] if n == 2 else (coordinating & clash).any((1, 2))
-
-        def resolved():
-            order, ties = resolution_fields(fields, layout)
-            return pairs.coordinate(tables, env_state, preferred, rows, coordinating, order,
-                                    ties, fallback)
-
-        actions = jnp.where(resolve[:, None], only_where(resolve, resolved, preferred),
-                            preferred)
-        return actions, Decision(coordinated=coordinated, extra=step)
+        return choose_actions(g, fallback, state, tables, env_state, words, hp)
 
     def update(state, tables, env_state, actions, decision, next_env_state, result, hp, live,
                ended=None):
         cached = independent_update(state.cached_q, env_state.pos, actions, next_env_state.pos,
                                     jnp.broadcast_to(tables.start, actions.shape), env_state,
                                     result, hp, live, ended)
-        q = dict(q=cached.q, rows=cached.rows, start_rows=cached.start_rows)
-        step = decision.extra
-        in_span = step.consulted.any(-1) & live[:, None]  # [B, n]
-        # Read only where a lane is in its span (the trace and gain are zeroed elsewhere).
-        elig = only_where(in_span.any(-1), lambda: over_pairs(
-            lambda u, x, r, L: glanet.eligibility(model, u, x, r, L), 2)(
-                state.u, step.x, step.record, hp.L), 0)
-        if not delayed:
-            def updated():
-                weights = jnp.where(step.consulted, step.beta, 0.0) if n > 2 else step.beta
-                return rule.apply(state.u, state.opt, summed_over_pairs(weights, elig),
-                                  in_span, hp)
-
-            u, opt = only_where(in_span.any(-1), updated, (state.u, state.opt))
-            return TwoObserveState(**q, u=u, opt=opt)
-        ended = result.done if ended is None else ended
-        still = consulted_pairs(tables, next_env_state, others).any(-1)
-        close = in_span & (ended[:, None] | ~still)
-        weights = step.consulted.astype(dtype)
-        elig = jax.tree.map(lambda e: e[:, :, 0], elig) if n == 2 else \
-            summed_over_pairs(weights, elig)
-        # Two agents share their span: given as [B, 1], as the two-agent rule computes it.
-        spans = (in_span[:, :1], close[:, :1]) if n == 2 else (in_span, close)
-        direction, carried = delayed_feedback(state, elig, *spans,
-                                              result.reward.astype(dtype), hp.gamma,
-                                              with_baseline)
-        u, opt = rule.apply(state.u, state.opt, direction, close, hp)
-        return TwoObserveState(**q, u=u, opt=opt, **carried)
+        u, opt, carried = gla_learned(g, gla_feedback, state, tables, decision.extra,
+                                      next_env_state, result, hp, live, ended)
+        return TwoObserveState(q=cached.q, rows=cached.rows, start_rows=cached.start_rows,
+                               u=u, opt=opt, **carried)
 
     static = {"danger": danger, "features": feature_map.name, "fallback": fallback,
               "gla_network": model.name, "gla_optimizer": describe(gla_optimizer),
               "gla_feedback": gla_feedback}
-    return Learner(name="2observe", n_words=layout.words * n, init=init, act=act,
+    return Learner(name="2observe", n_words=g.layout.words * n, init=init, act=act,
                    update=update, sync=sync, static=static,
                    value_counts={"q": n * n_cells * N_ACTIONS, "gla": n * model.n_params})
