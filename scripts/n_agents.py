@@ -26,6 +26,8 @@ import argparse
 import json
 from pathlib import Path
 
+import pilot_table
+
 TUNNELS = {2: "tunnel_to_goal", 3: "tunnel_to_goal_3", 4: "tunnel_to_goal_4"}
 READING = "## Reading"
 # The learned tables of a learner's state (not its caches, counters or detection statistics).
@@ -83,13 +85,15 @@ def human(n: float) -> str:
 
 
 def result_table(rows: list[dict]) -> list[str]:
-    lines = ["| map | agents | learner | steps (optimum) | collisions | coordinations | "
-             "greedy own steps (arrived) | greedy collisions |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| map | agents | learner | episodes | steps (optimum) | collisions | "
+             "coordinations | greedy own steps (arrived) | greedy collisions |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        episodes = "unbounded" if r["max_steps"] is None else f"cap {r['max_steps']:,}"
         if r["refused"]:
-            lines.append(f"| {r['map']} | {r['agents']} | {r['learner']} | refused: "
-                         f"{r['refused']} ({r['joint_optimum']}) | - | - | - | - |")
+            episodes = "not run"
+            lines.append(f"| {r['map']} | {r['agents']} | {r['learner']} | {episodes} | "
+                         f"refused: {r['refused']} ({r['joint_optimum']}) | - | - | - | - |")
             continue
 
         def cell(name):
@@ -97,7 +101,8 @@ def result_table(rows: list[dict]) -> list[str]:
                     f"{r[name + '_iqm_high']:.2f}]")
         greedy = (f"{r['greedy_own_steps']:.1f} ({r['greedy_arrived']:.0%})"
                   if "greedy_arrived" in r else "-")
-        lines.append(f"| {r['map']} | {r['agents']} | {r['learner']} | {cell('steps')} "
+        lines.append(f"| {r['map']} | {r['agents']} | {r['learner']} | {episodes} | "
+                     f"{cell('steps')} "
                      f"({r['joint_optimum']}) | {cell('collisions')} | {cell('coordinations')} | "
                      f"{greedy} | {r.get('greedy_collisions', float('nan')):.2f} |")
     return lines
@@ -159,16 +164,24 @@ def main() -> int:
     sizes = table_sizes()
     out = Path(args.out)
     proto = summary["protocol"]
-    cap = "unbounded" if proto["max_steps"] is None else f"a {proto['max_steps']:,}-step cap"
+    capped = sorted({r["max_steps"] for r in summary["rows"] if r["max_steps"] is not None})
+    if not capped:
+        episodes = "unbounded episodes"
+    elif proto["max_steps"] is not None:
+        episodes = f"a {proto['max_steps']:,}-step cap for every program"
+    else:
+        episodes = ("unbounded episodes where the program's unbounded pilot finished, a "
+                    + " or ".join(f"{c:,}" for c in capped) + "-step cap where it did not "
+                    "(the episodes column names it; the pilots are below)")
+    pilots_file = Path(args.suite) / "pilots.json"
+    pilots = json.loads(pilots_file.read_text()) if pilots_file.exists() else None
     md = out / "n_agents.md"
     reading = ""
     if md.exists() and READING in md.read_text():
         reading = md.read_text()[md.read_text().index(READING):]
     text = "\n".join([
         "# Two, three and four agents", "",
-        f"Made by `twoobserve suite --maps {','.join(summary['maps'])}"
-        + ("" if proto["max_steps"] is None else f" --max-steps {proto['max_steps']}")
-        + f" --out {args.suite}` ({summary['wall_seconds']:.0f} s, {summary['workers']} "
+        f"Made by `{summary['command']}` ({summary['wall_seconds']:.0f} s, {summary['workers']} "
         f"workers, jax {summary['versions']['jax']}, {summary['versions']['backend']}; its "
         f"files are in `{args.suite}/`), then `python scripts/n_agents.py {args.suite} --out "
         f"{args.out}`.", "",
@@ -179,8 +192,8 @@ def main() -> int:
         "and four agents:", "",
         *size_table(sizes, LEARNERS), "",
         "## Every learner on the three maps", "",
-        f"{proto['seeds']} seeds x {proto['episodes']:,} episodes, {cap} (named: an unbounded "
-        f"pilot was not run for every job), {proto['dtype']}; per seed the mean over the last "
+        f"{proto['seeds']} seeds x {proto['episodes']:,} episodes, {episodes}, "
+        f"{proto['dtype']}; per seed the mean over the last "
         f"{proto['tail']} episodes, over seeds the interquartile mean [95% stratified "
         f"bootstrap interval]. Greedy: {proto['evaluation']} episodes per seed after training "
         "(epsilon 0, at most 1,000 steps), the agents' mean own steps and the share of "
@@ -188,6 +201,15 @@ def main() -> int:
         "copies of its lane state) exceeds this machine's memory.", "",
         *result_table(summary["rows"]), "",
         "![steps, collisions and state-action space](n_agents.png)", "",
+        *([] if pilots is None else [
+            "## Pilots", "",
+            "Each program first ran unbounded, 10 seeds x 10,000 episodes, for at most 300 s in "
+            "a process pinned to one core, two at a time on this 2-core machine "
+            f"(`scripts/n_agent_pilots.sh`, then `python scripts/pilot_table.py`; the figures "
+            f"are in `{args.suite}/pilots.json`). A program that finished runs unbounded "
+            "above; one that did not carries the cap, and its trapped seeds stay trapped for "
+            "the rest of the run (the bootstrap intervals show it).", "",
+            pilot_table.markdown(pilots, summary["maps"]), ""]),
         reading.rstrip()]) + "\n"
     md.write_text(text)
     (out / "n_agents.json").write_text(json.dumps(
