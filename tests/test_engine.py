@@ -143,21 +143,24 @@ def test_one_kernel_blocks_give_the_thunk_runtimes_results_bit_for_bit(name, par
             np.asarray(value).tobytes(), field
 
 
-@pytest.mark.parametrize("params", [{}, {"gla_feedback": "return_baseline"},
-                                    {"gla_network": "4-1", "gla_optimizer": "adam"}])
-def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(params, monkeypatch):
+@pytest.mark.parametrize("map_name,params", [
+    ("two_robot", {}), ("two_robot", {"gla_feedback": "return_baseline"}),
+    ("two_robot", {"gla_network": "4-1", "gla_optimizer": "adam"}), ("tunnel_to_goal_3", {})])
+def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(map_name, params,
+                                                                      monkeypatch):
     import jax
 
     from twoobserve_jax.engine import program
 
     # A single lane's chunk skips the GLA and the coordination where they are not needed
-    # (twoobserve.only_where); a batch computes them and masks them. Here the lanes start
+    # (only_where; with more than two agents also swap's fallback where no agent is stuck,
+    # pairs.visiting_in_order); a batch computes them and masks them. Here the lanes start
     # in chunks of four, then finish alone; by default each runs alone throughout (a
     # serial chunk's lanes run one after another).
     kwargs = dict(seeds=8, episodes=120, max_steps=3_000, params=params, save_tables=True)
-    alone = run_experiment("two_robot", "2observe", **kwargs)
+    alone = run_experiment(map_name, "2observe", **kwargs)
     monkeypatch.setattr(program, "CHUNK_SIZES", {"cpu": (4, 1)})
-    batched = run_experiment("two_robot", "2observe", **kwargs)
+    batched = run_experiment(map_name, "2observe", **kwargs)
     assert metrics_equal(alone.metrics, batched.metrics)
     assert alone.metrics["coordinations"].sum() > 0
     for field, value in batched.learned.items():

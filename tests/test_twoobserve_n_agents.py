@@ -141,7 +141,16 @@ def test_the_coordination_mechanism_is_the_rule(n, name):
                            preferred[lane][1]):
                     assert list(two_agent[lane]) == rule, (fallback, lane)
     assert moved_aside > lanes // 4  # the rule is exercised, its fallbacks too
-    assert (by_fallback[0] != by_fallback[1]).any(-1).sum() > 10
+    differ = np.flatnonzero((by_fallback[0] != by_fallback[1]).any(-1))
+    assert differ.size > 10
+    # One lane alone, as a serial chunk runs it (swap's fallback a branch, skipped where no
+    # agent is stuck): the batch's actions, where the fallbacks differ and elsewhere.
+    for lane in [*differ[:30], *range(30)]:
+        one = slice(lane, lane + 1)
+        alone = mechanism(tables, EnvState(state.pos[one], state.active[one]),
+                          *(jnp.asarray(a[one]) for a in (preferred, q, coordinating, order,
+                                                          tie)), "swap")
+        assert list(np.asarray(alone)[0]) == list(by_fallback[0][lane]), lane
 
 
 # Agent 1 at the corner sees agents 2 and 3; the blocked centre hides 2 and 3 from each other.

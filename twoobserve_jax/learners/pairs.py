@@ -11,6 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from twoobserve_jax.learners.base import only_where
 from twoobserve_jax.learners.qlearning import argmax_random_ties
 from twoobserve_jax.world.dynamics import pair_collides
 from twoobserve_jax.world.env import would_collide
@@ -172,13 +173,27 @@ def visiting_in_order(tables, env_state, preferred, q_rows, coordinating, order,
         fixed = fixed | (is_agent & visiting[:, None])
         if fallback == "swap":
             stuck = visiting & ~keeps & ~any_safe
-            for s in range(t):
-                partner = order[:, s]
-                is_partner = agents == partner[:, None]
-                theirs = of_agent(coordinating, partner)
-                best, keeps, any_safe = best_safe_action(tables, pos, actions, partner,
-                                                         theirs & fixed, q_rows, tie_fields)
-                clash = pair_clash(tables, pos, actions, agent, partner)
-                moves = stuck & (partners & is_partner).any(-1) & clash & any_safe
-                actions = jnp.where(is_partner & moves[:, None], best[:, None], actions)
+            # Rare (no safe action at all): one lane skips it where no agent is stuck.
+            actions = only_where(stuck, lambda actions=actions, t=t, agent=agent,
+                                 partners=partners, fixed=fixed, stuck=stuck: swapped(
+                                     tables, pos, actions, q_rows, coordinating, order,
+                                     tie_fields, t, agent, partners, fixed, stuck), actions)
+    return actions
+
+
+def swapped(tables, pos, actions, q_rows, coordinating, order, tie_fields, t, agent,
+            partners, fixed, stuck):
+    """``swap``'s fallback for the agent visited t-th, ``stuck`` [B] with no safe action: each
+    fixed partner it collides with, in visit order, takes its own highest-Q action that
+    collides with none of its fixed partners (none safe: it keeps its own)."""
+    agents = jnp.arange(pos.shape[1])[None, :]
+    for s in range(t):
+        partner = order[:, s]
+        is_partner = agents == partner[:, None]
+        theirs = of_agent(coordinating, partner)
+        best, keeps, any_safe = best_safe_action(tables, pos, actions, partner,
+                                                 theirs & fixed, q_rows, tie_fields)
+        clash = pair_clash(tables, pos, actions, agent, partner)
+        moves = stuck & (partners & is_partner).any(-1) & clash & any_safe
+        actions = jnp.where(is_partner & moves[:, None], best[:, None], actions)
     return actions
