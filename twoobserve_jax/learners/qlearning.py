@@ -14,6 +14,7 @@ and write a learner's tables.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -85,9 +86,7 @@ def _flat_index(table: jnp.ndarray, index: tuple) -> jnp.ndarray:
     flattened over its first 2 + len(index) axes."""
     lanes, tables = table.shape[:2]
     sizes = table.shape[2:2 + len(index)]
-    n_entries = lanes * tables
-    for size in sizes:
-        n_entries *= size
+    n_entries = lanes * tables * math.prod(sizes)
     # int64 only past int32's range (a batch of huge joint tables, shaped to be refused by
     # the memory estimate); int32 otherwise, XLA's faster gather.
     dtype = jnp.int64 if n_entries >= 2**31 else jnp.int32
@@ -235,6 +234,6 @@ def td_learned(table, mask, reward, next_max, terminal, alpha, gamma, *index):
     """``table`` with entry [b, k, *index[b, k]] moved by its ``td_delta`` (the bootstrap
     rounded) where ``mask`` [B, n] (reward, next_max, terminal: [B, n]; alpha, gamma: [B, 1]
     or [B, n]); the TD update of cq's and loc's tables."""
-    old = read(table, *index)
+    old = read(table, *index)  # read once: the write's old entry too
     delta = td_delta(old, reward, next_max, terminal, alpha, gamma, round_bootstrap=True)
-    return masked_write(table, mask, old + delta, *index)
+    return write(table, jnp.where(mask, old + delta, old), *index)
