@@ -26,8 +26,6 @@ def read_pilots(directory: Path) -> list[dict]:
     """One dict per line of summary.txt ("MAP TAG rc=RC wall=SECONDS")."""
     pilots = []
     for line in (directory / "summary.txt").read_text().splitlines():
-        if line == "ALLDONE":  # the old marker of a finished pilot script
-            continue
         map_name, tag, rc, wall = line.split()
         log = (directory / f"log_{map_name}_{tag}.txt").read_text().replace("\r", "\n")
         progress = PROGRESS.findall(log)
