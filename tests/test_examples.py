@@ -32,6 +32,9 @@ def commands(page: Path) -> list[list[str]]:
     for block in blocks(page, "bash"):
         for line in block.replace("\\\n", " ").splitlines():
             line = line.split(" #", 1)[0].strip()
+            # leading NAME=value assignments are dropped: an XLA flag cannot apply in this
+            # process (tests/test_instruction_sets.py runs the levels in processes of their own)
+            line = re.sub(r"^(\w+=\S+\s+)+", "", line)
             if line.startswith("twoobserve "):
                 found.append(shlex.split(line)[1:])
     return found

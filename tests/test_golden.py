@@ -8,6 +8,11 @@ over two worker processes (which must give the one-process hash) and a run kille
 SIGKILL and resumed from its checkpoint (which must give the uninterrupted run's hash).
 This file is not edited when the code changes: a hash that changes is a bug or a decision
 to change the science, and then it is a new test.
+
+The bits depend on the instruction-set level XLA:CPU compiles for (docs/reproducibility.md):
+GOLDEN holds the hashes as recorded on AVX-512, AT_LEVEL the hashes another level gives
+where they differ, each recorded with scripts/golden_hashes.py. A level with no record
+(another architecture) skips these tests and says so.
 """
 
 import hashlib
@@ -22,6 +27,7 @@ import numpy as np
 import pytest
 
 from twoobserve_jax.api import run_experiment
+from twoobserve_jax.primitives.backend import instruction_set
 
 SEEDS, EPISODES = 3, 40
 
@@ -65,6 +71,42 @@ GOLDEN = {
     'il grid': 'fd237d461e6a64fc840f1d1c6c01bf035117b59972462042cd4c55ce9e362d92',
 }
 
+# Where another level's hashes differ from GOLDEN's (recorded with scripts/golden_hashes.py).
+# Without FMA (SSE4_2, AVX) XLA:CPU rounds every multiply and add apart: nearly every case
+# differs. With FMA, a sum of two products may fuse either product, and which one depends on
+# the vector width: AVX2 differs from AVX-512 in none of these cases (one in
+# tests/test_golden_n_agents.py).
+NO_FMA = {
+    'il': '7dad6bb70a62d4784344a7eecbd223d57de4b2518f68657729d6ae03fa7ff485',
+    'js': 'e45e9c5358669013c8f72bbb6968b7e083c756dc473ea69f418c76a230d1317c',
+    'mmdp': 'c8de4405217f7fabc24747eebe3cbe8f3a7d322aaa54c52c5ff5a9af775df243',
+    '2observe': '8fb737e5c55b1d3e892378a2ebd8d4041050551d46da6c54e3d50f3a411d6dec',
+    'il float32': '1fbe79b471ba9650cc5057412a18f2adf00d9d4d5810231b7e66c1cf31617496',
+    'mmdp float32': 'acf33d29bc023aadd03b59a20808f95587ddb8315d0a159fb7cc8d1e489e70df',
+    '2observe float32': '02a8f54e6ce9e11291b927725cd6849a6e863fff918bc892ff3ae3ef8a28567a',
+    'il capped': 'bcda3d69ec2657d6abb4cc0428e19ca535f19a1e02e895a05265f8b39412cce6',
+    '2observe capped': 'b94d03a70ea67e58e0439a87687d6d82112e9ef456bda45c61f19b8f35bab047',
+    '2observe onehot': '2af1729c158d5198547416d6c9aac4d072b04445c9e2552986f9ec5cafb89be0',
+    '2observe imminent': 'f3fb2236e11149bb5fb2de66e062dd97b95b16d9c2f55846d7ce9b3c893cc99f',
+    '2observe keep': 'ca11fd4d8a00bd8a4fd9ba123c21327f75c2ec51885b75716f44d42f3640e5e7',
+    '2observe network': 'e7f6fefdc24c8d8bd13821833dda773ed9b5e6d0ab7256ddc31af82b69d90b4a',
+    '2observe adam': '066d48885456164a2096e7f1e3e1335027b00aaae64ec8d41779123857dd275e',
+    '2observe return': '81b95890bc43cde7ee8717297aefc23594d342df57551e37754984f66fa94a39',
+    'il grid': 'c30405198c4803b3244c0f74ecaca1eb60bda9ca3189b28963759c45b7526372',
+    'killed and resumed': '3bd7be0b8d2b34960a6ebfe14d202c2e5aa485de3524aba1f99afc2ad46021d2',
+}
+AT_LEVEL = {"AVX512": {}, "AVX2": {}, "AVX": NO_FMA, "SSE4_2": NO_FMA}
+LEVEL = instruction_set()
+
+
+def expected(name: str, golden: dict = GOLDEN, at_level: dict = AT_LEVEL) -> str:
+    """The recorded hash of case ``name`` at this process's level; skips where none is."""
+    if LEVEL not in at_level:
+        pytest.skip(f"no golden hashes are recorded for instruction set {LEVEL}: the bits "
+                    f"there are unchecked (docs/reproducibility.md)")
+    return at_level[LEVEL].get(name, golden[name])
+
+
 # A run long enough to be killed after its first checkpoint (about 2 s of stepping).
 KILLED = ["run", "--map", "tunnel_to_goal", "--learner", "il", "--seeds", "4", "--episodes",
           "200000", "--set", "epsilon=0.2", "--workers", "1", "--save-tables", "--quiet",
@@ -93,15 +135,16 @@ def run_case(name: str, workers: int = 1) -> str:
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_golden_hash(name):
-    assert run_case(name) == GOLDEN[name]
+    assert run_case(name) == expected(name)
 
 
 def test_two_workers_give_the_golden_hash():
-    assert run_case("il grid", workers=2) == GOLDEN["il grid"]
-    assert run_case("2observe", workers=2) == GOLDEN["2observe"]
+    assert run_case("il grid", workers=2) == expected("il grid")
+    assert run_case("2observe", workers=2) == expected("2observe")
 
 
-def _saved(directory: Path) -> str:
+def saved_digest(directory: Path) -> str:
+    """The digest of a result directory's saved metrics and tables."""
     with np.load(directory / "metrics.npz") as data:
         metrics = {k: data[k] for k in data.files}
     with np.load(directory / "tables.npz") as data:
@@ -124,6 +167,7 @@ def test_killed_and_resumed_run_gives_the_golden_hash(tmp_path):
     resumed = subprocess.run([*command, "--resume", str(checkpoint), "--out", str(out)],
                              capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert _saved(out) == GOLDEN_KILLED
+    assert saved_digest(out) == expected("killed and resumed",
+                                         {"killed and resumed": GOLDEN_KILLED})
     config = json.loads((out / "config.json").read_text())
     assert config["episodes"] == 200_000 and not checkpoint.exists()

@@ -2,11 +2,12 @@
 that takes n agents on a three-agent map: recorded once, as tests/test_golden.py's, and not
 edited when the code changes (a hash that changes is a bug or a decision to change the
 science, and then it is a new test). The two-agent cq and loc hashes were recorded on the
-code before the learners took n agents; its results were the same bit for bit."""
+code before the learners took n agents; its results were the same bit for bit. GOLDEN is
+AVX-512's, AT_LEVEL another level's where it differs (as in tests/test_golden.py)."""
 
 import pytest
 
-from test_golden import EPISODES, SEEDS, digest
+from test_golden import EPISODES, SEEDS, digest, expected
 from twoobserve_jax.api import run_experiment
 
 # name -> (map, learner, params, max_steps)
@@ -46,10 +47,37 @@ GOLDEN = {
         'ebdd4bb8cc4868481220e380abe1adb7af0fe91622ad7c2c4927d93993ae2884',
 }
 
+# Without FMA (SSE4_2, AVX), recorded with scripts/golden_hashes.py: where they differ.
+NO_FMA = {
+    'cq isr noise prior': '44c8cab56f68dcd0eef974e1d55c0ce75eceb809135da56683c9b0001c0afbb3',
+    'loc': '82d01a6decca71eb629ab45cd3e654f65dcab7cdb135052e0c85a86ffb99be84',
+    'il 3 agents': 'e5a505529d0e22cc8dd16b65248d1302f6811e1a24c922ef7faed9b5139416f9',
+    'cq 3 agents': 'ac261463dc548eedc99cd68bef0b49f2ed82cd5a7babc1aa38e79bf15150cf03',
+    'loc 4 agents': 'b5ce80330ac9c78b398fd0a7f31b0a900dfc92752c87351c6b1cd3a298a8a803',
+    'mmdp 3 agents': '826872aab0fde796c16ed3457fac318e82696e17fd2e63bb12ccd9e50ec6f1bd',
+    'loc 3 agents': 'b8cc869e1abecaa049d4476981bd30d7dd10ed93d377062c133a9fe856079a46',
+    '2observe 3 agents': '23d4d28bca9c42c47985a5d8a334dd0f94708889bd05241e1f73a71a083c7871',
+    '2observe 4 agents keep onehot':
+        '270bc9651dde790915f582948b0c3e84dd2a116b538cfc82f0b9585c3cdff553',
+    '2observe 3 agents baseline network':
+        '8ed076f8fba5ecaf5d3beefd5816e94684b827fefd00a24d0d86edf80dc17bf6',
+}
+# With FMA, AVX2 and AVX-512 fuse a different product of the return baseline's running mean
+# (value * seen + scale * return_sum, learners/delayed.py).
+AVX2 = {
+    '2observe 3 agents baseline network':
+        '1ff687bfc8a2e74f708ca0bef47a58de36fc8cc434ebd13781732f69cbeed58b',
+}
+AT_LEVEL = {"AVX512": {}, "AVX2": AVX2, "AVX": NO_FMA, "SSE4_2": NO_FMA}
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_golden_hash(name):
+
+def run_case(name: str) -> str:
     map_name, learner, params, max_steps = CASES[name]
     result = run_experiment(map_name, learner, seeds=SEEDS, episodes=EPISODES, params=params,
                             max_steps=max_steps, save_tables=True)
-    assert digest(result.metrics, result.learned) == GOLDEN[name]
+    return digest(result.metrics, result.learned)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_golden_hash(name):
+    assert run_case(name) == expected(name, GOLDEN, AT_LEVEL)

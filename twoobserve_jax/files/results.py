@@ -19,6 +19,7 @@ from twoobserve_jax.files import shards
 from twoobserve_jax.files.outputs import RESULT_KEYS, check_result_dir, write_directory
 from twoobserve_jax.files.reading import DamagedFile, read_arrays, read_json
 from twoobserve_jax.options import describe
+from twoobserve_jax.primitives import backend
 
 
 def versions() -> dict:
@@ -27,7 +28,8 @@ def versions() -> dict:
     return {"twoobserve_jax": twoobserve_jax.__version__, "jax": jax.__version__,
             "jaxlib": jaxlib.__version__, "numpy": np.__version__,
             "python": sys.version.split()[0], "platform": platform.platform(),
-            "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]}
+            "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
+            "instruction_set": backend.instruction_set()}
 
 
 def result_config(result, command: list[str] | None = None) -> dict:

@@ -56,8 +56,8 @@ def main(argv: list[str]) -> int:
     cores.pin(core)  # before JAX starts: the threads it starts inherit the core
 
     if cache_dir:
-        from twoobserve_jax.run.compile_cache import enable_compilation_cache
-        enable_compilation_cache(cache_dir)
+        from twoobserve_jax.run.compile_cache import use_cache_folder
+        use_cache_folder(cache_dir)
     if script:
         load_script(script)
     jobs = Connection(read_fd, writable=False)
