@@ -13,8 +13,8 @@ cap ended it, and ``step`` resets an ended episode (JaxMARL's auto-reset). ``wor
 gives a global state for centralised critics (every agent's cell one-hot, and its active flag).
 
 Bad input: an unknown observation or ``max_steps`` < 1 when the environment is made; a missing
-agent, a non-integer or non-scalar action at trace time; an action's value outside 0..3 where
-it is concrete (outside a jit). Inside a jit a value cannot be checked: an out-of-range action
+agent, a non-integer action or one of a shape other than () or (1,) at trace time; an action's
+value outside 0..3 where it is concrete (outside a jit). Inside a jit a value cannot be checked: an out-of-range action
 is clipped by the table look-up, so check actions where they are made.
 """
 
@@ -76,6 +76,22 @@ class GridworldEnv(MultiAgentEnv):
                                    for a in self.agents}
         self.action_spaces = {a: spaces.Discrete(N_ACTIONS) for a in self.agents}
 
+    def observation_space(self, agent: str):
+        return self.observation_spaces[self._known(agent)]
+
+    def action_space(self, agent: str):
+        return self.action_spaces[self._known(agent)]
+
+    @property
+    def state_space(self) -> spaces.Box:
+        """The space of :meth:`world_state`'s vector."""
+        return spaces.Box(0.0, 1.0, (self.num_agents * (self.grid.n_free + 1),), jnp.float32)
+
+    def _known(self, agent: str) -> str:
+        if agent not in self.action_spaces:
+            raise KeyError(f"agent {agent!r}: this map's agents are {', '.join(self.agents)}")
+        return agent
+
     @property
     def name(self) -> str:
         return f"twoobserve-{self.grid.name}"
@@ -96,18 +112,22 @@ class GridworldEnv(MultiAgentEnv):
         return super().step(key, state, actions, reset_state)
 
     def check_actions(self, actions) -> None:
-        """Every agent's action present, one integer each; in 0..3 where concrete."""
+        """Every agent's action present, one integer each, of shape () or (1,) (what JaxMARL's
+        baselines pass: their ``unbatchify`` keeps a trailing axis); in 0..3 where concrete."""
         check_agents(actions, self.agents, "each of")
         for agent, action in actions.items():
             action = jnp.asarray(action) if not isinstance(action, jax.core.Tracer) else action
-            if action.shape != () or not jnp.issubdtype(action.dtype, jnp.integer):
-                raise ValueError(f"actions[{agent!r}]: one integer action (0..3), got shape "
-                                 f"{action.shape} and dtype {action.dtype}")
-            if not isinstance(action, jax.core.Tracer) and not 0 <= int(action) < N_ACTIONS:
-                raise ValueError(f"actions[{agent!r}] = {int(action)}: use 0..3 (N, E, S, W)")
+            if action.shape not in ((), (1,)) or not jnp.issubdtype(action.dtype, jnp.integer):
+                raise ValueError(f"actions[{agent!r}]: one integer action (0..3) of shape () "
+                                 f"or (1,), got shape {action.shape} and dtype {action.dtype}")
+            if isinstance(action, jax.core.Tracer):
+                continue
+            value = int(action.reshape(()))
+            if not 0 <= value < N_ACTIONS:
+                raise ValueError(f"actions[{agent!r}] = {value}: use 0..3 (N, E, S, W)")
 
     def step_env(self, key, state, actions):
-        joint = jnp.stack([jnp.asarray(actions[a], jnp.int32) for a in self.agents])
+        joint = jnp.stack([jnp.asarray(actions[a], jnp.int32).reshape(()) for a in self.agents])
         moved, result = world_env.step(self.tables,
                                        world_env.EnvState(state.pos, state.active), joint)
         steps = state.step + 1

@@ -10,7 +10,9 @@ same step as :class:`~twoobserve_jax.marl.jaxmarl_env.GridworldEnv` (one jitted 
 An agent that reaches its goal is terminated and leaves ``env.agents``; at the step cap every
 agent still on its way is truncated. The dynamics have no randomness: ``seed`` seeds the
 action spaces' ``sample`` only. Every call's actions are checked: one for each live agent, an
-integer in 0..3.
+integer in 0..3. ``render_mode``: ``ansi`` (the map's text with the agents' digits where they
+are), ``rgb_array`` (an image, :mod:`twoobserve_jax.marl.picture`) or ``human`` (that image in
+a matplotlib window).
 """
 
 from __future__ import annotations
@@ -22,17 +24,20 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from twoobserve_jax.marl import picture
 from twoobserve_jax.marl.jaxmarl_env import GridworldEnv, check_agents
 from twoobserve_jax.world.dynamics import N_ACTIONS
 
 
 class GridworldParallelEnv(ParallelEnv):
-    metadata = {"name": "twoobserve_gridworld_v0", "render_modes": ["ansi"]}
+    metadata = {"name": "twoobserve_gridworld_v0", "render_modes": ["ansi", "rgb_array", "human"],
+                "render_fps": 4}
 
     def __init__(self, map_or_path="tunnel_to_goal", observation: str = "own",
                  max_steps: int = 1000, render_mode: str | None = None):
-        if render_mode not in (None, "ansi"):
-            raise ValueError(f"render_mode={render_mode!r}: use None or 'ansi'")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode={render_mode!r}: use None, "
+                             f"{', '.join(map(repr, self.metadata['render_modes']))}")
         self.env = GridworldEnv(map_or_path, observation, max_steps)
         self.render_mode = render_mode
         self.possible_agents = list(self.env.agents)
@@ -40,14 +45,17 @@ class GridworldParallelEnv(ParallelEnv):
         self._step = jax.jit(self.env.step_env)
         self._reset = jax.jit(self.env.reset)
         self._state = None
+        self._window = None
+        self.state_space = spaces.Box(0.0, 1.0, self.env.state_space.shape, np.float32)
 
     @functools.lru_cache(maxsize=None)  # noqa: B019  one space object per agent, as the API asks
     def observation_space(self, agent):
-        size = self.env.observation_space(agent).shape
+        size = self.env.observation_space(agent).shape  # an unknown agent is named there
         return spaces.Box(0.0, 1.0, size, np.float32)
 
     @functools.lru_cache(maxsize=None)  # noqa: B019
     def action_space(self, agent):
+        self.env.action_space(agent)
         return spaces.Discrete(N_ACTIONS)
 
     def reset(self, seed=None, options=None):
@@ -58,9 +66,12 @@ class GridworldParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         return {a: np.asarray(obs[a]) for a in self.agents}, {a: {} for a in self.agents}
 
-    def step(self, actions):
+    def _started(self, call: str) -> None:
         if self._state is None:
-            raise RuntimeError("call reset() before step()")
+            raise RuntimeError(f"call reset() before {call}()")
+
+    def step(self, actions):
+        self._started("step")
         self.check_actions(actions)
         joint = {a: np.int32(actions.get(a, 0)) for a in self.possible_agents}
         obs, self._state, rewards, dones, infos = self._step(jax.random.PRNGKey(0), self._state,
@@ -89,17 +100,45 @@ class GridworldParallelEnv(ParallelEnv):
                 raise ValueError(f"actions[{agent!r}] = {int(action)}: use 0..3 (N, E, S, W)")
 
     def state(self) -> np.ndarray:
+        """The global state (``state_space``): every agent's cell one-hot and its active flag."""
+        self._started("state")
         return np.asarray(self.env.world_state(self._state))
 
+    def where(self) -> list:
+        """Per agent its (row, column) now, or None once it has arrived."""
+        cells = self.env.grid.free_cells
+        return [cells[int(p)] if alive else None for p, alive in
+                zip(np.asarray(self._state.pos), np.asarray(self._state.active))]
+
     def render(self):
-        """``ansi``: the map's text, then each live agent's (row, column)."""
+        """``ansi``: the map's text with each live agent's digit where it is, then each live
+        agent's (row, column); ``rgb_array``: the picture as an array; ``human``: the picture
+        in a window. None before ``reset()`` or without a render mode."""
         if self.render_mode is None or self._state is None:
             return None
-        cells = self.env.grid.free_cells
-        where = [f"{a}: {cells[int(p)]}" for a, p, alive in zip(
-            self.possible_agents, np.asarray(self._state.pos), np.asarray(self._state.active))
-            if alive]
-        return self.env.grid.render(numbering=False) + "\n" + "\n".join(where)
+        where = self.where()
+        if self.render_mode == "ansi":
+            lines = [f"{a}: {cell}" for a, cell in zip(self.possible_agents, where) if cell]
+            return self.env.grid.render(numbering=False, agents=where) + "\n" + "\n".join(lines)
+        image = picture.picture(self.env.grid, where)
+        if self.render_mode == "rgb_array":
+            return image
+        self._show(image)
+        return None
+
+    def _show(self, image) -> None:
+        import matplotlib.pyplot as plt
+
+        if self._window is None:
+            figure, axes = plt.subplots()
+            axes.set_axis_off()
+            self._window = (figure, axes.imshow(image))
+        else:
+            self._window[1].set_data(image)
+        plt.pause(1 / self.metadata["render_fps"])
 
     def close(self):
-        pass
+        if self._window is not None:
+            import matplotlib.pyplot as plt
+            plt.close(self._window[0])
+            self._window = None
