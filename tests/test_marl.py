@@ -104,6 +104,56 @@ def test_pettingzoo_parallel_api_and_seed_tests(name):
     parallel_seed_test(lambda: GridworldParallelEnv(name, "own", max_steps=30), num_cycles=30)
 
 
+def test_supersuit_vector_envs_need_black_death_once_agents_arrive():
+    """SuperSuit's vector wrappers need every agent every step; an agent that arrives leaves
+    ``env.agents``, so they refuse the env until ``black_death_v3`` keeps it (zeros)."""
+    supersuit = pytest.importorskip("supersuit")
+
+    def arrivals(env) -> int:
+        vector = supersuit.concat_vec_envs_v1(supersuit.pettingzoo_env_to_vec_env_v1(env), 1,
+                                              num_cpus=0, base_class="gymnasium")
+        vector.reset(seed=0)
+        rng, arrived = np.random.default_rng(0), 0
+        for _ in range(3000):
+            arrived += int(vector.step(rng.integers(0, 4, vector.num_envs))[2].sum())
+        return arrived
+
+    with pytest.raises(AssertionError, match="black_death"):
+        arrivals(GridworldParallelEnv("two_robot", "own", max_steps=300))
+    assert arrivals(supersuit.black_death_v3(GridworldParallelEnv("two_robot", "own",
+                                                                  max_steps=300))) > 0
+
+
+def test_render_modes_and_the_state():
+    env = GridworldParallelEnv("isr", "own", max_steps=50, render_mode="ansi")
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before state\(\)"):
+        env.state()
+    with pytest.raises(KeyError, match="agent 'agent_7': this map's agents are agent_0, agent_1"):
+        env.observation_space("agent_7")
+    env.reset(seed=0)
+    assert env.state_space.contains(env.state())
+    grid = env.env.grid
+    moves = [next(a for a in range(4) if not grid.move(cell, a)[1]) for cell in grid.starts]
+    env.step(dict(zip(env.agents, moves)))  # each agent one cell away from its start
+    where = env.where()
+    text = env.render().splitlines()
+    for k, (r, c) in enumerate(where):
+        row = text[2 * r + 1]
+        assert str(k + 1) in row[4 * c + 1:4 * c + 4]  # the digit where the agent is now
+        assert where[k] != grid.starts[k]
+    for k, (r, c) in enumerate(grid.starts):
+        assert str(k + 1) not in text[2 * r + 1][4 * c + 1:4 * c + 4]
+    picture = GridworldParallelEnv("isr", render_mode="rgb_array")
+    picture.reset()
+    image = picture.render()
+    assert image.dtype == np.uint8 and image.shape == (grid.height * 32 + 1, grid.width * 32 + 1,
+                                                       3)
+    r, c = grid.starts[0]
+    assert (image[r * 32 + 16, c * 32 + 16] != 255).any()  # agent 1's disc at its start
+    with pytest.raises(ValueError, match="render_mode='video'"):
+        GridworldParallelEnv("isr", render_mode="video")
+
+
 def test_bad_input_is_refused_by_name():
     with pytest.raises(ValueError, match="observation='pixels': use one of own, sight, joint"):
         GridworldEnv("isr", "pixels")
@@ -166,3 +216,44 @@ def test_ippo_improves_on_tunnel_to_goal():
         make_train({"LEARNING_RATE": 1e-3})
     with pytest.raises(ValueError, match="less than one rollout"):
         make_train({"TOTAL_TIMESTEPS": 10})
+
+
+def test_the_orthogonal_initializer_without_lapack():
+    from twoobserve_jax.marl.orthogonal import orthogonal, orthonormal_columns
+
+    key = jax.random.PRNGKey(5)
+    for shape in ((88, 64), (64, 64), (64, 4), (4, 64), (64, 1)):
+        w = np.asarray(orthogonal(2.0)(key, shape), np.float64)
+        gram = w.T @ w if shape[0] >= shape[1] else w @ w.T
+        np.testing.assert_allclose(gram, 4.0 * np.eye(min(shape)), atol=2e-5)
+    a = jax.random.normal(key, (30, 12))
+    q = orthonormal_columns(a)
+    r = np.asarray(q.T @ a)  # A = Q R: R upper triangular with a positive diagonal (Haar)
+    np.testing.assert_allclose(np.tril(r, -1), 0.0, atol=2e-5)
+    assert (np.diag(r) > 0).all()
+
+
+HANG_RUN = """
+import jax
+from twoobserve_jax.marl.ippo import configure, make_train
+config = configure({"MAP": "isr", "OBSERVATION": "joint", "TOTAL_TIMESTEPS": 2048,
+                    "NUM_ENVS": 8, "NUM_STEPS": 128})
+train = jax.jit(jax.vmap(make_train(config)))
+keys = jax.random.split(jax.random.PRNGKey(0), 10)
+assert "lapack" not in train.lower(keys).as_text()
+for call in range(20):
+    jax.block_until_ready(train(jax.random.split(jax.random.PRNGKey(call), 10)))
+print("done")
+"""
+
+
+def test_the_once_hanging_training_program_never_hangs():
+    """isr, joint observation, 10 seeds vmapped: with flax's orthogonal initializer, the
+    batched LAPACK QR of the seeds' initialisation hung XLA:CPU's thread pool (docs/marl.md).
+    Here it holds no LAPACK call, and 20 executions finish."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", HANG_RUN], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0 and done.stdout.strip().endswith("done"), done.stderr[-2000:]

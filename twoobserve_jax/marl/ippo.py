@@ -10,7 +10,8 @@ Each agent acts on its own observation (``config["OBSERVATION"]``: own, sight or
 the shared actor-critic (two tanh layers of ``HIDDEN``), a categorical policy over the four
 moves; advantages by GAE; the clipped PPO loss, optax's Adam with gradient clipping and, if
 ``ANNEAL_LR``, a linearly annealed learning rate. Episodes end at ``MAX_STEPS`` (JaxMARL has no
-unbounded episodes) and reset automatically.
+unbounded episodes) and reset automatically. The layers are initialised orthogonally without
+LAPACK (``marl.orthogonal``): flax's initializer makes a vmapped train hang on XLA:CPU.
 """
 
 from __future__ import annotations
@@ -23,10 +24,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from flax.linen.initializers import constant, orthogonal
+from flax.linen.initializers import constant
 from jaxmarl.wrappers.baselines import LogWrapper
 
 from twoobserve_jax.marl.jaxmarl_env import GridworldEnv
+from twoobserve_jax.marl.orthogonal import orthogonal
 from twoobserve_jax.options import EVAL_STEP_CAP
 
 DEFAULTS = {"MAP": "tunnel_to_goal", "OBSERVATION": "own", "MAX_STEPS": 200, "NUM_ENVS": 16,
@@ -70,12 +72,33 @@ def configure(config: dict | None = None) -> dict:
         raise ValueError(f"IPPO config: unknown key(s) {', '.join(sorted(unknown))}; known: "
                          f"{', '.join(DEFAULTS)}")
     config = {**DEFAULTS, **config}
+    total = config["TOTAL_TIMESTEPS"]
+    if isinstance(total, float) and total.is_integer():  # 1e6, as YAML configs write it
+        config["TOTAL_TIMESTEPS"] = total = int(total)
+    if isinstance(total, bool) or not isinstance(total, (int, np.integer)):
+        raise ValueError(f"IPPO config: TOTAL_TIMESTEPS={total!r}: use a whole number")
     config["NUM_UPDATES"] = config["TOTAL_TIMESTEPS"] // (config["NUM_STEPS"] * config["NUM_ENVS"])
     if config["NUM_UPDATES"] < 1:
         raise ValueError(f"IPPO config: TOTAL_TIMESTEPS={config['TOTAL_TIMESTEPS']} is less "
                          f"than one rollout (NUM_STEPS x NUM_ENVS = "
                          f"{config['NUM_STEPS'] * config['NUM_ENVS']})")
+    for key in ("NUM_ENVS", "NUM_STEPS", "NUM_MINIBATCHES", "UPDATE_EPOCHS", "MAX_STEPS",
+                "HIDDEN"):
+        if isinstance(config[key], bool) or not isinstance(config[key], (int, np.integer)) \
+                or config[key] < 1:
+            raise ValueError(f"IPPO config: {key}={config[key]!r}: use a whole number >= 1")
     return config
+
+
+def check_minibatches(config: dict, n_agents: int) -> int:
+    """The minibatch size: the rollout's samples (agents x NUM_ENVS x NUM_STEPS) split into
+    NUM_MINIBATCHES equal parts, else a ValueError naming the numbers."""
+    samples = n_agents * config["NUM_ENVS"] * config["NUM_STEPS"]
+    if samples % config["NUM_MINIBATCHES"]:
+        raise ValueError(f"IPPO config: NUM_MINIBATCHES={config['NUM_MINIBATCHES']} does not "
+                         f"divide a rollout's {samples} samples ({n_agents} agents x NUM_ENVS "
+                         f"{config['NUM_ENVS']} x NUM_STEPS {config['NUM_STEPS']})")
+    return samples // config["NUM_MINIBATCHES"]
 
 
 def make_env(config: dict) -> GridworldEnv:
@@ -88,7 +111,7 @@ def make_train(config: dict | None = None):
     agents, n_agents = env.agents, env.num_agents
     n_actors = n_agents * config["NUM_ENVS"]
     network = ActorCritic(4, config["HIDDEN"])
-    minibatch = n_actors * config["NUM_STEPS"] // config["NUM_MINIBATCHES"]
+    minibatch = check_minibatches(config, n_agents)
 
     def batchify(values):  # {agent: [E, ...]} -> [n E, ...], agent-major
         return jnp.concatenate([values[a] for a in agents])
@@ -220,6 +243,16 @@ def evaluate_greedy(config: dict, params, episodes: int = 10, cap: int = EVAL_ST
     def per_seed(params, key):
         return jax.lax.map(lambda k: episode(params, k), jax.random.split(key, episodes))
 
-    seeds = jax.tree.leaves(params)[0].shape[0]
+    leaves = jax.tree.leaves(params)
+    expected = jax.tree.leaves(network.init(jax.random.PRNGKey(0),
+                                            jnp.zeros(env.observation_space(env.agents[0]).shape)))
+    if len(leaves) != len(expected) or any(
+            leaf.ndim != want.ndim + 1 or leaf.shape[1:] != want.shape
+            for leaf, want in zip(leaves, expected)):
+        raise ValueError("evaluate_greedy: params need a leading seeds axis (the output of a "
+                         "vmapped train; for one seed, jax.tree.map(lambda leaf: leaf[None], "
+                         "params)) and this config's network; got leaves of shapes "
+                         f"{[tuple(leaf.shape) for leaf in leaves][:3]}...")
+    seeds = leaves[0].shape[0]
     key = jax.random.PRNGKey(0) if sample_key is None else sample_key
     return jax.jit(jax.vmap(per_seed))(params, jax.random.split(key, seeds))

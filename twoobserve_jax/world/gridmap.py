@@ -22,6 +22,7 @@ import dataclasses
 import functools
 import importlib.resources
 import os
+import re
 
 import numpy as np
 
@@ -135,13 +136,16 @@ class GridMap:
             return (r, c), True
         return (r + dr, c + dc), False
 
-    def render(self, numbering: bool = True) -> str:
+    def render(self, numbering: bool = True, agents=None) -> str:
         """The map as box art; with ``numbering`` each free cell shows its cell number
-        instead of its start and goal marks, the cells widened to fit the largest number."""
+        instead of its start and goal marks, the cells widened to fit the largest number.
+        ``agents``: per agent its (row, column) now, or None where it has left the map: the
+        agents' digits stand where they are instead of at their starts."""
         width = max(3, len(str(self.n_free - 1))) if numbering else 3
         marks = {}
-        for k, cell in enumerate(self.starts):
-            marks[cell] = marks.get(cell, "") + str(k + 1)
+        for k, cell in enumerate(self.starts if agents is None else agents):
+            if cell is not None:
+                marks[cell] = marks.get(cell, "") + str(k + 1)
         for k, cell in enumerate(self.goals):
             marks[cell] = marks.get(cell, "") + chr(ord("a") + k)
         lines = []
@@ -210,6 +214,12 @@ class _Parser:
             self.fail(first_no, chars,
                       f"a grid line must be 4*W+1 characters long, this one is {chars}")
         for line_no, line in self.lines:
+            if len(line) < chars and line[0] == "|" and line[-1] != "|":
+                # trailing blanks are dropped when the map is read: a cell line without its
+                # right border is short
+                self.fail(line_no, chars, f"the outer border is open here: the line ends "
+                                          f"after {len(line)} characters, without the right "
+                                          f"border's '|' at character {chars}")
             if len(line) != chars:
                 self.fail(line_no, min(len(line), chars) + 1,
                           f"ragged row: {len(line)} characters where the first grid line has "
@@ -294,6 +304,10 @@ class _Parser:
                 self.fail(line_no, col, f"a start or goal in a blocked cell: {content!r}")
             self.fail(line_no, col,
                       f"unknown cell {content!r}: use '###', '.', start digits and goal letters")
+        number = re.search(r"\d{2,}", content)
+        if number:
+            self.fail(line_no, col + chars.index(number.group()),
+                      f"{number.group()!r}: agents are the digits 1-9, one digit a start")
         for offset, ch in enumerate(chars):
             if ch != " ":
                 self.mark(r, c, ch, (line_no, col + offset))
