@@ -13,7 +13,7 @@ import sys
 from twoobserve_jax.files.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir,
                                           csv_text, is_figure, write_file)
 from twoobserve_jax.files.shards import check_shard
-from twoobserve_jax.options import PAIR_TABLE_LEARNERS, SEED_LIMIT, ConfigError
+from twoobserve_jax.options import LEARNER_NAMES, PAIR_TABLE_LEARNERS, SEED_LIMIT, ConfigError
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
 
 # A run whose lower bound on steps needs longer than this at STEP_SECONDS a step is announced.
@@ -107,6 +107,10 @@ def parameter_rows(learner: str) -> list[tuple[str, str, str, str]]:
 
 
 def cmd_params(args) -> int:
+    if args.learner is None:
+        print(f"learners: {', '.join(LEARNER_NAMES)}; `twoobserve params LEARNER` lists one's "
+              f"parameters")
+        return 0
     rows = parameter_rows(args.learner)
     print(f"parameters of {args.learner} (--set NAME=VALUE, --grid NAME=V1,V2,...):")
     width = max(len(r[0]) for r in rows)
@@ -263,14 +267,14 @@ def cmd_report(args) -> int:
             check_file(path, args.force, option)
     rows = report.sweep_table(args.run, tail=args.tail, by=args.by, statistic=args.statistic,
                               sort=args.sort, descending=args.descending)
+    tail = min(args.tail, int(load_config(args.run)["episodes"]))  # the episodes it read
     if args.csv:
         write_file(args.csv, lambda p: p.write_text(csv_text(rows)), args.force, "--csv")
     if args.json:
         write_file(args.json, lambda p: p.write_text(report.to_json(
-            rows, run=str(args.run), tail=args.tail, by=args.by, statistic=args.statistic)),
+            rows, run=str(args.run), tail=tail, by=args.by, statistic=args.statistic)),
             args.force, "--json")
-    episodes = int(load_config(args.run)["episodes"])
-    print(report.markdown(rows, args.statistic, min(args.tail, episodes)), end="")
+    print(report.markdown(rows, args.statistic, tail), end="")
     return 0
 
 
@@ -324,7 +328,8 @@ def cmd_suite(args) -> int:
     from twoobserve_jax.protocols.suite import parse_caps, run_suite
 
     caps = parse_caps(args.cap)
-    maps = BUNDLED_MAPS if args.maps is None else tuple(args.maps.split(","))
+    maps = BUNDLED_MAPS if args.maps is None else tuple(
+        name for given in args.maps for name in given.split(","))
     _cache(args)
     run_suite(args.out, quick=args.quick, force=args.force, quiet=args.quiet, seeds=args.seeds,
               episodes=args.episodes, max_steps=args.max_steps, caps=caps, dtype=args.dtype,

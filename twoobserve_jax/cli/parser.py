@@ -193,9 +193,9 @@ def _protocol_parsers(sub) -> None:
                                 "js, mmdp, 2observe, cq, loc, onehot), where unbounded episodes "
                                 "take "
                                 "too long; the table says which cap each program ran with")
-            p.add_argument("--maps", default=None, metavar="MAP,MAP,...",
-                           help="the bundled maps to run, comma-separated (default: all "
-                                f"{len(BUNDLED_MAPS)})")
+            p.add_argument("--maps", action="append", default=None, metavar="MAP,MAP,...",
+                           help="the bundled maps to run, comma-separated, or the flag "
+                                f"repeated (default: all {len(BUNDLED_MAPS)})")
         _evaluation(p)
         p.add_argument("--workers", type=int, default=None,
                        help="worker processes, one core each, each running whole programs "
@@ -222,7 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("params", help="a learner's parameters: defaults and ranges",
                        formatter_class=HelpFormatter)
-    p.add_argument("learner", choices=list(LEARNER_NAMES), help="the learner")
+    p.add_argument("learner", nargs="?", choices=list(LEARNER_NAMES),
+                   help="the learner (without one: the learners)")
     p.set_defaults(func=commands.cmd_params)
 
     _run_parser(sub)

@@ -155,9 +155,9 @@ def check_episodes_end(points: Sequence[Mapping[str, Any]], max_steps: int | Non
     if max_steps is not None:
         return
     if any(p.get("epsilon", 1.0) <= 0.0 for p in points):
-        raise ConfigError("epsilon=0 with unbounded episodes (no --max-steps) can loop forever: "
-                          "a greedy policy may never reach the goal; set a step cap "
-                          "(--max-steps N / max_steps=N) or epsilon > 0")
+        raise ConfigError("epsilon=0 with unbounded episodes can loop forever: a greedy "
+                          "policy may never reach the goal; set a step cap (--max-steps N, "
+                          "max_steps=N in the API) or epsilon > 0")
 
 
 def check_seed_count(count: int) -> None:
