@@ -114,6 +114,8 @@ def figure(sizes: dict, rows: list[dict], learners, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from twoobserve_jax.analysis.plots import save
+
     maps = list(dict.fromkeys(r["map"] for r in rows))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for learner in learners:
@@ -149,7 +151,7 @@ def figure(sizes: dict, rows: list[dict], learners, path: Path) -> None:
                title=f"{metric}, IQM of the last episodes (x: refused)")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save(fig, [path])
     plt.close(fig)
 
 

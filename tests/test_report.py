@@ -139,3 +139,24 @@ def test_merged_shards_keep_their_tables(tmp_path, sweep):
         chex.assert_trees_all_equal(dict(whole), dict(merged))
     assert report.sweep_table(tmp_path / "merged", tail=10) == report.sweep_table(sweep,
                                                                                     tail=10)
+
+
+def test_the_same_figure_gives_the_same_bytes(tmp_path):
+    """No date and no random ids in a figure: a reproduced result shows as unchanged."""
+    import matplotlib.pyplot as plt
+
+    from twoobserve_jax.analysis.plots import save
+
+    def draw(folder):
+        folder.mkdir()
+        fig, ax = plt.subplots()
+        ax.fill_between([0, 1, 2], [0, 1, 0], [1, 2, 1], alpha=0.3)  # clip paths take ids
+        ax.plot([0, 1, 2], [1, 3, 2], label="a")
+        ax.legend()
+        save(fig, [folder / "f.svg", folder / "f.png"])
+        plt.close(fig)
+        return [(folder / name).read_bytes() for name in ("f.svg", "f.png")]
+
+    first, second = draw(tmp_path / "one"), draw(tmp_path / "two")
+    assert first == second
+    assert b"<dc:date>" not in first[0]

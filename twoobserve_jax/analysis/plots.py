@@ -11,6 +11,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+# SVG element ids from a fixed salt instead of random ones: the same figure, the same bytes.
+matplotlib.rcParams["svg.hashsalt"] = "twoobserve-jax"
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -22,6 +24,14 @@ LEARNER_STYLE = {"il": ("tab:blue", "il (independent)"), "js": ("tab:orange", "j
 ROWS = (("steps", "steps per episode"), ("collisions", "collisions per episode"),
         ("coordinations", "coordinations per episode"))
 MAX_POINTS = 600
+
+
+def save(fig, paths) -> None:
+    """Write ``fig`` to each path, its format by the suffix, with no date in the file: the
+    same figure gives the same bytes (an SVG's ids are salted above)."""
+    for path in paths:
+        metadata = {"Date": None} if str(path).endswith(".svg") else None
+        fig.savefig(path, dpi=110, metadata=metadata)
 
 
 def _thin(x: np.ndarray, log: bool = False):
@@ -85,8 +95,7 @@ def comparison_figure(panels: dict, styles: dict, window: int, title: str, paths
     axes[0, 0].legend(fontsize=8, loc="upper right")
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0, 0, 1, 0.97 if height >= 9 else 0.94))
-    for path in paths:
-        fig.savefig(path, dpi=110)
+    save(fig, paths)
     plt.close(fig)
 
 
@@ -130,8 +139,7 @@ def gla_distance(panels: dict, paths: list[Path]) -> None:
     fig.suptitle("What 2observe learned to observe: p(coordinate | distance) after training",
                  fontsize=11)
     fig.tight_layout(rect=(0, 0.08, 1, 0.94))
-    for path in paths:
-        fig.savefig(path, dpi=110)
+    save(fig, paths)
     plt.close(fig)
 
 
@@ -202,7 +210,7 @@ def sweep_figure(lines: list, metric: str, title: str, path: Path) -> None:
     ax.grid(alpha=0.3, which="both")
     ax.set_title("\n".join(textwrap.wrap(title, 95)), fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save(fig, [path])
     plt.close(fig)
 
 
@@ -227,5 +235,5 @@ def heatmap_figure(values: np.ndarray, axis_a: str, values_a: list, axis_b: str,
     fig.colorbar(image, ax=ax).set_label(metric)
     ax.set_title("\n".join(textwrap.wrap(title, 60)), fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save(fig, [path])
     plt.close(fig)
