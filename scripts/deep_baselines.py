@@ -85,10 +85,14 @@ def tabular_rows(suite: Path) -> list[dict]:
 
 
 def markdown(rows: list[dict], timesteps: int) -> str:
+    budgets = sorted({r["env_steps_per_seed"] for r in rows
+                      if r["learner"].startswith("IPPO") and "env_steps_per_seed" in r})
+    budget = " or ".join(f"{b:,}" for b in budgets) or "no"
     lines = ["# A deep baseline beside the tabular learners", "",
              f"Made by `python scripts/deep_baselines.py --timesteps {timesteps}`. IPPO: 10 "
-             f"seeds, {timesteps:,} environment steps each (16 environments x 128 steps a "
-             "rollout, episodes capped at 200 steps), the three observations; evaluated on the "
+             f"seeds, {budget} environment steps each (the whole rollouts that fit in "
+             f"{timesteps:,}: 16 environments x 128 steps a rollout, episodes capped at 200 "
+             "steps), the three observations; evaluated on the "
              "tabular learners' protocol: 10 episodes per seed, at most 1,000 steps, greedy "
              "(argmax) and with the trained policy sampled. Tabular rows: the committed suite "
              "(`results/suite/`, 10 seeds x 10,000 unbounded episodes, their greedy "
