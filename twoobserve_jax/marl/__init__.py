@@ -6,6 +6,10 @@
   il, 2observe's GLA and js see;
 - ``pettingzoo_env``: :class:`GridworldParallelEnv`, a PettingZoo ``ParallelEnv`` over the same
   step (NumPy in and out);
+- ``picture``: the map and its agents as an RGB image (PettingZoo's ``rgb_array``);
+- ``wrappers``: what JaxMARL's baseline scripts wrap an environment in (MAPPO's world state);
+- ``orthogonal``: orthogonal initialisation without LAPACK (a vmapped LAPACK call hangs
+  XLA:CPU's thread pool);
 - ``ippo``: independent PPO with a shared network, a pure ``make_train(config)`` in the
   single-file style of purejaxrl, and its greedy evaluation on the tabular learners' protocol.
 
