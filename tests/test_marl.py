@@ -236,12 +236,12 @@ def test_the_orthogonal_initializer_without_lapack():
 HANG_RUN = """
 import jax
 from twoobserve_jax.marl.ippo import configure, make_train
-config = configure({"MAP": "isr", "OBSERVATION": "joint", "TOTAL_TIMESTEPS": 2048,
-                    "NUM_ENVS": 8, "NUM_STEPS": 128})
+config = configure({"MAP": "isr", "OBSERVATION": "joint", "TOTAL_TIMESTEPS": 128,
+                    "NUM_ENVS": 8, "NUM_STEPS": 16})
 train = jax.jit(jax.vmap(make_train(config)))
 keys = jax.random.split(jax.random.PRNGKey(0), 10)
 assert "lapack" not in train.lower(keys).as_text()
-for call in range(20):
+for call in range(10):
     jax.block_until_ready(train(jax.random.split(jax.random.PRNGKey(call), 10)))
 print("done")
 """
@@ -250,10 +250,46 @@ print("done")
 def test_the_once_hanging_training_program_never_hangs():
     """isr, joint observation, 10 seeds vmapped: with flax's orthogonal initializer, the
     batched LAPACK QR of the seeds' initialisation hung XLA:CPU's thread pool (docs/marl.md).
-    Here it holds no LAPACK call, and 20 executions finish."""
+    Here it holds no LAPACK call, and 10 executions finish (a vmapped initialisation with
+    flax's initializer hung in the first three on a 2-core machine)."""
     import subprocess
     import sys
 
     done = subprocess.run([sys.executable, "-c", HANG_RUN], capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 0 and done.stdout.strip().endswith("done"), done.stderr[-2000:]
+
+
+def test_ippo_config_mistakes_are_refused_by_name():
+    from twoobserve_jax.marl.ippo import ActorCritic, configure, evaluate_greedy, make_train
+
+    with pytest.raises(ValueError, match=r"NUM_MINIBATCHES=3 does not divide a rollout's "
+                                         r"4096 samples \(2 agents x NUM_ENVS 16 x NUM_STEPS "
+                                         r"128\)"):
+        make_train({"NUM_MINIBATCHES": 3})
+    for key, value in (("NUM_ENVS", 0), ("UPDATE_EPOCHS", 2.5), ("HIDDEN", True)):
+        with pytest.raises(ValueError, match=f"{key}={value!r}: use a whole number >= 1"):
+            configure({key: value})
+    with pytest.raises(ValueError, match="TOTAL_TIMESTEPS='1e6': use a whole number"):
+        configure({"TOTAL_TIMESTEPS": "1e6"})
+    assert configure({"TOTAL_TIMESTEPS": 1e6})["TOTAL_TIMESTEPS"] == 1_000_000  # YAML's 1e6
+    config = {"MAP": "tunnel_to_goal", "OBSERVATION": "own"}
+    params = ActorCritic(4).init(jax.random.PRNGKey(0), jnp.zeros(25))
+    with pytest.raises(ValueError, match="evaluate_greedy: params need a leading seeds axis"):
+        evaluate_greedy(config, params)
+    greedy = evaluate_greedy(config, jax.tree.map(lambda leaf: leaf[None], params), episodes=1,
+                             cap=5)
+    assert greedy["steps"].shape == (1, 1)
+
+
+def test_the_human_render_mode_draws_in_a_window():
+    import matplotlib
+
+    matplotlib.use("Agg")  # no screen here: the window is drawn off screen
+    env = GridworldParallelEnv("isr", render_mode="human")
+    env.reset()
+    assert env.render() is None and env._window is not None
+    env.step({"agent_0": 2, "agent_1": 0})
+    env.render()
+    env.close()
+    assert env._window is None

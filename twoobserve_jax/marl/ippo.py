@@ -64,8 +64,8 @@ class Transition(NamedTuple):
 
 
 def configure(config: dict | None = None) -> dict:
-    """DEFAULTS with ``config``'s entries; an unknown key or a count that leaves no update is
-    refused by name."""
+    """DEFAULTS with ``config``'s entries; an unknown key, a count that is not a whole number
+    >= 1, or a budget that leaves no update is refused by name."""
     config = {k: v for k, v in (config or {}).items() if k != "NUM_UPDATES"}  # derived here
     unknown = set(config) - set(DEFAULTS)
     if unknown:
@@ -77,16 +77,16 @@ def configure(config: dict | None = None) -> dict:
         config["TOTAL_TIMESTEPS"] = total = int(total)
     if isinstance(total, bool) or not isinstance(total, (int, np.integer)):
         raise ValueError(f"IPPO config: TOTAL_TIMESTEPS={total!r}: use a whole number")
-    config["NUM_UPDATES"] = config["TOTAL_TIMESTEPS"] // (config["NUM_STEPS"] * config["NUM_ENVS"])
-    if config["NUM_UPDATES"] < 1:
-        raise ValueError(f"IPPO config: TOTAL_TIMESTEPS={config['TOTAL_TIMESTEPS']} is less "
-                         f"than one rollout (NUM_STEPS x NUM_ENVS = "
-                         f"{config['NUM_STEPS'] * config['NUM_ENVS']})")
     for key in ("NUM_ENVS", "NUM_STEPS", "NUM_MINIBATCHES", "UPDATE_EPOCHS", "MAX_STEPS",
                 "HIDDEN"):
         if isinstance(config[key], bool) or not isinstance(config[key], (int, np.integer)) \
                 or config[key] < 1:
             raise ValueError(f"IPPO config: {key}={config[key]!r}: use a whole number >= 1")
+    config["NUM_UPDATES"] = config["TOTAL_TIMESTEPS"] // (config["NUM_STEPS"] * config["NUM_ENVS"])
+    if config["NUM_UPDATES"] < 1:
+        raise ValueError(f"IPPO config: TOTAL_TIMESTEPS={config['TOTAL_TIMESTEPS']} is less "
+                         f"than one rollout (NUM_STEPS x NUM_ENVS = "
+                         f"{config['NUM_STEPS'] * config['NUM_ENVS']})")
     return config
 
 
