@@ -77,7 +77,7 @@ def with_line(number: int, text: str) -> str:
     (with_line(2, "+---+   +---+"), 2, 6, "outer border is open"),
     (with_line(3, "  1   .   a |"), 3, 1, "outer border is open"),
     (with_line(3, "| 1   .   a"), 3, 13, "outer border is open here: the line ends after 11"),
-    (with_line(3, "| 1  10   a |"), 3, 6, "'10': agents are the digits 1-9"),
+    (with_line(3, "| 1  10   a |"), 3, 7, "'10': agents are the digits 1-9"),
     (with_line(6, "+---+---+---"), 6, 13, "ragged"),
     (with_line(4, "+   |   +   +"), 4, 5, "corner"),
     (with_line(2, "+-------+---+"), 2, 5, "corner"),

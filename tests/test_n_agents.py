@@ -284,7 +284,7 @@ def test_cq_learns_on_three_agents():
 @pytest.mark.parametrize("cell, where, message", [
     ("1 ", "3:11", "agent 3 has no goal"),        # three starts, two goals
     ("12", "3:4", "two agents start in one cell"),
-    ("10", "3:4", "unknown character '0'"),       # agents are the digits 1-9: at most 9
+    ("10", "3:4", "'10': agents are the digits 1-9"),  # at most 9 agents
 ])
 def test_a_map_with_bad_agents_is_refused_where_it_is_wrong(cell, where, message):
     from twoobserve_jax.world.gridmap import MapError

@@ -304,9 +304,10 @@ class _Parser:
                 self.fail(line_no, col, f"a start or goal in a blocked cell: {content!r}")
             self.fail(line_no, col,
                       f"unknown cell {content!r}: use '###', '.', start digits and goal letters")
-        number = re.search(r"\d{2,}", content)
+        # "12" is the starts of agents 1 and 2 (refused: one cell); "10" would be a tenth agent
+        number = re.search(r"[1-9]\d*0\d*", content)
         if number:
-            self.fail(line_no, col + chars.index(number.group()),
+            self.fail(line_no, col + chars.index(number.group()) + 1,  # at its second digit
                       f"{number.group()!r}: agents are the digits 1-9, one digit a start")
         for offset, ch in enumerate(chars):
             if ch != " ":
