@@ -14,8 +14,9 @@ gives a global state for centralised critics (every agent's cell one-hot, and it
 
 Bad input: an unknown observation or ``max_steps`` < 1 when the environment is made; a missing
 agent, a non-integer action or one of a shape other than () or (1,) at trace time; an action's
-value outside 0..3 where it is concrete (outside a jit). Inside a jit a value cannot be checked: an out-of-range action
-is clipped by the table look-up, so check actions where they are made.
+value outside 0..3 where it is concrete (outside a jit). Inside a jit a value cannot be
+checked: an out-of-range action is clipped by the table look-up, so check actions where they
+are made.
 """
 
 from __future__ import annotations
