@@ -10,7 +10,8 @@ together in one compiled program (vmapped over the seeds), then evaluated on the
 learners' greedy protocol (10 episodes per seed, at most 1,000 steps: the slowest agent's
 steps, the agents' mean own steps, collisions, share of episodes in which every agent
 arrived), greedy (argmax) and with the trained stochastic policy sampled. The tabular rows (il,
-js, 2observe, cq) are read from results/suite/suite.json, the committed suite run.
+js, 2observe, cq) are read from results/suite/ (suite.json, and suite_run.json for the wall
+times), the committed suite run.
 """
 
 from __future__ import annotations
@@ -70,14 +71,18 @@ def in_subprocess(name: str, observation: str, args) -> dict:
 
 
 def tabular_rows(suite: Path) -> list[dict]:
-    summary = json.loads(suite.read_text())
+    """The tabular learners' rows of a suite output folder, with each job's wall time."""
+    summary = json.loads((suite / "suite.json").read_text())
+    walls = {(j["map"], j["learner"]): j["wall_seconds"]
+             for j in json.loads((suite / "suite_run.json").read_text())["jobs"]}
     rows = []
     for r in summary["rows"]:
         if r["map"] in MAPS and r["learner"] in TABULAR:
             rows.append({"map": r["map"], "learner": r["learner"],
                          "seeds": summary["protocol"]["seeds"],
                          "env_steps_per_seed": r["useful_steps"] // summary["protocol"]["seeds"],
-                         "wall_seconds": r["wall_seconds"], "greedy_steps": r["greedy_steps"],
+                         "wall_seconds": walls[(r["map"], r["learner"])],
+                         "greedy_steps": r["greedy_steps"],
                          "greedy_own_steps": r["greedy_own_steps"],
                          "greedy_collisions": r["greedy_collisions"],
                          "greedy_arrived": r["greedy_arrived"], "optimum": r["joint_optimum"]})
@@ -132,7 +137,7 @@ def main() -> int:
     root = Path(__file__).resolve().parents[1]
     rows = []
     for name in MAPS:
-        rows += [r for r in tabular_rows(root / "results/suite/suite.json") if r["map"] == name]
+        rows += [r for r in tabular_rows(root / "results/suite") if r["map"] == name]
         for observation in ("own", "sight", "joint"):
             rows.append(in_subprocess(name, observation, args))
             print(json.dumps(rows[-1]), flush=True)

@@ -32,6 +32,11 @@ TUNNELS = {2: "tunnel_to_goal", 3: "tunnel_to_goal_3", 4: "tunnel_to_goal_4"}
 READING = "## Reading"
 # The learned tables of a learner's state (not its caches, counters or detection statistics).
 LEARNED = ("q", "u", "augmented", "coordinated_q")
+ONEHOT = "2observe (features=onehot)"
+# (label, learner, static options) of each program whose values are counted.
+SIZED = [(learner, learner, {}) for learner in ("il", "js", "mmdp", "2observe")] + [
+    (ONEHOT, "2observe", {"features": "onehot"})] + [(learner, learner, {}) for learner in
+                                                   ("cq", "loc")]
 COLORS = {"il": "tab:blue", "js": "tab:orange", "mmdp": "tab:green", "2observe": "tab:red",
           "2observe (features=onehot)": "tab:purple", "cq": "tab:brown", "loc": "tab:olive"}
 
@@ -42,7 +47,7 @@ def table_sizes() -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from twoobserve_jax.learners import LEARNERS, HParams, make_learner
+    from twoobserve_jax.learners import HParams, make_learner
     from twoobserve_jax.world.gridmap import load_map
     from twoobserve_jax.world.tables import EnvTables, build_tables
 
@@ -52,16 +57,16 @@ def table_sizes() -> dict:
         tables = EnvTables(*map(jnp.asarray, build_tables(grid)))
         hp = HParams(*[jnp.broadcast_to(x, (1,)) for x in HParams.make("float32")])
         row = {"agents": n, "cells": grid.n_free}
-        for learner in LEARNERS:
-            made = make_learner(learner, tables, dtype="float32")
+        for label, learner, static in SIZED:
+            made = make_learner(learner, tables, dtype="float32", **static)
             shape = jax.eval_shape(lambda keys, made=made: made.init(keys, tables, hp),
                                    jnp.zeros((1, 2), jnp.uint32))
             fields = shape._asdict()
             leaves = [leaf for name in LEARNED if name in fields
                       for leaf in jax.tree.leaves(fields[name])]
-            row[learner] = int(sum(np.prod(leaf.shape[1:]) for leaf in leaves))
-            if row[learner] != made.n_values:
-                raise AssertionError(f"{learner} on {name}: its tables hold {row[learner]} "
+            row[label] = int(sum(np.prod(leaf.shape[1:]) for leaf in leaves))
+            if row[label] != made.n_values:
+                raise AssertionError(f"{label} on {name}: its tables hold {row[label]} "
                                      f"values, it declares {made.n_values}")
         out[name] = row
     return out
@@ -157,12 +162,14 @@ def figure(sizes: dict, rows: list[dict], learners, path: Path) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("suite", help="a `twoobserve suite` output directory (suite.json)")
+    parser.add_argument("suite", help="a `twoobserve suite` output directory (suite.json and "
+                                      "suite_run.json)")
     parser.add_argument("--out", default="results")
     args = parser.parse_args()
     from twoobserve_jax.learners import LEARNERS
 
     summary = json.loads((Path(args.suite) / "suite.json").read_text())
+    record = json.loads((Path(args.suite) / "suite_run.json").read_text())
     sizes = table_sizes()
     out = Path(args.out)
     proto = summary["protocol"]
@@ -183,8 +190,8 @@ def main() -> int:
         reading = md.read_text()[md.read_text().index(READING):]
     text = "\n".join([
         "# Two, three and four agents", "",
-        f"Made by `{summary['command']}` ({summary['wall_seconds']:.0f} s, {summary['workers']} "
-        f"workers, jax {summary['versions']['jax']}, {summary['versions']['backend']}; its "
+        f"Made by `{record['command']}` ({record['wall_seconds']:.0f} s, {record['workers']} "
+        f"workers, jax {record['versions']['jax']}, {record['versions']['backend']}; its "
         f"files are in `{args.suite}/`), then `python scripts/n_agents.py {args.suite} --out "
         f"{args.out}`.", "",
         "## State-action space", "",
@@ -192,7 +199,7 @@ def main() -> int:
         "brackets; cq's count is its prior table plus its pool of augmented rows, "
         "`augment_capacity` rows per agent). The paper's Section 4 table, extended to three "
         "and four agents:", "",
-        *size_table(sizes, LEARNERS), "",
+        *size_table(sizes, [label for label, _, _ in SIZED]), "",
         "## Every learner on the three maps", "",
         f"{proto['seeds']} seeds x {proto['episodes']:,} episodes, {episodes}, "
         f"{proto['dtype']}; per seed the mean over the last "
@@ -216,7 +223,7 @@ def main() -> int:
     md.write_text(text)
     (out / "n_agents.json").write_text(json.dumps(
         {"sizes": sizes, "protocol": proto, "rows": summary["rows"],
-         "command": summary["command"]}, indent=2))
+         "command": record["command"]}, indent=2))
     figure(sizes, summary["rows"], LEARNERS, out / "n_agents.png")
     print(f"wrote {md}, n_agents.json and n_agents.png to {out}")
     return 0

@@ -1,7 +1,8 @@
 """Across instruction-set levels the bits differ and the science does not
 (docs/reproducibility.md): a few configurations run at this machine's level and at one
 without FMA (``--xla_cpu_max_isa=AVX``), and their per-seed means of the last episodes agree
-within their spread. Also: how a level is read from the CPU's flags and ``XLA_FLAGS``."""
+within their spread. Golden cases run at emulated levels give the hashes recorded for those
+levels. Also: how a level is read from the CPU's flags and ``XLA_FLAGS``."""
 
 import json
 import os
@@ -12,6 +13,18 @@ import numpy as np
 import pytest
 
 from twoobserve_jax.primitives.backend import X86_LEVELS, cpu_level, instruction_set
+
+TESTS = os.path.dirname(os.path.abspath(__file__))
+# Golden cases run again at an emulated level: the paper's learners without FMA in both
+# arithmetics, a grid and three agents; and AVX2's one case that differs from AVX-512.
+# (`scripts/golden_hashes.py --levels AVX,AVX2` runs every case at both.)
+GOLDEN_AT = {
+    "AVX": ["test_golden.py::test_golden_hash[il]", "test_golden.py::test_golden_hash[2observe]",
+            "test_golden.py::test_golden_hash[2observe float32]",
+            "test_golden.py::test_golden_hash[il grid]",
+            "test_golden_n_agents.py::test_golden_hash[2observe 3 agents]"],
+    "AVX2": ["test_golden_n_agents.py::test_golden_hash[2observe 3 agents baseline network]"],
+}
 
 SEEDS, EPISODES, TAIL = 24, 150, 50
 CONFIGS = (("tunnel_to_goal", "il"), ("isr", "2observe"))
@@ -46,12 +59,26 @@ def test_levels_from_cpu_flags_and_xla_flags():
         assert instruction_set("--xla_cpu_max_isa=AVX512") == native
 
 
-def at_level(flags: str | None) -> dict:
+def at_level(flags: str | None, *args: str) -> subprocess.Popen:
+    """A Python process with ``XLA_FLAGS=flags`` (none: the native level) running ``args``,
+    by default the RUN script over CONFIGS."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     if flags:
         env["XLA_FLAGS"] = flags
-    return subprocess.Popen([sys.executable, "-c", RUN, json.dumps(CONFIGS)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen([sys.executable, *(args or ("-c", RUN, json.dumps(CONFIGS)))],
+                            env=env, stdout=subprocess.PIPE, text=True, cwd=TESTS,
+                            stderr=subprocess.STDOUT if args else subprocess.PIPE)
+
+
+def test_golden_cases_give_each_emulated_levels_recorded_hash():
+    if instruction_set("") != "AVX512":
+        pytest.skip(f"this CPU ({instruction_set('')}) cannot emulate AVX2 and AVX both")
+    runs = {level: at_level(f"--xla_cpu_max_isa={level}", "-m", "pytest", "-q", "-p",
+                            "no:cacheprovider", *cases) for level, cases in GOLDEN_AT.items()}
+    for level, run in runs.items():
+        output, _ = run.communicate(timeout=600)
+        assert run.returncode == 0, f"at {level}:\n{output[-3000:]}"
+        assert f"{len(GOLDEN_AT[level])} passed" in output and "skipped" not in output, output
 
 
 def test_the_metrics_agree_without_fma():

@@ -8,6 +8,7 @@ import pytest
 
 from twoobserve_jax.analysis.statistics import aggregate, moving_average, settle_episode
 from twoobserve_jax.cli.parser import main
+from twoobserve_jax.protocols.common import RUN_KEYS
 from twoobserve_jax.protocols.paper import OUTPUT_FILES
 
 
@@ -44,13 +45,16 @@ def test_summary_numbers_are_sane(quick):
         assert r["steps"] >= optima[r["map"]]  # no learner beats the optimum
         assert r["steps"] <= proto["max_steps"] and r["collisions"] >= 0
         assert 0 <= r["truncated_fraction"] <= 1 and (r["settle_episode"] is None or 0 <= r["settle_episode"] <= proto["episodes"])
-        assert r["useful_steps"] > 0 and 0 < r["utilisation"] <= 1
+        assert r["useful_steps"] > 0 and not set(RUN_KEYS) & set(r)
         if not r["learner"].startswith("2observe"):
             assert r["coordinations"] == 0
     with open(quick / "summary.csv") as handle:
         assert len(list(csv.DictReader(handle))) == len(rows)
     text = (quick / "summary.md").read_text()
     assert text.count("\n| ") >= len(rows)
+    record = json.loads((quick / "paper_run.json").read_text())
+    assert len(record["jobs"]) == len(rows) and record["wall_seconds"] > 0
+    assert all(0 < j["utilisation"] <= 1 for j in record["jobs"])
     space = (quick / "state_space.md").read_text()
     assert "2500 (25^2 x 4)" in space and "7396 (43^2 x 4)" in space and "5184" in space
 

@@ -8,6 +8,7 @@ import pytest
 
 from twoobserve_jax.cli.parser import main
 from twoobserve_jax.options import ConfigError
+from twoobserve_jax.protocols.common import RUN_KEYS
 from twoobserve_jax.protocols.suite import OUTPUT_FILES, PROGRAMS, parse_caps
 from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS
 
@@ -44,7 +45,6 @@ def test_numbers_are_finite_and_in_range(quick):
         assert r["longest_episode"] <= cap and r["useful_steps"] > 0
         assert r["settle_episode"] is None or \
             0 <= r["settle_episode"] <= summary["protocol"]["episodes"]
-        assert r["wall_seconds"] > 0
         if r["learner"] in ("il", "js", "mmdp"):
             assert r["coordinations"] == 0  # they have no coordination mechanism
         assert 0 <= r["greedy_arrived"] <= 1 and r["greedy_own_steps_low"] <= \
@@ -53,6 +53,13 @@ def test_numbers_are_finite_and_in_range(quick):
         assert len(list(csv.DictReader(handle))) == len(rows)
     text = (quick / "suite.md").read_text()
     assert "cmu (cap 1,500)" in text and text.count("\n| cmu |") == len(PROGRAMS)
+    record = json.loads((quick / "suite_run.json").read_text())
+    assert {(j["map"], j["learner"]) for j in record["jobs"]} == {
+        (r["map"], r["learner"]) for r in rows}
+    assert all(j["wall_seconds"] > 0 and 0 < j["utilisation"] <= 1 for j in record["jobs"])
+    assert record["command"].startswith("twoobserve suite") and "instruction_set" in \
+        record["versions"]
+    assert not set(RUN_KEYS) & set(rows[0])  # the metrics hold nothing of how the run went
 
 
 def test_refuses_existing_files_and_bad_caps(quick, capsys):

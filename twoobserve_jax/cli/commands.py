@@ -320,7 +320,7 @@ def cmd_paper(args) -> int:
               seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
               evaluation=args.eval,
               dtype=args.dtype, workers=args.workers, pin=args.pin,
-              command=" ".join(["twoobserve", *sys.argv[1:]]))
+              command=recorded_command(args.argv))
     return 0
 
 
@@ -336,8 +336,23 @@ def cmd_suite(args) -> int:
               maps=maps,
               evaluation=args.eval,
               workers=args.workers, pin=args.pin,
-              command=" ".join(["twoobserve", *sys.argv[1:]]) if args.pin else None)
+              command=recorded_command(args.argv))
     return 0
+
+
+def recorded_command(argv) -> str:
+    """The command line as a protocol's run record keeps it: an absolute ``--out`` is written
+    OUT, so that the record names no folder of the machine it ran on."""
+    words, previous = ["twoobserve"], None
+    for word in argv:
+        name, equals, value = word.partition("=")
+        if previous == "--out" and os.path.isabs(word):
+            word = "OUT"
+        elif name == "--out" and equals and os.path.isabs(value):
+            word = "--out=OUT"
+        words.append(word)
+        previous = word
+    return " ".join(words)
 
 
 def _cache(args) -> None:

@@ -242,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     # Only a process started as the command pins itself to a core; main([...]) called from
     # Python (a test, a notebook) leaves its caller's threads where they are.
     args.pin = argv is None
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what the run records
     # Ctrl-C works even where the shell started us with SIGINT ignored (a background job),
     # and a scheduler's SIGTERM stops a run as cleanly: nothing half-written is left.
     previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)

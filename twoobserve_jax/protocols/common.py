@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from twoobserve_jax.files.outputs import write_atomically
+from twoobserve_jax.files.results import versions
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
                                     DEFAULT_SEEDS, DEFAULT_TAIL, DEFAULT_WINDOW)
 from twoobserve_jax.run.config import check_counts, check_dtype, check_evaluation
@@ -128,6 +129,23 @@ def run_jobs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
     results = WorkerPool(workers).run(run_job, [(j, proto, quiet, True, str(store))
                                                     for j in ordered])
     return {(j[0], j[1]): r for j, r in zip(ordered, results)}
+
+
+# What a job's outcome says of how it ran rather than of what it learned. These go into the
+# run record, apart from the metrics, so that a reproduced result's files are unchanged.
+RUN_KEYS = ("wall_seconds", "compile_seconds", "utilisation", "executed_lane_steps")
+
+
+def run_record(command: str, wall: float, outcomes: dict, workers: int | None) -> dict:
+    """How a protocol ran, the contents of its ``*_run.json``: the command, the wall time,
+    the worker count, each job's times and the versions. ``outcomes``: run_jobs's result."""
+    return {"command": command, "wall_seconds": wall, "workers": job_workers(workers),
+            "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
+            "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
+            "compile_seconds": sum(o["compile_seconds"] for o in outcomes.values()),
+            "jobs": [{"map": map_name, "learner": label, **{k: o[k] for k in RUN_KEYS}}
+                     for (map_name, label), o in outcomes.items()],
+            "versions": versions()}
 
 
 def remove_records(store: Path) -> None:

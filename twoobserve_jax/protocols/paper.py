@@ -9,7 +9,9 @@ directory:
 - summary.md / summary.csv: last-episode statistics per map x learner (ablation included);
 - state_space.md: the paper's Section 4 table from the learners' actual sizes;
 - gla_distance.png: what 2observe's GLAs learned, p(coordinate) per distance;
-- paper.json: the same numbers, the protocol and the timings, machine-readable.
+- paper.json: the same numbers and the protocol, machine-readable;
+- paper_run.json: how the run went: its command, wall and compile times, workers, versions.
+  Only this file changes when the same protocol is run again, elsewhere or later.
 
 ``--quick`` runs 3 seeds x 1,000 episodes with a 5,000-step cap: the same files, fast (a
 smoke test, not the paper's protocol: the cap keeps trapped lanes short).
@@ -33,18 +35,17 @@ import numpy as np
 from twoobserve_jax.analysis.plots import figure3, gla_distance
 from twoobserve_jax.analysis.statistics import greedy_summary, settle_text, summarise, window_text
 from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
-from twoobserve_jax.files.results import versions
 from twoobserve_jax.learners import gla, sizes
 from twoobserve_jax.learners.features import make_feature_map
 from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
-from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
-                                             job_workers, run_jobs)
+from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records, run_jobs,
+                                             run_record)
 from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
 from twoobserve_jax.world.search import joint_optimum_of
 from twoobserve_jax.world.tables import build_tables
 
 OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
-                "gla_distance.png", "paper.json")
+                "gla_distance.png", "paper.json", "paper_run.json")
 ABLATIONS = {"2observe (features=onehot)": {"features": "onehot"},
              "2observe (danger=imminent)": {"danger": "imminent"}}
 QUICK = {"seeds": 3, "episodes": 1_000, "max_steps": 5_000, "window": 20, "tail": 200}
@@ -66,7 +67,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
             for label, learner, params in configs]
     store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
     outcomes = run_jobs(jobs, proto, quiet, workers, pin, store)
-    curves, rows, runs, gla_panels, optima = {}, [], [], {}, {}
+    curves, rows, gla_panels, optima = {}, [], {}, {}
     for map_name in maps:
         grid = load_map(map_name)
         tables = build_tables(grid)
@@ -81,15 +82,9 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
             row = {"map": map_name, "learner": label,
                    **summarise(metrics, proto["tail"], proto["window"]),
                    **(greedy_summary(result["evaluation"]) if result.get("evaluation") else {}),
-                   "wall_seconds": result["wall_seconds"],
-                   "compile_seconds": result["compile_seconds"],
-                   "utilisation": result["utilisation"],
                    "longest_episode": int(metrics["steps"].max()),
                    "longest_lane_steps": int(metrics["steps"].sum(1).max())}
             rows.append(row)
-            runs.append({"map": map_name, "learner": label, "params": params,
-                         **{k: result[k] for k in ("wall_seconds", "compile_seconds",
-                                                   "useful_steps", "executed_lane_steps")}})
             if learner == "2observe" and params.get("danger", "possible") == "possible":
                 features = params.get("features", "distance")
                 gla_curves[f"features={features}"] = coordination_by_distance(
@@ -97,14 +92,10 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
         gla_panels[map_name] = {**danger_by_distance(tables), "curves": gla_curves}
     wall = time.perf_counter() - start
 
-    summary = {"protocol": proto, "maps": list(maps), "command": command or "twoobserve paper",
-               "rows": rows, "runs": runs, "joint_optima": optima, "wall_seconds": wall,
-               "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
-               "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
-               "workers": job_workers(workers),
-               "compile_seconds": sum(r["compile_seconds"] for r in runs),
-               "state_space": {m: sizes(m) for m in maps}, "versions": versions()}
-    _write_all(out, curves, summary, gla_panels, proto)
+    summary = {"protocol": proto, "maps": list(maps), "rows": rows, "joint_optima": optima,
+               "state_space": {m: sizes(m) for m in maps}}
+    record = run_record(command or "twoobserve paper", wall, outcomes, workers)
+    _write_all(out, curves, summary, record, gla_panels, proto)
     remove_records(store)
     if not quiet:
         print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
@@ -155,20 +146,12 @@ def _summary_markdown(summary: dict) -> str:
              f"interquartile mean (IQM) with its 95% stratified bootstrap interval in brackets "
              f"(2,000 resamples, fixed seed), then the mean and the min-max. 'settles' is the "
              f"episode from which the IQM of the seeds' steps ({window_text(proto['window'])}) "
-             f"stays within 10% of its final value ('no': never). Made by "
-             f"`{summary['command']}` "
-             + (f"(which took {summary['reused_programs']} of its {len(summary['rows'])} "
-                f"programs from finished runs kept in OUT/.programs: the wall time below is "
-                f"the rest; the programs' own times add up to "
-                f"{summary['programs_wall_seconds']:.0f} s) " if summary.get("reused_programs")
-                else "")
-             + f"in {summary['wall_seconds']:.0f} s with {summary.get('workers', 1)} worker "
-             f"process(es) "
-             f"(jax {summary['versions']['jax']}, {summary['versions']['backend']}).",
+             f"stays within 10% of its final value ('no': never). How the run went (its "
+             f"command, wall and compile times, workers and versions): paper_run.json.",
              "",
              "| map | learner | steps | collisions | coordinations | settles | truncated | "
-             "useful steps | longest episode | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "useful steps | longest episode |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in summary["rows"]:
         def cell(name):
             return (f"**{r[name + '_iqm']:.2f}** [{r[name + '_iqm_low']:.2f}, "
@@ -177,7 +160,7 @@ def _summary_markdown(summary: dict) -> str:
         lines.append(f"| {r['map']} | {r['learner']} | {cell('steps')} | {cell('collisions')} | "
                      f"{cell('coordinations')} | {settle_text(r['settle_episode'])} | "
                      f"{100 * r['truncated_fraction']:.2f}% | {r['useful_steps']:,} | "
-                     f"{r.get('longest_episode', 0):,} | {r['wall_seconds']:.1f} |")
+                     f"{r.get('longest_episode', 0):,} |")
     lines += ["", "Joint optima (breadth-first search): " + ", ".join(
         f"{m} {v}" for m, v in summary["joint_optima"].items()), ""]
     return "\n".join(lines)
@@ -203,7 +186,7 @@ def _state_space_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_all(out: Path, curves, summary, gla_panels, proto) -> None:
+def _write_all(out: Path, curves, summary, record, gla_panels, proto) -> None:
     """Write every file into a temporary directory inside ``out``, then move each into place."""
     def write(tmp: Path) -> None:
         figure3(curves, summary["joint_optima"], proto["window"], proto["seeds"],
@@ -213,6 +196,7 @@ def _write_all(out: Path, curves, summary, gla_panels, proto) -> None:
         (tmp / "summary.csv").write_text(csv_text(summary["rows"]))
         (tmp / "state_space.md").write_text(_state_space_markdown(summary))
         (tmp / "paper.json").write_text(json.dumps(summary, indent=2, default=jsonable))
+        (tmp / "paper_run.json").write_text(json.dumps(record, indent=2, default=jsonable))
 
     replace_files(out, OUTPUT_FILES, write)
 

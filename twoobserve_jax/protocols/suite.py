@@ -9,8 +9,9 @@ job that would not fit in memory (js and mmdp on four agents) is not run: its ro
 
 - suite.md / suite.csv / suite.json: per map and learner, over the last episodes of each
   seed, steps, collisions and coordinations (IQM over seeds with its 95% bootstrap
-  interval), the settle episode, the step cap used, useful steps, the longest episode and
-  the job's wall time;
+  interval), the settle episode, the step cap used, useful steps and the longest episode;
+- suite_run.json: how the run went: its command, each job's wall and compile time, the
+  workers and the versions (the only file that changes when the suite is run again);
 - suite.png: the maps as columns, steps / collisions / coordinations as rows (Figure 3's
   layout).
 
@@ -33,15 +34,14 @@ from twoobserve_jax.analysis.plots import LEARNER_STYLE, comparison_figure
 from twoobserve_jax.analysis.statistics import (STATISTIC_TEXT, greedy_summary, greedy_text,
                                                 settle_text, summarise, window_text)
 from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
-from twoobserve_jax.files.results import versions
 from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax.options import DEFAULT_DTYPE, EVAL_STEP_CAP, ConfigError
-from twoobserve_jax.protocols.common import (job_workers, jsonable, memory_refusal, protocol,
-                                             remove_records, run_jobs)
+from twoobserve_jax.protocols.common import (jsonable, memory_refusal, protocol, remove_records,
+                                             run_jobs, run_record)
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
 from twoobserve_jax.world.search import joint_optimum_of
 
-OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite.png")
+OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite_run.json", "suite.png")
 ONEHOT = "2observe (features=onehot)"
 PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
     (ONEHOT, "2observe", {"features": "onehot"})]
@@ -130,22 +130,17 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
                          **summarise(metrics, proto["tail"], proto["window"]),
                          **(greedy_summary(result["evaluation"]) if result.get("evaluation")
                             else {}),
-                         "longest_episode": int(metrics["steps"].max()),
-                         "wall_seconds": result["wall_seconds"],
-                         "compile_seconds": result["compile_seconds"],
-                         "utilisation": result["utilisation"]})
+                         "longest_episode": int(metrics["steps"].max())})
     wall = time.perf_counter() - start
     summary = {"protocol": proto, "caps": caps, "maps": list(maps), "rows": rows,
-               "joint_optima": optima, "wall_seconds": wall,
-               "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
-               "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
-               "workers": job_workers(workers),
-               "command": command or "twoobserve suite", "versions": versions()}
+               "joint_optima": optima}
+    record = run_record(command or "twoobserve suite", wall, outcomes, workers)
 
     def write(tmp: Path) -> None:
         (tmp / "suite.md").write_text(markdown(summary))
         (tmp / "suite.csv").write_text(csv_text(rows))
         (tmp / "suite.json").write_text(json.dumps(summary, indent=2, default=jsonable))
+        (tmp / "suite_run.json").write_text(json.dumps(record, indent=2, default=jsonable))
         comparison_figure(curves, STYLES, proto["window"],
                           f"twoobserve suite: {proto['seeds']} seeds x {proto['episodes']:,} "
                           f"episodes per map; {window_text(proto['window'])}; "
@@ -177,15 +172,8 @@ def markdown(summary: dict) -> str:
              f"over seeds the interquartile mean with its 95% stratified bootstrap interval. "
              f"'settles': the episode from which the IQM of the seeds' steps "
              f"({window_text(proto['window'])}) stays within 10% of its final value ('no': "
-             f"never). Made by "
-             f"`{summary['command']}` "
-             + (f"(which took {summary['reused_programs']} of its {len(summary['rows'])} "
-                f"programs from earlier invocations' finished runs kept in OUT/.programs; "
-                f"the programs' own times add up to {summary['programs_wall_seconds']:,.0f} s) "
-                if summary.get("reused_programs") else "")
-             + f"in {summary['wall_seconds']:.0f} s with "
-             f"{summary['workers']} worker process(es) (jax {summary['versions']['jax']}, "
-             f"{summary['versions']['backend']})."
+             f"never). How the run went (its command, times, workers and versions): "
+             f"suite_run.json."
              + (f" Greedy: {proto['evaluation']} evaluation episodes per seed after training "
                 f"(epsilon 0, nothing learns, at most {EVAL_STEP_CAP:,} steps each); 'greedy "
                 f"own steps' is the mean over agents of their own steps to the goal (the cap "
@@ -196,13 +184,13 @@ def markdown(summary: dict) -> str:
                 "memory available." if any(r["refused"] for r in summary["rows"]) else ""), "",
              "| map | cells | agents | learner | cap | steps (optimum) | collisions | "
              "coordinations | greedy own steps (arrived) | greedy collisions | settles | "
-             "useful steps | longest episode | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "useful steps | longest episode |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary["rows"]:
         if r["refused"]:
             lines.append(f"| {r['map']} | {r['cells']} | {r['agents']} | {r['learner']} | - | "
                          f"refused: {r['refused']} ({r['joint_optimum']}) |"
-                         + " - |" * 8)
+                         + " - |" * 7)
             continue
 
         def cell(name):
@@ -215,6 +203,5 @@ def markdown(summary: dict) -> str:
                      f"{greedy_text(r) if 'greedy_arrived' in r else '-'} | "
                      f"{format(r['greedy_collisions'], '.2f') if 'greedy_arrived' in r else '-'}"
                      f" | {settle_text(r['settle_episode'])} | "
-                     f"{r['useful_steps']:,} | {r['longest_episode']:,} | "
-                     f"{r['wall_seconds']:.1f} |")
+                     f"{r['useful_steps']:,} | {r['longest_episode']:,} |")
     return "\n".join(lines) + "\n"
