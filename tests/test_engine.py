@@ -143,8 +143,9 @@ def test_one_kernel_blocks_give_the_thunk_runtimes_results_bit_for_bit(name, par
             np.asarray(value).tobytes(), field
 
 
+# The default feedback runs in the network case; the golden hashes run it alone throughout.
 @pytest.mark.parametrize("map_name,params", [
-    ("two_robot", {}), ("two_robot", {"gla_feedback": "return_baseline"}),
+    ("two_robot", {"gla_feedback": "return_baseline"}),
     ("two_robot", {"gla_network": "4-1", "gla_optimizer": "adam"}), ("tunnel_to_goal_3", {})])
 def test_a_single_lanes_branches_give_the_batched_results_bit_for_bit(map_name, params,
                                                                       monkeypatch):
