@@ -7,6 +7,7 @@ parsed here and run in their --quick forms by test_paper.py and test_suite.py.""
 
 import re
 import shlex
+import time
 from pathlib import Path
 
 import pytest
@@ -49,8 +50,36 @@ def expand(argv: list[str]) -> list[str]:
     return out
 
 
-def short_form(argv: list[str]) -> list[str]:
+# A job array's options that only Slurm takes: a Slurm example runs with --submit local.
+SLURM_ONLY = ("--slurm-partition", "--slurm-gpus", "--slurm-extra")
+
+
+def on_this_machine(argv: list[str]) -> list[str]:
+    """A --submit slurm example as --submit local, with at most two shards."""
     argv = list(argv)
+    if "--submit" in argv:
+        argv[argv.index("--submit") + 1] = "local"
+        for flag in SLURM_ONLY:
+            while flag in argv:
+                del argv[argv.index(flag):argv.index(flag) + 2]
+        if "--shards" in argv:
+            argv[argv.index("--shards") + 1] = "2"
+    return argv
+
+
+def collected(argv: list[str]) -> bool:
+    """`twoobserve collect OUT` once the detached run's shards have ended."""
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        status = main(argv)
+        if status != 3:  # 3: some shards still running
+            return status == 0
+        time.sleep(1)
+    return False
+
+
+def short_form(argv: list[str]) -> list[str]:
+    argv = on_this_machine(argv)
     for flag, value in SHORT.items():
         if flag in argv:
             argv[argv.index(flag) + 1] = value
@@ -92,6 +121,9 @@ def test_every_command_runs(page, tmp_path, monkeypatch):
                 assert main(short_form(argv)) == 0, argv
             continue
         if "--resume" in argv:  # the checkpointed run before it finished: nothing to resume
+            continue
+        if argv[0] == "collect":
+            assert collected(argv), argv
             continue
         assert main(short_form(argv)) == 0, argv
 

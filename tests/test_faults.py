@@ -1,5 +1,4 @@
-"""Faults of processes never hang a user, and leave nothing behind; the Slurm-style shards
-example merges to the one-process result."""
+"""Faults of processes never hang a user, and leave nothing behind."""
 
 import os
 import signal
@@ -7,10 +6,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
-
-from twoobserve_jax.files.results import load_result
 
 ROOT = Path(__file__).resolve().parents[1]
 LONG = ["run", "--map", "tunnel_to_goal", "--learner", "il", "--seeds", "4", "--episodes",
@@ -117,30 +112,3 @@ def test_a_script_without_a_main_guard_can_use_workers(tmp_path):
     assert _leftovers(tmp_path) == []
 
 
-def test_the_slurm_example_merges_to_the_one_process_result(tmp_path):
-    env = {**_environment(tmp_path), "SEEDS": "3", "EPISODES": "40",
-           "OUT": str(tmp_path / "sweep"), "SLURM_ARRAY_TASK_COUNT": "2",
-           "PATH": os.path.dirname(sys.executable) + os.pathsep + os.environ["PATH"]}
-    tasks = [subprocess.Popen(["bash", str(ROOT / "examples" / "slurm_shard.sh")],
-                              env={**env, "SLURM_ARRAY_TASK_ID": str(i)}, stderr=subprocess.PIPE,
-                              text=True) for i in range(2)]
-    for task in tasks:
-        _, err = task.communicate(timeout=600)
-        assert task.returncode == 0, err[-3000:]
-    parts = sorted(str(p) for p in (tmp_path / "sweep.parts").iterdir())
-    merged = subprocess.run([sys.executable, "-m", "twoobserve_jax", "merge", *parts, "--out",
-                             str(tmp_path / "sweep")], capture_output=True, text=True,
-                            timeout=120)
-    assert merged.returncode == 0, merged.stderr
-    whole = subprocess.run([sys.executable, "-m", "twoobserve_jax", "run", "--map", "isr",
-                            "--learner", "2observe", "--seeds", "3", "--episodes", "40",
-                            "--grid", "alpha=0.02,0.05,0.1", "--workers", "1", "--quiet",
-                            "--out", str(tmp_path / "whole")], capture_output=True, text=True,
-                           timeout=600, env=env)
-    assert whole.returncode == 0, whole.stderr
-    one, _ = load_result(tmp_path / "whole")
-    two, config = load_result(tmp_path / "sweep")
-    assert set(one) == set(two)
-    for name in one:
-        assert np.array_equal(one[name], two[name]), name
-    assert len(config["merged_from"]) == 2

@@ -31,6 +31,7 @@ from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVA
                                     DEFAULT_SEEDS, DEFAULT_TAIL, DEFAULT_WINDOW, DTYPES,
                                     EVAL_STEP_CAP, LEARNER_NAMES, ConfigError, as_flags)
 from twoobserve_jax.processes.pool import WorkerFailed
+from twoobserve_jax.processes.submission import ShardFailed
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, MapError
 
 METRICS = ("steps, collisions, wall_bumps, coordinations, truncated, returns (mean over agents) "
@@ -76,8 +77,10 @@ def _evaluation(p) -> None:
 
 
 def _run_parser(sub) -> None:
+    # Options by their full names only: a submitted run passes its arguments on to its
+    # shards, less the submission's own options (commands.without_options).
     p = sub.add_parser("run", help="run one learner's grid of hyperparameters x seeds",
-                       formatter_class=HelpFormatter)
+                       formatter_class=HelpFormatter, allow_abbrev=False)
     p.add_argument("--map", required=True,
                    help=f"a bundled map ({', '.join(BUNDLED_MAPS)}) or a map file")
     p.add_argument("--learner", required=True, choices=list(LEARNER_NAMES),
@@ -118,8 +121,36 @@ def _run_parser(sub) -> None:
                         "are refused); bit-identical to an uninterrupted run (default: start "
                         "anew)")
     p.add_argument("--out", required=True, help="the result directory to write")
+    _submission(p)
     _common(p, force="replace a non-empty --out")
     p.set_defaults(func=commands.cmd_run)
+
+
+def _submission(p, run: bool = True) -> None:
+    """The options of a run (``run``) or a protocol submitted as a job array
+    (processes.submission)."""
+    g = p.add_argument_group("a job array on a scheduler (the `cluster` extra: submitit)")
+    if run:
+        g.add_argument("--submit", choices=("local", "slurm"),
+                       help="run the lanes as --shards jobs of a job array: on Slurm, or as "
+                            "processes of this machine (local); merged into --out when all "
+                            "end")
+        g.add_argument("--shards", type=int, help="the job array's size: shards of the lanes")
+        g.add_argument("--detach", action="store_true",
+                       help="return once submitted; `twoobserve collect OUT` merges later")
+    else:
+        g.add_argument("--submit", choices=("local", "slurm"),
+                       help="run the jobs (one per table row) as a job array: on Slurm, or "
+                            "as processes of this machine (local), instead of --workers")
+    g.add_argument("--retries", type=int, default=1,
+                   help="submit a failed or preempted shard again this many times")
+    g.add_argument("--slurm-partition", help="Slurm's --partition")
+    g.add_argument("--slurm-time", type=int, metavar="MINUTES",
+                   help="each job's time limit in minutes (Slurm's --time)")
+    g.add_argument("--slurm-cpus", type=int, default=1, help="CPUs a job (--cpus-per-task)")
+    g.add_argument("--slurm-gpus", type=int, help="GPUs a job (--gpus-per-node)")
+    g.add_argument("--slurm-extra", action="append", metavar="KEY=VALUE",
+                   help="any other sbatch option, e.g. account=myproject or qos=long")
 
 
 def _reading_parsers(sub) -> None:
@@ -129,6 +160,11 @@ def _reading_parsers(sub) -> None:
     p.add_argument("--out", required=True, help="the merged result directory to write")
     _common(p, dtype=False, cache=False, quiet="", force="replace a non-empty --out")
     p.set_defaults(func=commands.cmd_merge)
+
+    p = sub.add_parser("collect", help="merge a detached --submit run's shards",
+                       formatter_class=HelpFormatter)
+    p.add_argument("out", help="the --out of the submitted run")
+    p.set_defaults(func=commands.cmd_collect)
 
     p = sub.add_parser("report", help="a sweep's table: one row per grid point",
                        formatter_class=HelpFormatter)
@@ -200,6 +236,7 @@ def _protocol_parsers(sub) -> None:
         p.add_argument("--workers", type=int, default=None,
                        help="worker processes, one core each, each running whole programs "
                             "(default: one per core)")
+        _submission(p, run=False)
         _common(p, quiet="no progress output", force="replace the files in a non-empty --out")
         p.set_defaults(func=commands.cmd_paper if name == "paper" else commands.cmd_suite)
 
@@ -253,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
             FileNotFoundError) as error:
         print(f"twoobserve: error: {as_flags(str(error))}", file=sys.stderr)
         return 2
-    except WorkerFailed as error:
+    except (WorkerFailed, ShardFailed) as error:
         print(f"twoobserve: error: {error}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

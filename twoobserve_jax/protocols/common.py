@@ -17,6 +17,7 @@ import hashlib
 import json
 import pickle
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -113,13 +114,28 @@ def memory_refusal(job, proto: dict):
     return None
 
 
+def run_packed_job(packed: tuple) -> dict:
+    """run_job(*packed): one argument, as a job array passes it."""
+    return run_job(*packed)
+
+
 def run_jobs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
-                 store: Path) -> dict:
+             store: Path, submission: dict | None = None) -> dict:
     """{(map, label): run_job(...)} for every job, ``workers`` at a time, each worker
-    pinned to a core of its own."""
+    pinned to a core of its own; or, with ``submission`` ({"scheduler", "options",
+    "retries"}), as one job array on that scheduler (processes.submission)."""
     from twoobserve_jax.processes import cores
     from twoobserve_jax.processes.pool import WorkerPool
 
+    if submission is not None and jobs:
+        from twoobserve_jax.processes.submission import run_array
+
+        packed = [(j, proto, True, True, str(store)) for j in jobs]
+        say = (lambda line: None) if quiet else (lambda line: print(line, file=sys.stderr))
+        results = run_array(submission["scheduler"], submission["options"],
+                            submission["retries"], run_packed_job, packed,
+                            store / "submitit", "job", say)
+        return {(j[0], j[1]): r for j, r in zip(jobs, results)}
     workers = min(job_workers(workers), len(jobs))
     if workers == 1:
         if pin:

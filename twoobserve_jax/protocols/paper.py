@@ -55,10 +55,13 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
               quiet: bool = False, seeds: int | None = None, episodes: int | None = None,
               max_steps: int | None = None, maps=PAPER_MAPS,
               command: str | None = None, dtype: str = DEFAULT_DTYPE,
-              workers: int | None = None, pin: bool = False, evaluation: int | None = None) -> dict:
+              workers: int | None = None, pin: bool = False, evaluation: int | None = None,
+              submission: dict | None = None) -> dict:
     """Run the protocol and write the files; returns the machine-readable summary.
     ``workers`` processes (default: one per core) run the jobs, each pinned to a core;
-    with one worker the jobs run in this process, pinned to its core only if ``pin``."""
+    with one worker the jobs run in this process, pinned to its core only if ``pin``.
+    ``submission`` ({"scheduler", "options", "retries"}): the jobs run as a job array on a
+    scheduler instead (processes.submission)."""
     out = check_protocol_dir(out, OUTPUT_FILES, force)
     proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     start = time.perf_counter()
@@ -66,7 +69,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     jobs = [(map_name, label, learner, params, proto["max_steps"]) for map_name in maps
             for label, learner, params in configs]
     store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
-    outcomes = run_jobs(jobs, proto, quiet, workers, pin, store)
+    outcomes = run_jobs(jobs, proto, quiet, workers, pin, store, submission)
     curves, rows, gla_panels, optima = {}, [], {}, {}
     for map_name in maps:
         grid = load_map(map_name)

@@ -90,8 +90,9 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
               max_steps: int | None = None, caps: dict[str, int] | None = None,
               maps=BUNDLED_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
               pin: bool = False, command: str | None = None,
-              evaluation: int | None = None) -> dict:
-    """Run every program and write the files; returns the machine-readable summary."""
+              evaluation: int | None = None, submission: dict | None = None) -> dict:
+    """Run every program and write the files; returns the machine-readable summary.
+    ``submission``: as run_paper's, the jobs as a job array on a scheduler."""
     maps = check_maps(maps)
     out = check_protocol_dir(out, OUTPUT_FILES, force)
     proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
@@ -109,7 +110,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     refused = {(j[0], j[1]): r for j in jobs if (r := memory_refusal(j, proto)) is not None}
     store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
     outcomes = run_jobs([j for j in jobs if (j[0], j[1]) not in refused], proto, quiet,
-                        workers, pin, store)
+                        workers, pin, store, submission)
     rows, curves, optima = [], {}, {}
     for name in maps:
         grid = load_map(name)
