@@ -31,6 +31,9 @@
    (scripts/benchmark_marl.py).
 10. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
    time, from the JAX profiler's trace of one block.
+11. loops: il and 2observe as the plain numba loops a user would write, validated against the
+   engine over many seeds, and the engine's one-lane step against theirs, alternating rounds
+   (scripts/benchmark_loops.py; numba is in the `benchmark` extra).
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
 Speed belongs here, never in a timed test: these machines are shared and noisy.
@@ -49,6 +52,7 @@ import tempfile
 import time
 
 import benchmark_agents
+import benchmark_loops
 import benchmark_marl
 
 MAPS = ("tunnel_to_goal", "two_robot", "isr")
@@ -370,96 +374,97 @@ def in_subprocess(args: list[str], env: dict) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def main() -> int:
+# What a part measures in a process of its own: --_part NAME runs PARTS_HERE[NAME](args).
+PARTS_HERE = {
+    "kernels": lambda args: measure_kernels(),
+    "latency": lambda args: measure_latency(),
+    "grid": lambda args: measure_grid(args.seeds, args.episodes, args.max_steps),
+    "maps": lambda args: measure_maps(),
+    "sparse": lambda args: measure_sparse(),
+    "cq_sweep": lambda args: measure_cq_sweep(),
+    "profile": lambda args: measure_profile(),
+    "sweep": lambda args: measure_sweep(args._learner, args.sweep_episodes,
+                                        args.sweep_max_steps),
+    "marl": lambda args: benchmark_marl.measure(),
+    "agents_one_lane": lambda args: benchmark_agents.measure_one_lane(),
+    "agents_sweep": lambda args: benchmark_agents.measure_sweep(
+        args._learner.split(":")[0], int(args._learner.split(":")[1])),
+}
+# What each --parts name adds to the report: {key: its figures}, from ``run(part, learner,
+# env=None)``, which runs PARTS_HERE[part] in a fresh process.
+PARTS = {
+    "kernels": lambda run, args: {"kernels": run("kernels")},
+    "latency": lambda run, args: {"latency": run("latency")},
+    "grid": lambda run, args: {"grid_cold": run("grid"), "grid_warm": run("grid")},
+    "sweep": lambda run, args: {"sweep": [run("sweep", learner)
+                                          for learner in ("il", "2observe")]},
+    "listing": lambda run, args: {"listing": measure_listing()},
+    "maps": lambda run, args: {"maps": run("maps")},
+    "sparse": lambda run, args: {"sparse": run("sparse"), "cq_sweep": run("cq_sweep")},
+    "loops": lambda run, args: {"loops": benchmark_loops.measure(
+        args.loop_rounds, args.loop_seeds, args.loop_episodes,
+        tail=min(100, args.loop_episodes), speed_episodes=args.loop_speed_episodes)},
+    "agents": lambda run, args: {
+        "agents_one_lane": run("agents_one_lane"),
+        "agents_sweep": [run("agents_sweep", f"{learner}:{n}")
+                         for learner in benchmark_agents.AGENT_LEARNERS
+                         for n in benchmark_agents.AGENT_MAPS]},
+    "marl": lambda run, args: {"marl": run("marl")},
+    "profile": lambda run, args: {"profile": run("profile", env={
+        "XLA_FLAGS": "--xla_cpu_enable_xprof_traceme=true"})},
+}
+DEFAULT_PARTS = "kernels,latency,grid,sweep,maps,listing,sparse,loops"
+
+
+def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", help="also write the figures to this JSON file")
-    parser.add_argument("--parts", default="kernels,latency,grid,sweep,maps,listing,sparse")
+    parser.add_argument("--parts", default=DEFAULT_PARTS,
+                        help=f"comma-separated, of {', '.join(PARTS)}")
     parser.add_argument("--seeds", type=int, default=10, help="paper grid seeds")
     parser.add_argument("--episodes", type=int, default=10_000, help="paper grid episodes")
     parser.add_argument("--sweep-episodes", type=int, default=300)
     parser.add_argument("--max-steps", type=int, default=None,
                         help="paper grid step cap (default: none, the paper's protocol)")
     parser.add_argument("--sweep-max-steps", type=int, default=10_000)
+    parser.add_argument("--loop-rounds", type=int, default=3,
+                        help="loops: alternating rounds of engine and loop")
+    parser.add_argument("--loop-seeds", type=int, default=200, help="loops: validation seeds")
+    parser.add_argument("--loop-episodes", type=int, default=500,
+                        help="loops: validation episodes a seed")
+    parser.add_argument("--loop-speed-episodes", type=int, default=benchmark_loops.EPISODES,
+                        help="loops: one lane's episodes a timed round")
     parser.add_argument("--_part", help=argparse.SUPPRESS)
     parser.add_argument("--_learner", help=argparse.SUPPRESS)
-    args = parser.parse_args()
-
-    if args._part == "kernels":
-        print(json.dumps(measure_kernels()))
+    args = parser.parse_args(argv)
+    if args._part is not None:
+        print(json.dumps(PARTS_HERE[args._part](args)))
         return 0
-    if args._part == "latency":
-        print(json.dumps(measure_latency()))
-        return 0
-    if args._part == "grid":
-        print(json.dumps(measure_grid(args.seeds, args.episodes, args.max_steps)))
-        return 0
-    if args._part == "maps":
-        print(json.dumps(measure_maps()))
-        return 0
-    if args._part == "sparse":
-        print(json.dumps(measure_sparse()))
-        return 0
-    if args._part == "cq_sweep":
-        print(json.dumps(measure_cq_sweep()))
-        return 0
-    if args._part == "profile":
-        print(json.dumps(measure_profile()))
-        return 0
-    if args._part == "sweep":
-        print(json.dumps(measure_sweep(args._learner, args.sweep_episodes, args.sweep_max_steps)))
-        return 0
-    if args._part == "marl":
-        print(json.dumps(benchmark_marl.measure()))
-        return 0
-    if args._part == "agents_one_lane":
-        print(json.dumps(benchmark_agents.measure_one_lane()))
-        return 0
-    if args._part == "agents_sweep":
-        learner, n = args._learner.split(":")
-        print(json.dumps(benchmark_agents.measure_sweep(learner, int(n))))
-        return 0
+    parts = args.parts.split(",")
+    unknown = [part for part in parts if part not in PARTS]
+    if unknown:
+        parser.error(f"--parts: unknown {', '.join(unknown)}; use some of {', '.join(PARTS)}")
 
     import jax
     report = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
                           "cpus": os.cpu_count(), "backend": jax.default_backend(),
                           "devices": [str(d) for d in jax.devices()], "jax": jax.__version__},
               "settings": vars(args)}
-    parts = args.parts.split(",")
     common = ["--seeds", str(args.seeds), "--episodes", str(args.episodes),
               "--sweep-episodes", str(args.sweep_episodes), "--sweep-max-steps",
               str(args.sweep_max_steps)]
     if args.max_steps is not None:
         common += ["--max-steps", str(args.max_steps)]
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "TWOOBSERVE_CACHE": cache}
-        if "kernels" in parts:
-            report["kernels"] = in_subprocess(["--_part", "kernels", *common], env)
-        if "latency" in parts:
-            report["latency"] = in_subprocess(["--_part", "latency", *common], env)
-        if "grid" in parts:
-            report["grid_cold"] = in_subprocess(["--_part", "grid", *common], env)
-            report["grid_warm"] = in_subprocess(["--_part", "grid", *common], env)
-        if "sweep" in parts:
-            report["sweep"] = [in_subprocess(["--_part", "sweep", "--_learner", learner, *common],
-                                             env) for learner in ("il", "2observe")]
-        if "listing" in parts:
-            report["listing"] = measure_listing()
-        if "maps" in parts:
-            report["maps"] = in_subprocess(["--_part", "maps", *common], env)
-        if "sparse" in parts:
-            report["sparse"] = in_subprocess(["--_part", "sparse", *common], env)
-            report["cq_sweep"] = in_subprocess(["--_part", "cq_sweep", *common], env)
-        if "agents" in parts:
-            report["agents_one_lane"] = in_subprocess(["--_part", "agents_one_lane"], env)
-            report["agents_sweep"] = [
-                in_subprocess(["--_part", "agents_sweep", "--_learner", f"{learner}:{n}"], env)
-                for learner in benchmark_agents.AGENT_LEARNERS
-                for n in benchmark_agents.AGENT_MAPS]
-        if "marl" in parts:
-            report["marl"] = in_subprocess(["--_part", "marl"], env)
-        if "profile" in parts:
-            traced = {**env, "XLA_FLAGS": "--xla_cpu_enable_xprof_traceme=true"}
-            report["profile"] = in_subprocess(["--_part", "profile", *common], traced)
+        base = {**os.environ, "TWOOBSERVE_CACHE": cache}
+
+        def run(part, learner=None, env=None):
+            return in_subprocess(["--_part", part, *common,
+                                  *(["--_learner", learner] if learner else [])],
+                                 {**base, **(env or {})})
+
+        for part in parts:
+            report.update(PARTS[part](run, args))
     print_report(report)
     if args.json:
         with open(args.json, "w") as handle:
@@ -473,6 +478,9 @@ def print_report(report: dict) -> None:
               f"{len(report['listing']['all_seconds'])} fresh processes)")
     m = report["machine"]
     print(f"machine: {m['platform']}, {m['cpus']} CPUs, backend {m['backend']}, jax {m['jax']}")
+    if "loops" in report:
+        print("\nagainst numba loops of the same rules (one lane, tunnel_to_goal, cap 10,000):")
+        benchmark_loops.print_loops(report["loops"])
     for learner, row in report.get("profile", {}).items():
         print(f"\nprofile {learner}, 256 lanes ({row['us_per_step_traced']:.0f} us a step "
               f"traced): " + ", ".join(f"{k['kernel']} ({k['op']}) {k['us_per_step']:.1f} us"

@@ -76,3 +76,12 @@ def test_the_pilot_table_reads_each_pilots_last_progress_and_its_end(tmp_path):
     assert cq["finished"] and cq["steps"] == 1_612_953 and "longest_episode" not in cq
     assert "| isr | il | 5,123 of 100,000 episodes | 4,567,890 steps | 1.8M |" in done.stdout
     assert "| isr | cq | finished in 12 s |  | 0.5M |" in done.stdout
+
+
+def test_the_benchmark_is_a_table_of_parts_and_runs_one():
+    done = script("benchmark.py", "--parts", "listing", "--json", "/dev/stdout")
+    assert done.returncode == 0, done.stderr
+    assert "twoobserve maps:" in done.stdout and '"maps_seconds"' in done.stdout
+    refused = script("benchmark.py", "--parts", "listing,nonsense")
+    assert refused.returncode == 2 and "unknown nonsense" in refused.stderr
+    assert "loops" in refused.stderr  # the parts are listed
