@@ -78,7 +78,7 @@ def default_program(learner: str, tables, lanes: int, episodes: int, chunk: int 
 def thunk_step_kernels(learner: str, tables, lanes: int = 16) -> dict:
     """The kernels a step of a ``lanes``-lane chunk launches with its scatters kept (the thunk
     runtime; a chunk of at most 16 lanes otherwise runs as one kernel)."""
-    from twoobserve_jax.engine.kernels import step_kernels
+    from kernels import step_kernels
     from twoobserve_jax.primitives import writes
 
     kept, writes.SEQUENTIAL_MAX_LANES = writes.SEQUENTIAL_MAX_LANES, 0
@@ -97,7 +97,7 @@ def chunk_of(state, lanes: int):
 def measure_kernels() -> dict:
     import jax
 
-    from twoobserve_jax.engine.kernels import block_in_one_kernel
+    from kernels import block_in_one_kernel
     from twoobserve_jax.world import tables as world_tables
     from twoobserve_jax.world.gridmap import load_map
 
@@ -231,7 +231,7 @@ def measure_maps(blocks: int = 8) -> dict:
     default; ``blocks`` calls after two of warm-up, unbounded episodes, pinned), float64."""
     import jax
 
-    from twoobserve_jax.engine.kernels import block_in_one_kernel
+    from kernels import block_in_one_kernel
     from twoobserve_jax.processes import cores
     from twoobserve_jax.run import memory
     from twoobserve_jax.world import tables as world_tables

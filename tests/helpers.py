@@ -1,4 +1,7 @@
-"""Shared test fixtures: tables and batched inputs for one lane."""
+"""Shared test fixtures: tables and batched inputs for one lane; the scripts' diagnostics."""
+
+import sys
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -9,6 +12,8 @@ from twoobserve_jax.world.env import EnvState, step
 from twoobserve_jax.world.tables import EnvTables, build_tables
 
 ALPHA, GAMMA = 0.05, 0.9
+# scripts/ holds the engine's diagnostics (kernels.py), which the tests read too.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 
 
 def tables_of(name):

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from helpers import small_program
+from kernels import block_in_one_kernel, step_kernels
 from twoobserve_jax.api import run_experiment
 
 
@@ -93,7 +94,6 @@ STEP_KERNELS = {"il": 19, "js": 19, "mmdp": 19, "2observe": 59}
 def test_step_kernel_count_does_not_grow(name, map_name, monkeypatch):
     import jax
 
-    from twoobserve_jax.engine.kernels import step_kernels
     from twoobserve_jax.primitives import writes
 
     monkeypatch.setattr(writes, "SEQUENTIAL_MAX_LANES", 0)  # the 16-lane chunk's thunk runtime
@@ -107,7 +107,6 @@ def test_step_kernel_count_does_not_grow(name, map_name, monkeypatch):
 def test_small_chunks_run_their_block_as_one_kernel(name):
     import jax
 
-    from twoobserve_jax.engine.kernels import block_in_one_kernel, step_kernels
     from twoobserve_jax.primitives import backend
     from twoobserve_jax.primitives import writes
 

@@ -1,5 +1,5 @@
 """What XLA made of a block, read from its compiled text: a deterministic measure for tests
-and the benchmark, where a time is not.
+and the benchmark, where a time is not. A diagnostic of the engine, not a part of it.
 
 On XLA:CPU's thunk runtime every kernel of a step has a launch cost whatever the
 batch, so at small batches their count is the step's cost; a block compiled into one
