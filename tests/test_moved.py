@@ -5,15 +5,25 @@ are refused by merge."""
 import numpy as np
 import pytest
 
-from twoobserve_jax import MOVED
+from twoobserve_jax import MOVED, MOVED_UNTIL, __version__
+
+
+def _version(text: str) -> tuple[int, ...]:
+    return tuple(int(part) for part in text.split("."))
 
 
 @pytest.mark.parametrize("old", sorted(MOVED))
 def test_a_moved_module_names_its_new_place(old):
-    with pytest.raises(ImportError, match=rf"twoobserve_jax\.{old} moved to twoobserve_jax\."):
+    with pytest.raises(ImportError, match=rf"twoobserve_jax\.{old} moved to twoobserve_jax\..*"
+                                          rf"goes in {MOVED_UNTIL}"):
         __import__(f"twoobserve_jax.{old}")
     with pytest.raises(ImportError, match="moved to"):
         exec(f"from twoobserve_jax import {old}")
+
+
+def test_the_notices_go_at_their_removal_version():
+    # Release MOVED_UNTIL deletes MOVED and its finder; until then they name the new places.
+    assert _version(__version__) < _version(MOVED_UNTIL)
 
 
 def test_the_old_statistics_module_names_its_new_place():

@@ -2,7 +2,7 @@
 
 The package is in layers (docs/architecture.md). A module of the flat tree before them
 (``twoobserve_jax.results``, ``twoobserve_jax.env``, ...) is refused on import with its new
-name (``MOVED``).
+name (``MOVED``), until version ``MOVED_UNTIL``, which removes these messages.
 """
 
 import importlib.abc
@@ -15,7 +15,8 @@ from twoobserve_jax.primitives import backend as _backend  # noqa: E402,F401
 from twoobserve_jax.world.gridmap import (BUNDLED_MAPS, GridMap, MapError,  # noqa: E402
                                           load_map, parse_map)
 
-# The flat tree's modules and where each went.
+# The flat tree's modules and where each went; the version that stops naming them.
+MOVED_UNTIL = "0.3.0"
 MOVED = {
     "backend": "primitives.backend", "rng": "primitives.rng", "writes": "primitives.writes",
     "gridmap": "world.gridmap", "dynamics": "world.dynamics",
@@ -36,8 +37,8 @@ class _MovedModules(importlib.abc.MetaPathFinder):
     def find_spec(self, fullname, path=None, target=None):
         prefix, _, name = fullname.partition(".")
         if prefix == __name__ and name in MOVED:
-            raise ModuleNotFoundError(f"{fullname} moved to {__name__}.{MOVED[name]}",
-                                      name=fullname)
+            raise ModuleNotFoundError(f"{fullname} moved to {__name__}.{MOVED[name]} (this "
+                                      f"notice goes in {MOVED_UNTIL})", name=fullname)
         return None
 
 
@@ -48,7 +49,8 @@ if not any(isinstance(finder, _MovedModules) for finder in sys.meta_path):
 def __getattr__(name):
     """``from twoobserve_jax import results`` and the like: refused with the new place."""
     if name in MOVED:
-        raise ImportError(f"{__name__}.{name} moved to {__name__}.{MOVED[name]}", name=name)
+        raise ImportError(f"{__name__}.{name} moved to {__name__}.{MOVED[name]} (this notice "
+                          f"goes in {MOVED_UNTIL})", name=name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["BUNDLED_MAPS", "GridMap", "MapError", "load_map", "parse_map", "__version__"]
