@@ -33,7 +33,8 @@
    time, from the JAX profiler's trace of one block.
 11. loops: il and 2observe as the plain numba loops a user would write, validated against the
    engine over many seeds, and the engine's one-lane step against theirs, alternating rounds
-   (scripts/benchmark_loops.py; numba is in the `benchmark` extra).
+   (scripts/benchmark_loops.py; numba is in the `benchmark` extra); then the 1000-lane sweep
+   of part 4, so that one file holds every ratio to a loop.
 
 Each measurement runs in its own process so that peak memory (ru_maxrss) is its own.
 Speed belongs here, never in a timed test: these machines are shared and noisy.
@@ -401,9 +402,11 @@ PARTS = {
     "listing": lambda run, args: {"listing": measure_listing()},
     "maps": lambda run, args: {"maps": run("maps")},
     "sparse": lambda run, args: {"sparse": run("sparse"), "cq_sweep": run("cq_sweep")},
+    # the loops, and the 1000-lane sweep beside them: one file holds every ratio to a loop
     "loops": lambda run, args: {"loops": benchmark_loops.measure(
         args.loop_rounds, args.loop_seeds, args.loop_episodes,
-        tail=min(100, args.loop_episodes), speed_episodes=args.loop_speed_episodes)},
+        tail=min(100, args.loop_episodes), speed_episodes=args.loop_speed_episodes),
+        "loops_sweep": [run("sweep", learner) for learner in ("il", "2observe")]},
     "agents": lambda run, args: {
         "agents_one_lane": run("agents_one_lane"),
         "agents_sweep": [run("agents_sweep", f"{learner}:{n}")

@@ -211,6 +211,48 @@ def traps_table() -> str:
     return "\n".join(lines)
 
 
+def _loops() -> dict:
+    return load("benchmark_loops.json")
+
+
+def _sweep_rate(learner: str) -> float:
+    return next(s for s in _loops()["loops_sweep"]
+                if s["learner"] == learner)["useful_steps_per_second"]
+
+
+def loop_ratio(learner: str) -> float:
+    """The engine's best one-lane step over the loop's best: < 1 is faster than the loop."""
+    return _loops()["loops"][learner]["ratio_best"]
+
+
+def sweep_over_loop(learner: str) -> float:
+    """The 1000-lane sweep's useful steps a second over one loop core's steps a second."""
+    return _sweep_rate(learner) * min(_loops()["loops"][learner]["loop_ns"]) / 1e9
+
+
+def rounds_text(values) -> str:
+    """The best round, and every round in brackets."""
+    return f"{min(values):.0f} ({', '.join(f'{v:.0f}' for v in values)})"
+
+
+def loops_table() -> str:
+    """docs/speed.md's table of the engine against the numba loops:
+    results/benchmark_loops.json."""
+    loops = _loops()["loops"]
+    lines = ["| learner | engine, one lane: ns a step | numba loop: ns a step | engine / loop "
+             "| 1000-lane sweep, both cores / one loop core | last 100 episodes a seed: "
+             "engine / loop, mean (median) | Mann-Whitney p |",
+             "|---|---|---|---|---|---|---|"]
+    for learner in ("il", "2observe"):
+        r, v = loops[learner], loops[learner]["validation"]
+        lines.append(f"| {learner} | {rounds_text(r['engine_ns'])} | {rounds_text(r['loop_ns'])} "
+                     f"| {loop_ratio(learner):.2f}x | "
+                     f"{sweep_over_loop(learner):.2f}x | {v['engine_mean']:.1f} "
+                     f"({v['engine_median']:.1f}) / {v['loop_mean']:.1f} ({v['loop_median']:.1f}) "
+                     f"| {v['mann_whitney_p']:.2f} |")
+    return "\n".join(lines)
+
+
 def _paper_row(name: str, learner: str) -> dict:
     return next(r for r in load("paper.json")["rows"]
                 if (r["map"], r["learner"]) == (name, learner))
@@ -227,6 +269,11 @@ NUMBERS = {
     "trap_longest": lambda: f"{_trap_row(None)['longest_episode'] / 1e6:.1f} million",
     "trap_cost": lambda: f"{_trap_row(10000)['total_steps'] / _trap_row(None)['total_steps']:.1f}x",
     "n_agents_longest_2observe": lambda: f"{_longest_pilot('2observe') / 1e6:.0f} million",
+    "loop_il": lambda: f"{loop_ratio('il'):.2f}x",
+    "loop_2observe": lambda: f"{loop_ratio('2observe'):.2f}x",
+    "sweep_loop_il": lambda: f"{sweep_over_loop('il'):.2f}x",
+    "sweep_loop_2observe": lambda: f"{sweep_over_loop('2observe'):.2f}x",
+    "loop_il_ns": lambda: f"{min(_loops()['loops']['il']['loop_ns']):.0f} ns",
 }
 
 
@@ -237,7 +284,7 @@ def _longest_pilot(program: str) -> int:
 
 QUOTES = {"paper": paper_table, "suite": suite_table, "suite_greedy": suite_greedy_table,
           "n_agents": n_agents_table, "deep": deep_table, "cq_table1": cq_table,
-          "traps": traps_table, **NUMBERS}
+          "traps": traps_table, "loops": loops_table, **NUMBERS}
 
 
 def documents(root: Path = ROOT) -> list[Path]:

@@ -32,6 +32,12 @@ DEFAULT_EVALUATION_EPISODES = 10
 MAX_EVALUATION_EPISODES = 10_000
 # A greedy policy can loop: each evaluation episode stops after this many steps.
 EVAL_STEP_CAP = 1_000
+# The JaxMARL and PettingZoo environments' episode cap unless given: the evaluation's, so that
+# a deep learner's episodes end where the tabular learners' greedy ones do.
+ENV_STEP_CAP = EVAL_STEP_CAP
+# `paper --quick` and `suite --quick`: the same files, fast (smoke tests, not the protocol).
+QUICK = {"paper": {"seeds": 3, "episodes": 1_000, "max_steps": 5_000, "window": 20, "tail": 200},
+         "suite": {"seeds": 2, "episodes": 300, "max_steps": 2_000, "window": 20, "tail": 100}}
 
 
 def episode_metrics(learner: str) -> tuple[str, ...]:

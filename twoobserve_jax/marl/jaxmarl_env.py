@@ -30,6 +30,7 @@ from flax import struct
 from jaxmarl.environments import spaces
 from jaxmarl.environments.multi_agent_env import MultiAgentEnv
 
+from twoobserve_jax.options import ENV_STEP_CAP
 from twoobserve_jax.marl.observations import check_observation, observation_size, observe
 from twoobserve_jax.world import env as world_env
 from twoobserve_jax.world.dynamics import N_ACTIONS
@@ -62,7 +63,7 @@ class GridworldEnv(MultiAgentEnv):
       max_steps: the episode's step cap (>= 1)."""
 
     def __init__(self, map_or_path: str | GridMap = "tunnel_to_goal", observation: str = "own",
-                 max_steps: int = 1000):
+                 max_steps: int = ENV_STEP_CAP):
         self.observation = check_observation(observation)
         if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
                 or max_steps < 1:

@@ -26,6 +26,7 @@ from pettingzoo import ParallelEnv
 
 from twoobserve_jax.marl import picture
 from twoobserve_jax.marl.jaxmarl_env import GridworldEnv, check_agents
+from twoobserve_jax.options import ENV_STEP_CAP
 from twoobserve_jax.world.dynamics import N_ACTIONS
 
 
@@ -34,7 +35,7 @@ class GridworldParallelEnv(ParallelEnv):
                 "render_fps": 4}
 
     def __init__(self, map_or_path="tunnel_to_goal", observation: str = "own",
-                 max_steps: int = 1000, render_mode: str | None = None):
+                 max_steps: int = ENV_STEP_CAP, render_mode: str | None = None):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode={render_mode!r}: use None, "
                              f"{', '.join(map(repr, self.metadata['render_modes']))}")

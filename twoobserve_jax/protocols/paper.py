@@ -38,6 +38,7 @@ from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_f
 from twoobserve_jax.learners import gla, sizes
 from twoobserve_jax.learners.features import make_feature_map
 from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
+from twoobserve_jax.options import QUICK as OPTION_QUICK
 from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records, run_jobs,
                                              run_record)
 from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
@@ -48,7 +49,7 @@ OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "stat
                 "gla_distance.png", "paper.json", "paper_run.json")
 ABLATIONS = {"2observe (features=onehot)": {"features": "onehot"},
              "2observe (danger=imminent)": {"danger": "imminent"}}
-QUICK = {"seeds": 3, "episodes": 1_000, "max_steps": 5_000, "window": 20, "tail": 200}
+QUICK = OPTION_QUICK["paper"]
 
 
 def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,

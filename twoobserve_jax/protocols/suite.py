@@ -36,6 +36,7 @@ from twoobserve_jax.analysis.statistics import (STATISTIC_TEXT, greedy_summary, 
 from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
 from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax.options import DEFAULT_DTYPE, EVAL_STEP_CAP, ConfigError
+from twoobserve_jax.options import QUICK as OPTION_QUICK
 from twoobserve_jax.protocols.common import (jsonable, memory_refusal, protocol, remove_records,
                                              run_jobs, run_record)
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
@@ -45,7 +46,7 @@ OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite_run.json", "suite.
 ONEHOT = "2observe (features=onehot)"
 PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
     (ONEHOT, "2observe", {"features": "onehot"})]
-QUICK = {"seeds": 2, "episodes": 300, "max_steps": 2_000, "window": 20, "tail": 100}
+QUICK = OPTION_QUICK["suite"]
 STYLES = {**LEARNER_STYLE, ONEHOT: ("tab:purple", "2observe (onehot)", "--")}
 
 
