@@ -100,7 +100,7 @@ def measure_kernels() -> dict:
 
     from kernels import block_in_one_kernel
     from twoobserve_jax.world import tables as world_tables
-    from twoobserve_jax.world.gridmap import load_map
+    from twoobserve_jax.world.mapfile import load_map
 
     out = {}
     with jax.enable_x64(True):
@@ -236,7 +236,8 @@ def measure_maps(blocks: int = 8) -> dict:
     from twoobserve_jax.processes import cores
     from twoobserve_jax.run import memory
     from twoobserve_jax.world import tables as world_tables
-    from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS, load_map
+    from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS
+    from twoobserve_jax.world.mapfile import load_map
 
     cores.pin()
     out = {}
@@ -273,7 +274,8 @@ def measure_sparse(warmup: int = 40, blocks: int = 8) -> dict:
 
     from twoobserve_jax.processes import cores
     from twoobserve_jax.world import tables as world_tables
-    from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS, load_map
+    from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS
+    from twoobserve_jax.world.mapfile import load_map
 
     cores.pin()
     out = {}
@@ -330,7 +332,7 @@ def measure_profile(lanes: int = 256, top: int = 8) -> dict:
     from twoobserve_jax.engine import BLOCK_STEPS
     from twoobserve_jax.processes import cores
     from twoobserve_jax.world import tables as world_tables
-    from twoobserve_jax.world.gridmap import load_map
+    from twoobserve_jax.world.mapfile import load_map
 
     cores.pin()
     out = {}

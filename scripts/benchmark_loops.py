@@ -36,7 +36,7 @@ EPISODES, CAP = 3_000, 10_000
 
 def static_tables(map_name: str = MAP) -> dict:
     """The map's tables as NumPy arrays: the loops' input."""
-    from twoobserve_jax.world.gridmap import load_map
+    from twoobserve_jax.world.mapfile import load_map
     from twoobserve_jax.world.tables import build_tables
 
     tables = build_tables(load_map(map_name))

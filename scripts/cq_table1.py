@@ -28,7 +28,7 @@ from twoobserve_jax.analysis.statistics import aggregate, greedy_summary
 from twoobserve_jax.run.compile_cache import enable_compilation_cache
 from twoobserve_jax.files.outputs import replace_files
 from twoobserve_jax.protocols.common import FULL, jsonable, protocol, remove_records, run_jobs
-from twoobserve_jax.world.gridmap import load_map
+from twoobserve_jax.world.mapfile import load_map
 
 # The CQ paper's Table 1 (greedy steps, the mean over agents; cq's states per agent).
 PAPER = {"tunnel_to_goal": {"il": 11.0, "js": 13.3, "cq": 10.6, "states": 27},

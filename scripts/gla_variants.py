@@ -28,7 +28,8 @@ from twoobserve_jax.files.results import versions
 from twoobserve_jax.learners import glanet
 from twoobserve_jax.protocols.common import protocol
 from twoobserve_jax.protocols.paper import QUICK
-from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
+from twoobserve_jax.world.gridmap import PAPER_MAPS
+from twoobserve_jax.world.mapfile import load_map
 from twoobserve_jax.world.search import joint_optimum_of
 
 # name: (2observe options, what it is)

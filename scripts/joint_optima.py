@@ -10,7 +10,8 @@ in the code so that ``twoobserve maps`` and a run's estimates answer at once.
 import time
 
 from twoobserve_jax.world.dynamics import motion
-from twoobserve_jax.world.gridmap import N_AGENT_MAPS, load_map
+from twoobserve_jax.world.gridmap import N_AGENT_MAPS
+from twoobserve_jax.world.mapfile import load_map
 from twoobserve_jax.world.search import joint_optimum, layout_digest
 
 

@@ -37,7 +37,7 @@ def main() -> None:
     from twoobserve_jax.engine import make_program
     from twoobserve_jax.learners import make_learner
     from twoobserve_jax.learners.base import HParams
-    from twoobserve_jax.world.gridmap import load_map
+    from twoobserve_jax.world.mapfile import load_map
     from twoobserve_jax.world.tables import build_tables
 
     with jax.enable_x64(True):

@@ -48,7 +48,7 @@ def table_sizes() -> dict:
     import numpy as np
 
     from twoobserve_jax.learners import HParams, make_learner
-    from twoobserve_jax.world.gridmap import load_map
+    from twoobserve_jax.world.mapfile import load_map
     from twoobserve_jax.world.tables import EnvTables, build_tables
 
     out = {}

@@ -13,7 +13,7 @@ from twoobserve_jax.learners import make_learner
 from twoobserve_jax.learners.cq import t_test_rejects
 from twoobserve_jax.learners.single_agent import critical_values, prior_q, prior_reward
 from twoobserve_jax.world.env import EnvState, step
-from twoobserve_jax.world.gridmap import load_map, parse_map
+from twoobserve_jax.world.mapfile import load_map, parse_map
 from twoobserve_jax.world.tables import EnvTables, build_tables
 
 from helpers import hparams

@@ -11,7 +11,7 @@ from twoobserve_jax.learners import make_learner
 from twoobserve_jax.learners.qlearning import CachedQ
 from twoobserve_jax.learners.single_agent import prior_q
 from twoobserve_jax.options import EVAL_STEP_CAP, ConfigError
-from twoobserve_jax.world.gridmap import parse_map
+from twoobserve_jax.world.mapfile import parse_map
 from twoobserve_jax.world.tables import EnvTables, build_tables
 
 from helpers import hparams

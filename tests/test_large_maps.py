@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from twoobserve_jax.world.dynamics import N_ACTIONS, motion, pair_collides
-from twoobserve_jax.world.gridmap import ACTION_OFFSETS, BUNDLED_MAPS, MapError, load_map, parse_map
+from twoobserve_jax.world.gridmap import ACTION_OFFSETS, BUNDLED_MAPS, MapError
+from twoobserve_jax.world.mapfile import load_map, parse_map
 from twoobserve_jax.world.search import joint_optimum
 from twoobserve_jax.world.tables import build_tables
 

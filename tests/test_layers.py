@@ -68,9 +68,51 @@ def test_no_module_imports_a_layer_above_its_own():
     assert not upward, "\n".join(upward)
 
 
+def test_layers_of_one_rank_do_not_import_each_other():
+    sideways = []
+    for name, path in modules():
+        own = layer_of(name)
+        if own in ("__init__", "__main__"):  # __main__ is the command's entry: it runs cli
+            continue
+        for target in imports(path):
+            other = layer_of(target)
+            if other in RANK and other != own and RANK[other] == RANK[own]:
+                sideways.append(f"{name} imports {target}")
+    assert not sideways, "\n".join(sideways)
+
+
+def _module_of(target: str) -> str:
+    """The module a ``twoobserve_jax`` import names: a package means its __init__."""
+    path = PACKAGE.parent.joinpath(*target.split("."))
+    return f"{target}.__init__" if path.is_dir() else target
+
+
+def test_no_modules_import_each_other_in_a_circle():
+    graph = {name: {_module_of(t) for t in imports(path)} - {name} for name, path in modules()}
+    done, on_path, circles = set(), [], []
+
+    def visit(name):
+        if name in on_path:
+            circles.append(" -> ".join(on_path[on_path.index(name):] + [name]))
+            return
+        if name in done or name not in graph:
+            return
+        on_path.append(name)
+        for target in sorted(graph[name]):
+            if not target.endswith("__init__"):  # a package root reaches its own modules
+                visit(target)
+        on_path.pop()
+        done.add(name)
+
+    for name in sorted(graph):
+        visit(name)
+    assert not circles, "\n".join(circles)
+
+
 def test_the_package_root_imports_only_what_needs_no_jax():
     assert imports(PACKAGE / "__init__.py") == {"twoobserve_jax.primitives.backend",
-                                               "twoobserve_jax.world.gridmap"}
+                                               "twoobserve_jax.world.gridmap",
+                                               "twoobserve_jax.world.mapfile"}
 
 
 def test_every_layer_folder_says_what_it_owns():

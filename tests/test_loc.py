@@ -8,7 +8,7 @@ from twoobserve_jax.api import run_experiment
 from twoobserve_jax.learners import make_learner
 from twoobserve_jax.learners.loc import COORDINATE, LocState
 from twoobserve_jax.world.env import EnvState, reset, step
-from twoobserve_jax.world.gridmap import parse_map
+from twoobserve_jax.world.mapfile import parse_map
 from twoobserve_jax.world.tables import EnvTables, build_tables
 
 from helpers import hparams

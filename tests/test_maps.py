@@ -3,7 +3,7 @@
 import pytest
 
 from twoobserve_jax import BUNDLED_MAPS, MapError, load_map, parse_map
-from twoobserve_jax.world.gridmap import bundled_map_path
+from twoobserve_jax.world.mapfile import bundled_map_path
 
 N, E, S, W = range(4)
 

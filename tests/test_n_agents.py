@@ -10,7 +10,8 @@ import pytest
 
 from twoobserve_jax.world.dynamics import REWARD_COLLISION, REWARD_GOAL, REWARD_WALL
 from twoobserve_jax.world.env import EnvState, step
-from twoobserve_jax.world.gridmap import N_AGENT_MAPS, load_map, parse_map
+from twoobserve_jax.world.gridmap import N_AGENT_MAPS
+from twoobserve_jax.world.mapfile import load_map, parse_map
 from twoobserve_jax.world.tables import EnvTables, build_tables
 
 N, E, S, W = range(4)

@@ -48,7 +48,7 @@ def test_the_table1_scripts_exact_search_gives_the_maps_best_mean_own_steps():
         from cq_table1 import best_mean_own_steps
     finally:
         sys.path.remove(str(ROOT / "scripts"))
-    from twoobserve_jax.world.gridmap import load_map
+    from twoobserve_jax.world.mapfile import load_map
     # TunnelToGoal: one agent waits a step at the tunnel's mouth; CIT: the rules' 11.5.
     assert best_mean_own_steps(load_map("tunnel_to_goal")) == 10.5
     assert best_mean_own_steps(load_map("cit")) == 11.5

@@ -16,7 +16,7 @@ from twoobserve_jax.engine import BLOCK_STEPS, episode_rows_per_block
 from twoobserve_jax.files.checkpoint import CheckpointError, RunCheckpoint
 from twoobserve_jax.files.results import load_result
 from twoobserve_jax.run import memory
-from twoobserve_jax.world.gridmap import load_map
+from twoobserve_jax.world.mapfile import load_map
 from twoobserve_jax.world.tables import build_tables
 
 

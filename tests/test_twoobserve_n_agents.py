@@ -12,7 +12,7 @@ from twoobserve_jax.learners import gla, make_learner, pairs
 from twoobserve_jax.learners.twoobserve import GlaStep
 from twoobserve_jax.learners.base import Decision
 from twoobserve_jax.world.env import EnvState
-from twoobserve_jax.world.gridmap import load_map, parse_map
+from twoobserve_jax.world.mapfile import load_map, parse_map
 from twoobserve_jax.world.tables import EnvTables, build_tables
 
 N, E, S, W = range(4)

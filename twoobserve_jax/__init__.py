@@ -12,8 +12,8 @@ __version__ = "0.1.0"
 
 # Before anything creates JAX's CPU client: small chunks' blocks compile into one kernel.
 from twoobserve_jax.primitives import backend as _backend  # noqa: E402,F401
-from twoobserve_jax.world.gridmap import (BUNDLED_MAPS, GridMap, MapError,  # noqa: E402
-                                          load_map, parse_map)
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS, GridMap, MapError  # noqa: E402
+from twoobserve_jax.world.mapfile import load_map, parse_map  # noqa: E402
 
 # The flat tree's modules and where each went; the version that stops naming them.
 MOVED_UNTIL = "0.3.0"

@@ -14,7 +14,8 @@ from twoobserve_jax.files.outputs import (FIGURE_SIGNATURES, check_file, check_r
                                           csv_text, is_figure, write_file)
 from twoobserve_jax.files.shards import check_shard
 from twoobserve_jax.options import LEARNER_NAMES, PAIR_TABLE_LEARNERS, SEED_LIMIT, ConfigError
-from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS
+from twoobserve_jax.world.mapfile import load_map
 
 # A run whose lower bound on steps needs longer than this at STEP_SECONDS a step is announced.
 LONG_RUN_SECONDS = 600.0

@@ -143,7 +143,7 @@ def sizes(grid_or_tables) -> dict[str, dict[str, int]]:
     """Learned values per learner on a map: {learner: {component: count, ..., "total": n}}.
 
     Takes a GridMap (or a map name/path) or its EnvTables."""
-    from twoobserve_jax.world.gridmap import load_map
+    from twoobserve_jax.world.mapfile import load_map
     from twoobserve_jax.world.tables import EnvTables, build_tables
 
     tables = grid_or_tables if isinstance(grid_or_tables, EnvTables) else build_tables(

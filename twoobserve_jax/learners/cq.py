@@ -40,12 +40,11 @@ import jax.numpy as jnp
 import jax.scipy.special
 import numpy as np
 
-from twoobserve_jax.learners import pairs
 from twoobserve_jax.learners import qlearning as ql
 from twoobserve_jax.learners.base import Decision, Learner, only_where
 from twoobserve_jax.learners.qlearning import epsilon_greedy, row_max
 from twoobserve_jax.learners.single_agent import critical_values, prior_q, prior_reward
-from twoobserve_jax.world.dynamics import N_ACTIONS
+from twoobserve_jax.world.dynamics import N_ACTIONS, others_by_offset
 
 LEARN_PRIOR = ("off", "on")
 INDEX_DTYPE = jnp.int16  # pool indices (capacities and cell counts up to INDEX_LIMIT)
@@ -236,7 +235,7 @@ def make_cq(tables, *, gamma: float, window: int, min_samples: int, significance
         raise ValueError(f"learn_prior={learn_prior!r}: use one of {', '.join(LEARN_PRIOR)}")
     n, n_cells, size = tables.n_agents, tables.n_cells, int(window)
     # Agent k's others, by offset: agent (k + o) % n for o = 1 .. n - 1 (two agents: the other).
-    others = list(pairs.others_by_offset(n).T)
+    others = list(others_by_offset(n).T)
     if n_cells > INDEX_LIMIT:
         raise ValueError(f"cq indexes cells in 16 bits: {n_cells} cells is over {INDEX_LIMIT}")
     prior = jnp.asarray(prior_q(tables, gamma), dtype)

@@ -2,8 +2,9 @@
 proposed actions, and 2observe's coordination mechanism for n agents (docs/rules.md,
 "n agents").
 
-Agent k's others are taken by offset: pair p of agent k is agent (k + p + 1) % n, for
-p = 0 .. n - 2 (two agents: each one's only pair is the other agent).
+Agent k's others are taken by offset (``world.dynamics.others_by_offset``): pair p of agent k
+is agent (k + p + 1) % n, for p = 0 .. n - 2 (two agents: each one's only pair is the other
+agent).
 """
 
 from __future__ import annotations
@@ -15,11 +16,6 @@ from twoobserve_jax.learners.base import only_where
 from twoobserve_jax.learners.qlearning import argmax_random_ties
 from twoobserve_jax.world.dynamics import pair_collides
 from twoobserve_jax.world.env import would_collide
-
-
-def others_by_offset(n: int) -> np.ndarray:
-    """[n, n - 1] int32: row k lists agent k's others, (k + 1) % n, (k + 2) % n, ..."""
-    return ((np.arange(n)[:, None] + np.arange(1, n)[None, :]) % n).astype(np.int32)
 
 
 def pair_matrix(per_pair: jnp.ndarray, others: np.ndarray) -> jnp.ndarray:

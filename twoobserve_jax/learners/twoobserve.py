@@ -50,7 +50,7 @@ from twoobserve_jax.learners.qlearning import CachedQ, cache_rows, epsilon_greed
 from twoobserve_jax.learners.tabular import independent_update
 from twoobserve_jax.options import describe
 from twoobserve_jax.primitives import rng
-from twoobserve_jax.world.dynamics import N_ACTIONS
+from twoobserve_jax.world.dynamics import N_ACTIONS, others_by_offset
 
 DANGER_MODES = ("possible", "imminent")
 FEEDBACKS = ("danger", "return", "return_baseline")
@@ -336,7 +336,7 @@ def make_twoobserve(tables, *, danger: str, features, fallback: str, gla_network
     g = PairGla(model=model,
                 features=jax.vmap(jax.vmap(jax.vmap(feature_map.fn, (None, 0, 0)),
                                            (None, 0, 0)), (None, 0, 0)),
-                others=pairs.others_by_offset(n), layout=field_layout(n, model.n_units),
+                others=others_by_offset(n), layout=field_layout(n, model.n_units),
                 danger=danger, dtype=dtype, rule=LearningRule(gla_optimizer))
 
     def init(keys, tables, hp):

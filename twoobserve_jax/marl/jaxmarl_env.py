@@ -34,7 +34,8 @@ from twoobserve_jax.options import ENV_STEP_CAP
 from twoobserve_jax.marl.observations import check_observation, observation_size, observe
 from twoobserve_jax.world import env as world_env
 from twoobserve_jax.world.dynamics import N_ACTIONS
-from twoobserve_jax.world.gridmap import GridMap, load_map
+from twoobserve_jax.world.gridmap import GridMap
+from twoobserve_jax.world.mapfile import load_map
 from twoobserve_jax.world.tables import EnvTables, build_tables
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from twoobserve_jax.learners.pairs import others_by_offset
+from twoobserve_jax.world.dynamics import others_by_offset
 
 OBSERVATIONS = ("own", "sight", "joint")
 

@@ -41,7 +41,8 @@ from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
 from twoobserve_jax.options import QUICK as OPTION_QUICK
 from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records, run_jobs,
                                              run_record)
-from twoobserve_jax.world.gridmap import PAPER_MAPS, load_map
+from twoobserve_jax.world.gridmap import PAPER_MAPS
+from twoobserve_jax.world.mapfile import load_map
 from twoobserve_jax.world.search import joint_optimum_of
 from twoobserve_jax.world.tables import build_tables
 

@@ -39,7 +39,8 @@ from twoobserve_jax.options import DEFAULT_DTYPE, EVAL_STEP_CAP, ConfigError
 from twoobserve_jax.options import QUICK as OPTION_QUICK
 from twoobserve_jax.protocols.common import (jsonable, memory_refusal, protocol, remove_records,
                                              run_jobs, run_record)
-from twoobserve_jax.world.gridmap import BUNDLED_MAPS, load_map
+from twoobserve_jax.world.gridmap import BUNDLED_MAPS
+from twoobserve_jax.world.mapfile import load_map
 from twoobserve_jax.world.search import joint_optimum_of
 
 OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite_run.json", "suite.png")

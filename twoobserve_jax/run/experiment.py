@@ -19,7 +19,8 @@ from twoobserve_jax.files import shards
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
                                     DEFAULT_SEEDS, ConfigError, describe)
 from twoobserve_jax.run import config as cfg
-from twoobserve_jax.world.gridmap import GridMap, load_map
+from twoobserve_jax.world.gridmap import GridMap
+from twoobserve_jax.world.mapfile import load_map
 
 
 @dataclasses.dataclass(frozen=True)

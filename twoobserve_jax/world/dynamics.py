@@ -17,6 +17,12 @@ REWARD_COLLISION = -10
 REWARD_WALL = -1
 
 
+def others_by_offset(n: int) -> np.ndarray:
+    """[n, n - 1] int32: row k lists agent k's others, (k + 1) % n, (k + 2) % n, ...: the
+    order in which a learner's pairs and an observation's others are taken."""
+    return ((np.arange(n)[:, None] + np.arange(1, n)[None, :]) % n).astype(np.int32)
+
+
 def pair_collides(is_goal, pos_i, pos_j, prop_i, prop_j, active_i, active_j):
     """[...] bool: agents i and j, both active, collide (the rule of docs/rules.md on proposed
     cells): the same proposed cell that is no goal, or a swap of two cells neither of which is a
