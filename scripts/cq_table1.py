@@ -28,7 +28,9 @@ from twoobserve_jax.analysis.statistics import aggregate, greedy_summary
 from twoobserve_jax.run.compile_cache import enable_compilation_cache
 from twoobserve_jax.files.outputs import replace_files
 from twoobserve_jax.protocols.common import FULL, jsonable, protocol, remove_records, run_jobs
+from twoobserve_jax.world.dynamics import motion
 from twoobserve_jax.world.mapfile import load_map
+from twoobserve_jax.world.search import fewest_own_steps
 
 # The CQ paper's Table 1 (greedy steps, the mean over agents; cq's states per agent).
 PAPER = {"tunnel_to_goal": {"il": 11.0, "js": 13.3, "cq": 10.6, "states": 27},
@@ -45,43 +47,6 @@ CAUSES = [(m, f"cq ({k}={v})", {k: v}) for m in ("tunnel_to_goal", "isr", "cit")
 # The episodes at which cq's states per agent are read (the last is the end of training).
 STATES_AT = (100, 1_000, 10_000)
 OUTPUT_FILES = ("cq_table1.md", "cq_table1.json")
-
-
-def best_mean_own_steps(grid) -> float:
-    """The fewest own steps, as the mean over the agents, that any joint policy needs on our
-    rules: Dijkstra over joint states (cells and active flags), a step costing one per active
-    agent, with the engine's collision rule (``dynamics.pair_collides``)."""
-    import heapq
-    import itertools
-
-    from twoobserve_jax.world.dynamics import motion, pair_collides
-
-    tables = motion(grid)
-    n = len(tables.goal)
-    start = (tuple(int(c) for c in tables.start), (True,) * n)
-    best, queue = {start: 0}, [(0, start)]
-    while queue:
-        cost, (pos, active) = heapq.heappop(queue)
-        if cost > best[(pos, active)]:
-            continue
-        if not any(active):
-            return cost / n
-        for actions in itertools.product(range(4), repeat=n):
-            prop = [int(tables.next_cell[p, a]) if on else p
-                    for p, a, on in zip(pos, actions, active)]
-            hit = [False] * n
-            for i, j in itertools.combinations(range(n), 2):
-                if pair_collides(tables.is_goal, pos[i], pos[j], prop[i], prop[j], active[i],
-                                 active[j]):
-                    hit[i] = hit[j] = True
-            new_pos = tuple(p if h else q for p, q, h in zip(pos, prop, hit))
-            new_active = tuple(on and not (not h and q == g) for on, h, q, g in
-                               zip(active, hit, new_pos, tables.goal))
-            state, new_cost = (new_pos, new_active), cost + sum(active)
-            if new_cost < best.get(state, 1 << 30):
-                best[state] = new_cost
-                heapq.heappush(queue, (new_cost, state))
-    return float("nan")
 
 
 def states_per_agent(metrics: dict, cells: int, episode: int) -> tuple[float, float, float]:
@@ -117,7 +82,7 @@ def main() -> int:
     out = Path(args.out)
     store = out / ".cq_table1_programs"
     outcomes = run_jobs(jobs, proto, args.quiet, args.workers, True, store)
-    rows, best = [], {m: best_mean_own_steps(load_map(m)) for m in PAPER}
+    rows, best = [], {m: fewest_own_steps(motion(load_map(m))) for m in PAPER}
     for (m, label, learner, params, cap) in jobs:
         outcome = outcomes[(m, label)]
         cells = load_map(m).n_free

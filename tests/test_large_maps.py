@@ -176,3 +176,12 @@ def test_report_sorts_by_a_columns_header_and_plots_zero_curves_linearly():
     assert SORT_NAMES["settles"] == "settle_episode"
     assert not _spans_decades(np.array([0.0, 0.5, 40.0]))  # a zero curve would vanish on log
     assert _spans_decades(np.array([1.0, 40.0]))
+
+
+def test_the_fewest_own_steps_search_follows_the_steps_rules():
+    from twoobserve_jax.world.dynamics import motion
+    from twoobserve_jax.world.search import fewest_own_steps
+
+    # TunnelToGoal: one agent waits a step at the tunnel's mouth; CIT: the rules' 11.5.
+    assert fewest_own_steps(motion(load_map("tunnel_to_goal"))) == 10.5
+    assert fewest_own_steps(motion(load_map("cit"))) == 11.5

@@ -42,18 +42,6 @@ def test_gla_variants_refuses_an_unknown_variant(tmp_path):
     assert not (tmp_path / "gla_variants.json").exists()
 
 
-def test_the_table1_scripts_exact_search_gives_the_maps_best_mean_own_steps():
-    sys.path.insert(0, str(ROOT / "scripts"))
-    try:
-        from cq_table1 import best_mean_own_steps
-    finally:
-        sys.path.remove(str(ROOT / "scripts"))
-    from twoobserve_jax.world.mapfile import load_map
-    # TunnelToGoal: one agent waits a step at the tunnel's mouth; CIT: the rules' 11.5.
-    assert best_mean_own_steps(load_map("tunnel_to_goal")) == 10.5
-    assert best_mean_own_steps(load_map("cit")) == 11.5
-
-
 def test_the_pilot_table_reads_each_pilots_last_progress_and_its_end(tmp_path):
     """scripts/pilot_table.py: a finished pilot by its exit status and wall time, a stopped
     one by its last progress line (episodes done, longest episode, lane-steps a second)."""

@@ -115,6 +115,41 @@ def joint_optimum(tables, max_depth: int = 10_000, max_states: int = JOINT_SEARC
     return -1
 
 
+def fewest_own_steps(tables) -> float:
+    """The fewest own steps, as the mean over the agents, that any joint policy needs: Dijkstra
+    over joint states (cells and active flags), a step costing one per active agent, with
+    ``step``'s rules (the collision cascade, ``sent_back``; absorption at the goal). From a
+    map's ``EnvTables`` or its ``Motion``; NaN if some agent can never arrive."""
+    import heapq
+
+    next_cell, is_goal = np.asarray(tables.next_cell), np.asarray(tables.is_goal)
+    goal = np.asarray(tables.goal)
+    n = len(goal)
+    joint = np.stack(np.meshgrid(*[np.arange(N_ACTIONS)] * n, indexing="ij"), -1).reshape(-1, n)
+    start = (tuple(int(c) for c in tables.start), (True,) * n)
+    best, queue = {start: 0}, [(0, start)]
+    while queue:
+        cost, state = heapq.heappop(queue)
+        if cost > best[state]:
+            continue
+        pos, active = state
+        if not any(active):
+            return cost / n
+        here = np.repeat(np.asarray(pos)[None], len(joint), 0)
+        alive = np.repeat(np.asarray(active)[None], len(joint), 0)
+        prop = np.where(alive, next_cell[here, joint], here)
+        collided = sent_back(is_goal, here, prop, alive)
+        new_pos = np.where(collided, here, prop)
+        new_active = alive & ~(~collided & (new_pos == goal))
+        new_cost = cost + sum(active)
+        for cells, flags in zip(new_pos.tolist(), new_active.tolist()):
+            reached = (tuple(cells), tuple(flags))
+            if new_cost < best.get(reached, 1 << 62):
+                best[reached] = new_cost
+                heapq.heappush(queue, (new_cost, reached))
+    return float("nan")
+
+
 # Joint optima searched without the state bound (scripts/joint_optima.py), by layout_digest.
 KNOWN_JOINT_OPTIMA: dict[str, int] = {
     "b200c28af2e11b29cfe7121ba5697193414605a69db7f74886d2e3df372734f8": 12,  # tunnel_to_goal_3
