@@ -50,10 +50,14 @@ def compiled_loops():
     import numba
 
     @numba.njit(cache=False)
-    def greedy(q, cell):
-        best, ties, choice = q[cell, 0], 1, 0
-        for a in range(1, 4):
-            v = q[cell, a]
+    def argmax_among(q, k, cell, allowed):
+        """Agent k's highest-Q allowed action (ties uniformly at random); -1 where none is.
+        (Tables are indexed by agent, not sliced: a slice's reference count costs.)"""
+        best, ties, choice = -np.inf, 0, -1
+        for a in range(4):
+            if not allowed[a]:
+                continue
+            v = q[k, cell, a]
             if v > best:
                 best, ties, choice = v, 1, a
             elif v == best:
@@ -63,10 +67,14 @@ def compiled_loops():
         return choice
 
     @numba.njit(cache=False)
-    def epsilon_greedy(q, cell):
+    def greedy(q, k, cell):
+        return argmax_among(q, k, cell, (True, True, True, True))
+
+    @numba.njit(cache=False)
+    def epsilon_greedy(q, k, cell):
         if np.random.random() < EPSILON:
             return np.random.randint(4)
-        return greedy(q, cell)
+        return greedy(q, k, cell)
 
     @numba.njit(cache=False)
     def collide(c0, c1, p0, p1, is_goal):
@@ -76,97 +84,99 @@ def compiled_loops():
         return p0 == c1 and p1 == c0 and not is_goal[c0] and not is_goal[c1]
 
     @numba.njit(cache=False)
-    def step(cells, active, actions, rewards, next_cell, bump, is_goal, goal):
-        """One step of the dynamics in place; returns the agents that arrived (bit mask)."""
-        proposed = np.empty(2, np.int64)
-        for k in range(2):
-            rewards[k] = 0.0
-            if active[k]:
-                proposed[k] = next_cell[cells[k], actions[k]]
-                if bump[cells[k], actions[k]]:
-                    rewards[k] -= 1.0
-        if active[0] and active[1] and collide(cells[0], cells[1], proposed[0], proposed[1],
-                                               is_goal):
-            rewards[0] -= 10.0
-            rewards[1] -= 10.0
-            proposed[0], proposed[1] = cells[0], cells[1]
-        arrived = 0
-        for k in range(2):
-            if active[k]:
-                cells[k] = proposed[k]
-                if cells[k] == goal[k]:
-                    rewards[k] += 20.0
-                    active[k] = False
-                    arrived |= 1 << k
-        return arrived
+    def learn(q, k, before, action, reward, after, arrived):
+        if arrived:
+            target = reward
+        else:
+            target = reward + GAMMA * max(max(q[k, after, 0], q[k, after, 1]),
+                                          max(q[k, after, 2], q[k, after, 3]))
+        q[k, before, action] += ALPHA * (target - q[k, before, action])
 
     @numba.njit(cache=False)
-    def learn(q, before, action, reward, after, arrived):
-        target = reward if arrived else reward + GAMMA * q[after].max()
-        q[before, action] += ALPHA * (target - q[before, action])
+    def moved(cell, action, on, next_cell):
+        return next_cell[cell, action] if on else cell
 
     @numba.njit(cache=False)
     def il(seed, episodes, cap, next_cell, bump, is_goal, start, goal, n_cells):
         np.random.seed(seed)
         q = np.zeros((2, n_cells, 4))
         steps_of = np.zeros(episodes, np.int64)
-        cells, actions = np.empty(2, np.int64), np.empty(2, np.int64)
-        active, rewards = np.empty(2, np.bool_), np.empty(2)
         for episode in range(episodes):
-            cells[0], cells[1] = start[0], start[1]
-            active[0] = active[1] = True
+            c0, c1, on0, on1 = start[0], start[1], True, True
             steps = 0
-            while (active[0] or active[1]) and steps < cap:
-                for k in range(2):
-                    if active[k]:
-                        actions[k] = epsilon_greedy(q[k], cells[k])
-                before0, before1 = cells[0], cells[1]
-                was0, was1 = active[0], active[1]
-                arrived = step(cells, active, actions, rewards, next_cell, bump, is_goal, goal)
-                if was0:
-                    learn(q[0], before0, actions[0], rewards[0], cells[0], arrived & 1)
-                if was1:
-                    learn(q[1], before1, actions[1], rewards[1], cells[1], arrived & 2)
+            while (on0 or on1) and steps < cap:
+                a0 = epsilon_greedy(q, 0, c0) if on0 else 0
+                a1 = epsilon_greedy(q, 1, c1) if on1 else 0
+                p0, p1 = moved(c0, a0, on0, next_cell), moved(c1, a1, on1, next_cell)
+                r0 = -1.0 if on0 and bump[c0, a0] else 0.0
+                r1 = -1.0 if on1 and bump[c1, a1] else 0.0
+                if on0 and on1 and collide(c0, c1, p0, p1, is_goal):
+                    r0, r1, p0, p1 = r0 - 10.0, r1 - 10.0, c0, c1
+                if on0:
+                    home = p0 == goal[0]
+                    learn(q, 0, c0, a0, r0 + 20.0 * home, p0, home)
+                    on0 = not home
+                if on1:
+                    home = p1 == goal[1]
+                    learn(q, 1, c1, a1, r1 + 20.0 * home, p1, home)
+                    on1 = not home
+                c0, c1 = p0, p1
                 steps += 1
             steps_of[episode] = steps
         return steps_of
 
     @numba.njit(cache=False)
-    def gla_probability(u, x0, x1):
-        """p(coordinate) of a GLA with parameters u [2, 2] at x = [x0, x1]."""
-        e0 = np.exp(-(x0 * u[0, 0] + x1 * u[0, 1]))
-        e1 = np.exp(-(x0 * u[1, 0] + x1 * u[1, 1]))
+    def gla_probability(u, k, x0, x1):
+        """p(coordinate) of agent k's GLA, parameters u[k] [2, 2], at x = [x0, x1]."""
+        e0 = np.exp(-(x0 * u[k, 0, 0] + x1 * u[k, 0, 1]))
+        e1 = np.exp(-(x0 * u[k, 1, 0] + x1 * u[k, 1, 1]))
         return e1 / (e0 + e1)
 
     @numba.njit(cache=False)
-    def gla_learn(u, x0, x1, choice, beta):
-        """Eq. (5): u += lam beta d ln g(x, choice, h(u)) / du + lam K (h(u) - u)."""
-        h = np.minimum(np.maximum(u, -L), L)
-        p1 = gla_probability(h, x0, x1)
-        p = (1.0 - p1, p1)
-        for a in range(2):
-            indicator = 1.0 if a == choice else 0.0
-            for i, x in enumerate((x0, x1)):
-                grad = -x * (indicator - p[a])
-                u[a, i] += LAM * beta * grad + LAM * K * (h[a, i] - u[a, i])
+    def gla_learn(u, k, x0, x1, choice, beta):
+        """Eq. (5): u += lam beta d ln g(x, choice, h(u)) / du + lam K (h(u) - u), h the clip
+        to [-L, L] (nothing allocated)."""
+        h00, h01 = min(max(u[k, 0, 0], -L), L), min(max(u[k, 0, 1], -L), L)
+        h10, h11 = min(max(u[k, 1, 0], -L), L), min(max(u[k, 1, 1], -L), L)
+        e0 = np.exp(-(x0 * h00 + x1 * h01))
+        e1 = np.exp(-(x0 * h10 + x1 * h11))
+        p1 = e1 / (e0 + e1)
+        r0 = (1.0 if choice == 0 else 0.0) - (1.0 - p1)  # indicator - g(a) for a = 0, 1
+        r1 = (1.0 if choice == 1 else 0.0) - p1
+        u[k, 0, 0] += LAM * beta * (-x0 * r0) + LAM * K * (h00 - u[k, 0, 0])
+        u[k, 0, 1] += LAM * beta * (-x1 * r0) + LAM * K * (h01 - u[k, 0, 1])
+        u[k, 1, 0] += LAM * beta * (-x0 * r1) + LAM * K * (h10 - u[k, 1, 0])
+        u[k, 1, 1] += LAM * beta * (-x1 * r1) + LAM * K * (h11 - u[k, 1, 1])
 
     @numba.njit(cache=False)
-    def best_safe(q, cell, own, other_cell, other_action, next_cell, is_goal):
+    def best_safe(q, k, cell, other_cell, other_action, next_cell, is_goal):
         """The highest-Q action of the agent on ``cell`` that does not collide with the other
         agent's fixed action (ties random); -1 where none is safe."""
         other_to = next_cell[other_cell, other_action]
-        best, ties, choice = -np.inf, 0, -1
-        for a in range(4):
-            if collide(cell, other_cell, next_cell[cell, a], other_to, is_goal):
-                continue
-            v = q[cell, a]
-            if v > best:
-                best, ties, choice = v, 1, a
-            elif v == best:
-                ties += 1
-                if np.random.random() * ties < 1.0:
-                    choice = a
-        return choice
+        safe = (not collide(cell, other_cell, next_cell[cell, 0], other_to, is_goal),
+                not collide(cell, other_cell, next_cell[cell, 1], other_to, is_goal),
+                not collide(cell, other_cell, next_cell[cell, 2], other_to, is_goal),
+                not collide(cell, other_cell, next_cell[cell, 3], other_to, is_goal))
+        return argmax_among(q, k, cell, safe)
+
+    @numba.njit(cache=False)
+    def coordinated(q, c0, c1, a0, a1, next_cell, is_goal):
+        """The actions after the coordination mechanism for two agents whose preferred
+        actions a0, a1 would collide: one agent, chosen uniformly, keeps its action and the
+        other takes its best safe one; where it has none, fallback=swap: the other keeps
+        its action and the keeper moves aside (where it can)."""
+        keeper = np.random.randint(2)
+        if keeper == 0:
+            safe = best_safe(q, 1, c1, c0, a0, next_cell, is_goal)
+            if safe >= 0:
+                return a0, safe
+            safe = best_safe(q, 0, c0, c1, a1, next_cell, is_goal)
+            return (safe if safe >= 0 else a0), a1
+        safe = best_safe(q, 0, c0, c1, a1, next_cell, is_goal)
+        if safe >= 0:
+            return safe, a1
+        safe = best_safe(q, 1, c1, c0, a0, next_cell, is_goal)
+        return a0, (safe if safe >= 0 else a1)
 
     @numba.njit(cache=False)
     def twoobserve(seed, episodes, cap, next_cell, bump, is_goal, start, goal, n_cells,
@@ -176,53 +186,41 @@ def compiled_loops():
         u = np.random.uniform(-1.0, 1.0, (2, 2, 2))
         steps_of = np.zeros(episodes, np.int64)
         coordinations_of = np.zeros(episodes, np.int64)
-        cells, actions = np.empty(2, np.int64), np.empty(2, np.int64)
-        active, rewards = np.empty(2, np.bool_), np.empty(2)
-        choices = np.zeros(2, np.int64)
         for episode in range(episodes):
-            cells[0], cells[1] = start[0], start[1]
-            active[0] = active[1] = True
+            c0, c1, on0, on1 = start[0], start[1], True, True
             steps = coordinations = 0
-            while (active[0] or active[1]) and steps < cap:
-                for k in range(2):
-                    if active[k]:
-                        actions[k] = epsilon_greedy(q[k], cells[k])
-                c0, c1 = cells[0], cells[1]
-                consulted = active[0] and active[1] and sight[c0, c1]
+            while (on0 or on1) and steps < cap:
+                a0 = epsilon_greedy(q, 0, c0) if on0 else 0
+                a1 = epsilon_greedy(q, 1, c1) if on1 else 0
+                consulted = on0 and on1 and sight[c0, c1]
+                g0 = g1 = 0
                 if consulted:
                     d = float(distance[c0, c1])
-                    for k in range(2):
-                        choices[k] = 1 if np.random.random() < gla_probability(u[k], d, 1.0) \
-                            else 0
-                    if choices[0] or choices[1]:
+                    g0 = 1 if np.random.random() < gla_probability(u, 0, d, 1.0) else 0
+                    g1 = 1 if np.random.random() < gla_probability(u, 1, d, 1.0) else 0
+                    if g0 or g1:
                         coordinations += 1
-                        if collide(c0, c1, next_cell[c0, actions[0]],
-                                   next_cell[c1, actions[1]], is_goal):
-                            keeper = np.random.randint(2)
-                            other = 1 - keeper
-                            safe = best_safe(q[other], cells[other], actions[other],
-                                             cells[keeper], actions[keeper], next_cell,
-                                             is_goal)
-                            if safe >= 0:
-                                actions[other] = safe
-                            else:  # fallback=swap: the keeper moves aside instead
-                                safe = best_safe(q[keeper], cells[keeper], actions[keeper],
-                                                 cells[other], actions[other], next_cell,
-                                                 is_goal)
-                                if safe >= 0:
-                                    actions[keeper] = safe
-                was0, was1 = active[0], active[1]
-                arrived = step(cells, active, actions, rewards, next_cell, bump, is_goal, goal)
-                if was0:
-                    learn(q[0], c0, actions[0], rewards[0], cells[0], arrived & 1)
-                if was1:
-                    learn(q[1], c1, actions[1], rewards[1], cells[1], arrived & 2)
+                        if collide(c0, c1, next_cell[c0, a0], next_cell[c1, a1], is_goal):
+                            a0, a1 = coordinated(q, c0, c1, a0, a1, next_cell, is_goal)
+                p0, p1 = moved(c0, a0, on0, next_cell), moved(c1, a1, on1, next_cell)
+                r0 = -1.0 if on0 and bump[c0, a0] else 0.0
+                r1 = -1.0 if on1 and bump[c1, a1] else 0.0
+                if on0 and on1 and collide(c0, c1, p0, p1, is_goal):
+                    r0, r1, p0, p1 = r0 - 10.0, r1 - 10.0, c0, c1
+                if on0:
+                    home = p0 == goal[0]
+                    learn(q, 0, c0, a0, r0 + 20.0 * home, p0, home)
+                    on0 = not home
+                if on1:
+                    home = p1 == goal[1]
+                    learn(q, 1, c1, a1, r1 + 20.0 * home, p1, home)
+                    on1 = not home
                 if consulted:
                     in_danger = danger[c0, c1]
                     d = float(distance[c0, c1])
-                    for k in range(2):
-                        beta = 1.0 if (choices[k] == 1) == in_danger else -1.0
-                        gla_learn(u[k], d, 1.0, choices[k], beta)
+                    gla_learn(u, 0, d, 1.0, g0, 1.0 if (g0 == 1) == in_danger else -1.0)
+                    gla_learn(u, 1, d, 1.0, g1, 1.0 if (g1 == 1) == in_danger else -1.0)
+                c0, c1 = p0, p1
                 steps += 1
             steps_of[episode] = steps
             coordinations_of[episode] = coordinations

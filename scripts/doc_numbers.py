@@ -273,7 +273,6 @@ NUMBERS = {
     "loop_2observe": lambda: f"{loop_ratio('2observe'):.2f}x",
     "sweep_loop_il": lambda: f"{sweep_over_loop('il'):.2f}x",
     "sweep_loop_2observe": lambda: f"{sweep_over_loop('2observe'):.2f}x",
-    "loop_il_ns": lambda: f"{min(_loops()['loops']['il']['loop_ns']):.0f} ns",
 }
 
 

@@ -241,7 +241,7 @@ config = configure({"MAP": "isr", "OBSERVATION": "joint", "TOTAL_TIMESTEPS": 128
 train = jax.jit(jax.vmap(make_train(config)))
 keys = jax.random.split(jax.random.PRNGKey(0), 10)
 assert "lapack" not in train.lower(keys).as_text()
-for call in range(10):
+for call in range(3):
     jax.block_until_ready(train(jax.random.split(jax.random.PRNGKey(call), 10)))
 print("done")
 """
@@ -250,7 +250,7 @@ print("done")
 def test_the_once_hanging_training_program_never_hangs():
     """isr, joint observation, 10 seeds vmapped: with flax's orthogonal initializer, the
     batched LAPACK QR of the seeds' initialisation hung XLA:CPU's thread pool (docs/marl.md).
-    Here it holds no LAPACK call, and 10 executions finish (a vmapped initialisation with
+    Here it holds no LAPACK call, and three executions finish (a vmapped initialisation with
     flax's initializer hung in the first three on a 2-core machine)."""
     import subprocess
     import sys

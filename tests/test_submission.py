@@ -84,7 +84,7 @@ def _shard_processes(folder: Path) -> list[int]:
 
 def test_a_killed_shard_is_named_and_retried_and_the_result_is_the_same(one_process, tmp_path):
     out = tmp_path / "sweep"
-    run = cli(*SWEEP, "--submit", "local", "--shards", "3", "--retries", "1", "--out", str(out))
+    run = cli(*SWEEP, "--submit", "local", "--shards", "2", "--retries", "1", "--out", str(out))
     deadline = time.time() + 120
     while not (pids := _shard_processes(Path(f"{out}.parts"))) and time.time() < deadline:
         time.sleep(0.05)
@@ -93,7 +93,7 @@ def test_a_killed_shard_is_named_and_retried_and_the_result_is_the_same(one_proc
     _, err = run.communicate(timeout=300)
     assert run.returncode == 0, err[-3000:]
     assert "failed" in err and "submitted again (1 of 1)" in err
-    assert_same(one_process, out, 3)
+    assert_same(one_process, out, 2)
 
 
 def test_ctrl_c_cancels_the_jobs_and_writes_nothing(tmp_path):

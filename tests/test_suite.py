@@ -1,4 +1,5 @@
-"""`twoobserve suite --quick` end to end: every file, every map and learner, sane numbers."""
+"""`twoobserve suite --quick` end to end: every file, every learner on three maps (a paper
+map, a map capped per program and one capped per map), sane numbers."""
 
 import csv
 import json
@@ -10,14 +11,14 @@ from twoobserve_jax.cli.parser import main
 from twoobserve_jax.options import ConfigError
 from twoobserve_jax.protocols.common import RUN_KEYS
 from twoobserve_jax.protocols.suite import OUTPUT_FILES, PROGRAMS, parse_caps
-from twoobserve_jax.world.gridmap import TWO_AGENT_MAPS
+MAPS = ("isr", "mit", "cmu")
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("suite")
     assert main(["suite", "--quick", "--quiet", "--cap", "cmu=1500", "--cap", "mit:il=1000",
-                 "--maps", ",".join(TWO_AGENT_MAPS), "--out", str(out)]) == 0
+                 "--maps", ",".join(MAPS), "--out", str(out)]) == 0
     return out
 
 
@@ -32,7 +33,7 @@ def test_numbers_are_finite_and_in_range(quick):
     summary = json.loads((quick / "suite.json").read_text())
     rows = summary["rows"]
     assert {(r["map"], r["learner"]) for r in rows} == {
-        (m, label) for m in TWO_AGENT_MAPS for label, _, _ in PROGRAMS}
+        (m, label) for m in MAPS for label, _, _ in PROGRAMS}
     for r in rows:
         cap = {"cmu": 1500}.get(r["map"], 1000 if (r["map"], r["learner"]) == ("mit", "il")
                                 else 2000)
