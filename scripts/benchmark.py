@@ -61,19 +61,12 @@ LEARNERS = ("il", "js", "mmdp", "2observe")
 
 
 def default_program(learner: str, tables, lanes: int, episodes: int, chunk: int | None = None):
-    """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on the rules' default
-    hyperparameters, its first chunk size ``chunk`` (default: the runner's). Call inside
-    ``jax.enable_x64(True)``."""
-    import jax.numpy as jnp
-    import numpy as np
+    """``engine.default_program`` with one chunk size besides the serial one (default: the
+    runner's). Call inside ``jax.enable_x64(True)``."""
+    from twoobserve_jax.engine import default_program as program
 
-    from twoobserve_jax.engine import make_program
-    from twoobserve_jax.learners import HParams, make_learner
-
-    hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
     chunks = None if chunk is None else tuple(sorted({chunk, 1}, reverse=True))
-    return make_program(make_learner(learner, tables, dtype="float64"), tables, hp,
-                        np.arange(lanes, dtype=np.uint32), episodes, chunks=chunks)
+    return program(learner, tables, lanes, episodes, chunks=chunks)
 
 
 def thunk_step_kernels(learner: str, tables, lanes: int = 16) -> dict:

@@ -5,6 +5,7 @@ alone. Run it before and after, and compare (``diff``).
 
     python scripts/lowered_programs.py > before.txt   # then, after the change:
     python scripts/lowered_programs.py | diff before.txt -
+    python scripts/lowered_programs.py --first 2       # the first configurations only
 
 Each line: learner, map, cap, static options, call (``init``, ``chunk32`` a wide chunk,
 ``chunk8`` a serial chunk of 40 float64 lanes), the hash and the text's length.
@@ -12,6 +13,7 @@ Each line: learner, map, cap, static options, call (``init``, ``chunk32`` a wide
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 
 CONFIGS = [("il", "tunnel_to_goal", None, {}), ("2observe", "tunnel_to_goal", None, {}),
@@ -29,25 +31,22 @@ CONFIGS = [("il", "tunnel_to_goal", None, {}), ("2observe", "tunnel_to_goal", No
 LANES = 40
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--first", type=int, default=len(CONFIGS),
+                        help=f"only the first N of the {len(CONFIGS)} configurations")
+    args = parser.parse_args(argv)
     import jax
-    import jax.numpy as jnp
-    import numpy as np
 
-    from twoobserve_jax.engine import make_program
-    from twoobserve_jax.learners import make_learner
-    from twoobserve_jax.learners.base import HParams
+    from twoobserve_jax.engine import default_program
     from twoobserve_jax.world.mapfile import load_map
     from twoobserve_jax.world.tables import build_tables
 
     with jax.enable_x64(True):
-        for name, map_name, cap, options in CONFIGS:
+        for name, map_name, cap, options in CONFIGS[:args.first]:
             tables = build_tables(load_map(map_name))
-            learner = make_learner(name, tables, dtype="float64", **options)
-            hp = HParams(*[jnp.broadcast_to(x, (LANES,))
-                           for x in HParams.make(dtype="float64")])
-            program = make_program(learner, tables, hp, np.arange(LANES, dtype=np.uint32), 100,
-                                   max_steps=cap, chunks=(32, 8))
+            program = default_program(name, tables, LANES, 100, max_steps=cap, chunks=(32, 8),
+                                      **options)
             texts = {"init": program.init.func.lower(*program.init.args).as_text()}
             for size in program.sizes:
                 texts[f"chunk{size}"] = program.lower(size).as_text()

@@ -55,7 +55,7 @@ def table_sizes() -> dict:
     for n, name in TUNNELS.items():
         grid = load_map(name)
         tables = EnvTables(*map(jnp.asarray, build_tables(grid)))
-        hp = HParams(*[jnp.broadcast_to(x, (1,)) for x in HParams.make("float32")])
+        hp = HParams.per_lane(1, "float32")
         row = {"agents": n, "cells": grid.n_free}
         for label, learner, static in SIZED:
             made = make_learner(learner, tables, dtype="float32", **static)

@@ -23,7 +23,7 @@ def tables_of(name):
 
 def hparams(batch=1, dtype="float32", **values):
     """Per-lane hyperparameters; float32, as the learners these tests make without x64."""
-    return HParams(*[jnp.broadcast_to(x, (batch,)) for x in HParams.make(dtype, **values)])
+    return HParams.per_lane(batch, dtype, **values)
 
 
 def one_lane_state(grid, cells, active=(True, True)):
@@ -48,11 +48,7 @@ def td(q, r, q_next_max, terminal):
 def small_program(name, map_name, lanes, episodes=10, chunks=None):
     """A float64 program of ``lanes`` lanes (seeds 0..lanes-1) on the rules' defaults, in chunks
     of ``chunks`` (default: the runner's). Call it inside ``jax.enable_x64(True)``."""
-    from twoobserve_jax.engine import make_program
-    from twoobserve_jax.learners import make_learner
+    from twoobserve_jax.engine import default_program
 
-    tables = build_tables(load_map(map_name))
-    learner = make_learner(name, tables, dtype="float64")
-    hp = HParams(*[jnp.broadcast_to(x, (lanes,)) for x in HParams.make(dtype="float64")])
-    return make_program(learner, tables, hp, np.arange(lanes, dtype=np.uint32), episodes,
-                        chunks=chunks)
+    return default_program(name, build_tables(load_map(map_name)), lanes, episodes,
+                           chunks=chunks)

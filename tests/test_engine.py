@@ -125,8 +125,9 @@ def test_small_chunks_run_their_block_as_one_kernel(name):
         assert step_kernels(program, 32) == {}
 
 
-@pytest.mark.parametrize("name,params", [("il", {}), ("js", {}), ("mmdp", {}),
-                                         ("2observe", {}), ("2observe", {"danger": "imminent"})])
+# js's table writes are il's and mmdp's (learners.qlearning): il and mmdp stand for the three.
+@pytest.mark.parametrize("name,params", [("il", {}), ("mmdp", {}), ("2observe", {}),
+                                         ("2observe", {"danger": "imminent"})])
 def test_one_kernel_blocks_give_the_thunk_runtimes_results_bit_for_bit(name, params, monkeypatch):
     from twoobserve_jax.primitives import writes
 

@@ -15,13 +15,11 @@ import pytest
 from twoobserve_jax.primitives.backend import X86_LEVELS, cpu_level, instruction_set
 
 TESTS = os.path.dirname(os.path.abspath(__file__))
-# Golden cases run again at an emulated level: the paper's learners without FMA in both
-# arithmetics, a grid and three agents; and AVX2's one case that differs from AVX-512.
-# (`scripts/golden_hashes.py --levels AVX,AVX2` runs every case at both.)
+# Golden cases run again at an emulated level: il and 2observe without FMA, on two and three
+# agents; and AVX2's one case that differs from AVX-512. (`scripts/golden_hashes.py --levels
+# AVX,AVX2` runs every case at both.)
 GOLDEN_AT = {
     "AVX": ["test_golden.py::test_golden_hash[il]", "test_golden.py::test_golden_hash[2observe]",
-            "test_golden.py::test_golden_hash[2observe float32]",
-            "test_golden.py::test_golden_hash[il grid]",
             "test_golden_n_agents.py::test_golden_hash[2observe 3 agents]"],
     "AVX2": ["test_golden_n_agents.py::test_golden_hash[2observe 3 agents baseline network]"],
 }

@@ -190,7 +190,9 @@ def test_every_learner_runs_on_three_agents_and_js_mmdp_on_four_are_refused_at_o
     from twoobserve_jax.api import run_experiment
     from twoobserve_jax.options import ConfigError
 
-    for learner in ("il", "js", "cq", "loc", "2observe"):
+    # every learner runs on three agents in test_suite.py's three-agent suite; here the two
+    # with per-pair state, through the API, with the arrays' shapes
+    for learner in ("cq", "2observe"):
         result = run_experiment("tunnel_to_goal_3", learner, seeds=2, episodes=3,
                                 max_steps=500, evaluation_episodes=1)
         assert result.metrics["returns"].shape == (1, 2, 3, 3)

@@ -73,3 +73,12 @@ def test_the_benchmark_is_a_table_of_parts_and_runs_one():
     refused = script("benchmark.py", "--parts", "listing,nonsense")
     assert refused.returncode == 2 and "unknown nonsense" in refused.stderr
     assert "loops" in refused.stderr  # the parts are listed
+
+
+def test_the_lowered_programs_check_prints_a_hash_per_call():
+    first = script("lowered_programs.py", "--first", "1")
+    assert first.returncode == 0, first.stderr
+    lines = [line.split() for line in first.stdout.splitlines()]
+    assert [line[4] for line in lines] == ["init", "chunk32", "chunk8"]
+    assert all(line[:2] == ["il", "tunnel_to_goal"] and len(line[5]) == 16 for line in lines)
+    assert script("lowered_programs.py", "--first", "1").stdout == first.stdout  # deterministic

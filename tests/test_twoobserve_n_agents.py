@@ -216,11 +216,9 @@ def test_2observe_learns_on_three_and_four_agents():
         steps = result.metrics["steps"][0]
         assert steps[:, -10:].mean() < steps[:, :10].mean(), name
         assert result.metrics["coordinations"].sum() > 0
-        assert result.learned["u"].shape[:3] == (1, 2, load_map(name).n_agents)
-    # four_robot's agents cross each other's rooms: 40 capped episodes are too few to learn
-    result = run_experiment("four_robot", "2observe", seeds=1, episodes=3, max_steps=500,
-                            evaluation_episodes=1)
-    assert result.evaluation["own_steps"].shape == (1, 1, 1, 4)
+        n = load_map(name).n_agents
+        assert result.learned["u"].shape[:3] == (1, 2, n)
+        assert result.evaluation["own_steps"].shape == (1, 2, 1, n)
 
 
 def test_the_visit_order_is_a_uniform_permutation_by_the_order_fields():

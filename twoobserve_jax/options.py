@@ -53,7 +53,8 @@ class ConfigError(ValueError):
 # The options of a run as the Python API names them and as the command line's flags.
 API_FLAGS = {"seeds": "--seeds", "episodes": "--episodes", "max_steps": "--max-steps",
              "dtype": "--dtype", "learner": "--learner", "evaluation_episodes": "--eval",
-             "workers": "--workers", "shard": "--shard", "grid": "--grid", "params": "--set"}
+             "workers": "--workers", "shard": "--shard", "grid": "--grid", "params": "--set",
+             "first_seed": "--first-seed"}
 _API_NAME = re.compile(r"(?<![\w.-])(" + "|".join(API_FLAGS) + r")=")
 
 

@@ -13,7 +13,7 @@ import sys
 from twoobserve_jax.files.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir,
                                           csv_text, is_figure, write_file)
 from twoobserve_jax.files.shards import check_shard
-from twoobserve_jax.options import LEARNER_NAMES, PAIR_TABLE_LEARNERS, SEED_LIMIT, ConfigError
+from twoobserve_jax.options import LEARNER_NAMES, PAIR_TABLE_LEARNERS, ConfigError
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS
 from twoobserve_jax.world.mapfile import load_map
 
@@ -123,7 +123,7 @@ def cmd_params(args) -> int:
 def cmd_run(args) -> int:
     from twoobserve_jax.api import auto_workers, load_gla, resolve_workers, run_prepared
     from twoobserve_jax.files.results import save_result
-    from twoobserve_jax.run.config import check_seed_count
+    from twoobserve_jax.run.config import seed_range
     from twoobserve_jax.run.experiment import prepare
     from twoobserve_jax.run.progress import ProgressPrinter
 
@@ -146,12 +146,7 @@ def cmd_run(args) -> int:
         init_state = {"u": load_gla(args.init_gla)}
     # Validate everything before compiling anything; seeds are a range, checked by its ends.
     replaced = check_result_dir(args.out, args.force, "--out")
-    check_seed_count(args.seeds)
-    if args.first_seed < 0 or args.first_seed + args.seeds > SEED_LIMIT:
-        raise UsageError(f"--first-seed {args.first_seed} --seeds {args.seeds}: seeds "
-                         f"{args.first_seed}..{args.first_seed + args.seeds - 1} must lie in "
-                         f"[0, 2**32)")
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    seeds = seed_range(args.first_seed, args.seeds)
     experiment = prepare(args.map, args.learner, seeds, args.episodes, fixed, grid,
                          args.max_steps, args.dtype, args.save_tables, init_state, args.eval)
     if args.submit is not None:

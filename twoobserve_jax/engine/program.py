@@ -27,7 +27,7 @@ import numpy as np
 from twoobserve_jax.engine.block import make_blocks
 from twoobserve_jax.engine.evaluation import make_evaluation
 from twoobserve_jax.engine.lanes import check_x64, n_metrics
-from twoobserve_jax.learners import HParams, Learner
+from twoobserve_jax.learners import HParams, Learner, make_learner
 from twoobserve_jax.options import EVAL_STEP_CAP
 from twoobserve_jax.world import env as environment
 
@@ -219,6 +219,19 @@ class Program:
         compiled = self._compile("init", jitted.lower(*args), INIT_COMPILER_OPTIONS)
         self.compile_seconds += time.perf_counter() - start
         return compiled(*args)
+
+
+def default_program(learner: str, tables, lanes: int, episodes: int,
+                    max_steps: int | None = None, chunks: Sequence[int] | None = None,
+                    dtype: str = "float64", **static) -> Program:
+    """The program of ``lanes`` lanes (seeds 0..lanes-1) of the learner named ``learner``
+    with its static options ``static``, every lane on the rules' default hyperparameters:
+    what the benchmark, the lowered-programs check and the tests measure. float64 needs
+    ``jax.enable_x64(True)``."""
+    made = make_learner(learner, tables, dtype=dtype, **static)
+    return make_program(made, tables, HParams.per_lane(lanes, dtype), np.arange(lanes,
+                                                                                dtype=np.uint32),
+                        episodes, max_steps, chunks=chunks)
 
 
 def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, seeds: np.ndarray,

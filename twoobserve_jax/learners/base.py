@@ -66,6 +66,11 @@ class HParams(NamedTuple):
         return cls(**{k: jnp.asarray(values.get(k, spec[0]), dtype)
                       for k, spec in HPARAM_SPECS.items()})
 
+    @classmethod
+    def per_lane(cls, lanes: int, dtype=DEFAULT_DTYPE, **values) -> "HParams":
+        """``make``'s values, each broadcast to [lanes]: every lane alike."""
+        return cls(*[jnp.broadcast_to(x, (lanes,)) for x in cls.make(dtype, **values)])
+
 
 class Decision(NamedTuple):
     """What ``act`` decided: coordinated (bool, the coordination mechanism was used) and

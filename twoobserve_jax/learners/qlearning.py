@@ -5,7 +5,8 @@ and write a learner's tables.
   16 bits decide whether to explore, the high 16 bits pick either the random action (when
   exploring) or one of the tied greedy actions (when not); only one of the two is used in any
   step, so they can share bits.
-- Learning: ``td_delta``, the step alpha * (target - Q(s, a)) of every learner's values.
+- Learning: ``alpha_td_error``, alpha * (target - Q(s, a)), the change of every learner's
+  values.
 - Tables: every table's leading axes are [B lanes, K tables] (one table per agent, or one).
   il, js, mmdp and 2observe keep Q tables [B, K, S, A] with their rows at the current and
   start states cached (``CachedQ``, ``cached_update``); cq and loc read and write one entry
@@ -59,9 +60,9 @@ def epsilon_greedy(q_row: jnp.ndarray, epsilon: jnp.ndarray, word: jnp.ndarray) 
     return jnp.where(explore, random_action, greedy)
 
 
-def td_delta(q_sa: jnp.ndarray, reward: jnp.ndarray, q_next_max: jnp.ndarray,
-             terminal: jnp.ndarray, alpha: jnp.ndarray, gamma: jnp.ndarray, *,
-             round_bootstrap: bool = False) -> jnp.ndarray:
+def alpha_td_error(q_sa: jnp.ndarray, reward: jnp.ndarray, q_next_max: jnp.ndarray,
+                   terminal: jnp.ndarray, alpha: jnp.ndarray, gamma: jnp.ndarray, *,
+                   round_bootstrap: bool = False) -> jnp.ndarray:
     """alpha * (target - Q(s, a)), target = r at termination, r + gamma max Q(s') otherwise:
     the TD step of every learner's values.
 
@@ -155,8 +156,8 @@ def cached_update(cached: CachedQ, states, actions, rewards, next_states, start_
     the lane's episode ends, so the next state is the start state."""
     q, rows, start_rows = cached
     next_rows = q_rows(q, next_states)  # before the update, as the target needs
-    delta = td_delta(pick(rows, actions), rewards.astype(q.dtype), row_max(next_rows),
-                     terminal, alpha[:, None], gamma[:, None])
+    delta = alpha_td_error(pick(rows, actions), rewards.astype(q.dtype), row_max(next_rows),
+                           terminal, alpha[:, None], gamma[:, None])
     delta = jnp.where(mask, delta, 0.0)
     q = q_add(q, states, actions, delta)
     # The one changed entry, patched into any cached row of the same state.
@@ -231,9 +232,9 @@ def masked_write(table, mask, values, *index):
 
 
 def td_learned(table, mask, reward, next_max, terminal, alpha, gamma, *index):
-    """``table`` with entry [b, k, *index[b, k]] moved by its ``td_delta`` (the bootstrap
+    """``table`` with entry [b, k, *index[b, k]] moved by its ``alpha_td_error`` (the bootstrap
     rounded) where ``mask`` [B, n] (reward, next_max, terminal: [B, n]; alpha, gamma: [B, 1]
     or [B, n]); the TD update of cq's and loc's tables."""
     old = read(table, *index)  # read once: the write's old entry too
-    delta = td_delta(old, reward, next_max, terminal, alpha, gamma, round_bootstrap=True)
+    delta = alpha_td_error(old, reward, next_max, terminal, alpha, gamma, round_bootstrap=True)
     return write(table, jnp.where(mask, old + delta, old), *index)

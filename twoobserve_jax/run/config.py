@@ -166,6 +166,15 @@ def check_seed_count(count: int) -> None:
         raise ConfigError(f"seeds={count}: the number of seeds must be >= 1")
 
 
+def seed_range(first_seed: int, seeds: int) -> range:
+    """Seeds ``first_seed`` .. ``first_seed + seeds - 1``, checked by their ends."""
+    check_seed_count(seeds)
+    if first_seed < 0 or first_seed + seeds > SEED_LIMIT:
+        raise ConfigError(f"first_seed={first_seed} seeds={seeds}: seeds {first_seed}.."
+                          f"{first_seed + seeds - 1} must lie in [0, 2**32)")
+    return range(first_seed, first_seed + seeds)
+
+
 def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> None:
     """The counts and the seeds: a ``range`` of seeds is checked by its ends (nothing in
     proportion to it), seeds given one by one each (integers in [0, 2**32), distinct)."""
