@@ -71,8 +71,9 @@ def at_level(flags: str | None, *args: str) -> subprocess.Popen:
 def test_golden_cases_give_each_emulated_levels_recorded_hash():
     if instruction_set("") != "AVX512":
         pytest.skip(f"this CPU ({instruction_set('')}) cannot emulate AVX2 and AVX both")
-    runs = {level: at_level(f"--xla_cpu_max_isa={level}", "-m", "pytest", "-q", "-p",
-                            "no:cacheprovider", *cases) for level, cases in GOLDEN_AT.items()}
+    runs = {level: at_level(f"--xla_cpu_max_isa={level}", "-m", "pytest", "-q", "-n", "0",
+                            "-p", "no:cacheprovider", *cases)
+            for level, cases in GOLDEN_AT.items()}
     for level, run in runs.items():
         output, _ = run.communicate(timeout=600)
         assert run.returncode == 0, f"at {level}:\n{output[-3000:]}"

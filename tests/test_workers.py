@@ -118,11 +118,17 @@ def test_lanes_handed_to_an_idle_worker_give_the_one_process_result():
     # With one seed, shard (g + s) % 2: worker 0 gets grid points 0 and 2 (greedy, quickly
     # done), worker 1 points 1 and 3 (random walkers at the cap): worker 0 runs out first and
     # takes one of worker 1's.
-    kwargs = dict(seeds=1, episodes=300, grid={"epsilon": [0.05, 1.0, 0.04, 0.999]},
-                  max_steps=3_000, save_tables=True)
-    one = run_experiment("tunnel_to_goal", "il", **kwargs)
-    two = run_experiment("tunnel_to_goal", "il", workers=2, **kwargs)
+    # Whether worker 0 is idle while worker 1 still runs depends on what else runs on the
+    # machine (the other test process compiles beside them), so worker 1's work grows until a
+    # hand-off happens; the bits never depend on it.
+    for episodes in (300, 1_200, 4_800):
+        kwargs = dict(seeds=1, episodes=episodes, grid={"epsilon": [0.05, 1.0, 0.04, 0.999]},
+                      max_steps=3_000, save_tables=True)
+        two = run_experiment("tunnel_to_goal", "il", workers=2, **kwargs)
+        if sum(p.lanes_handed_off for p in two.programs) >= 1:
+            break
     assert sum(p.lanes_handed_off for p in two.programs) >= 1
+    one = run_experiment("tunnel_to_goal", "il", **kwargs)
     assert two.useful_steps == one.useful_steps
     for name in one.metrics:
         assert np.array_equal(one.metrics[name], two.metrics[name]), name
