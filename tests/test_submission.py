@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twoobserve_jax.cli.commands import without_options
+from twoobserve_jax.cli.submitting import without_options
 from twoobserve_jax.cli.parser import main
 from twoobserve_jax.files.results import load_result
 

@@ -12,6 +12,7 @@ import sys
 
 from twoobserve_jax.files.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir,
                                           csv_text, is_figure, write_file)
+from twoobserve_jax.cli.submitting import protocol_submission, submit_run
 from twoobserve_jax.files.shards import check_shard
 from twoobserve_jax.options import LEARNER_NAMES, PAIR_TABLE_LEARNERS, ConfigError
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS
@@ -150,7 +151,7 @@ def cmd_run(args) -> int:
     experiment = prepare(args.map, args.learner, seeds, args.episodes, fixed, grid,
                          args.max_steps, args.dtype, args.save_tables, init_state, args.eval)
     if args.submit is not None:
-        return _submit_run(args, experiment, shard)
+        return submit_run(args, experiment, shard)
     workers = resolve_workers(args.workers, experiment, shard)
     if args.workers != "auto" and int(args.workers) > workers and not args.quiet:
         print(f"twoobserve: --workers {args.workers}: runs {workers}, at most one per lane "
@@ -178,71 +179,6 @@ def cmd_run(args) -> int:
         print(f"wrote {path}: {result.useful_steps:,} steps in {result.wall_seconds:.1f}s "
               f"(compile {result.compile_seconds:.1f}s, utilisation {result.utilisation:.2f})",
               file=sys.stderr)
-    return 0
-
-
-# The options of `run` that a submitted run's shards do not take: submission.shard_argv
-# gives each its own --shard, --workers, --quiet and --out.
-SUBMISSION_VALUES = {"--submit", "--shards", "--retries", "--slurm-partition", "--slurm-time",
-                     "--slurm-cpus", "--slurm-gpus", "--slurm-extra", "--out", "--workers"}
-SUBMISSION_FLAGS = {"--detach", "--force", "--quiet"}
-
-
-def without_options(argv: list[str], values=SUBMISSION_VALUES, flags=SUBMISSION_FLAGS):
-    """``argv`` less the options named in ``values`` (each with its value, as ``--name value``
-    or ``--name=value``) and ``flags``."""
-    kept, skip = [], False
-    for word in argv:
-        if skip:
-            skip = False
-            continue
-        name = word.partition("=")[0]
-        if name in flags or (name in values and "=" in word):
-            continue
-        if name in values:
-            skip = True
-            continue
-        kept.append(word)
-    return kept
-
-
-def slurm_options(args) -> dict:
-    """submitit's parameters from the --slurm-* options; a UsageError names a bad one."""
-    extra = {}
-    for item in args.slurm_extra or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise UsageError(f"--slurm-extra {item!r}: expected KEY=VALUE, e.g. account=proj")
-        extra[key.strip().lstrip("-").replace("-", "_")] = value
-    for flag, value in (("--slurm-cpus", args.slurm_cpus), ("--slurm-gpus", args.slurm_gpus),
-                        ("--slurm-time", args.slurm_time), ("--retries", args.retries)):
-        if value is not None and value < (0 if flag in ("--slurm-gpus", "--retries") else 1):
-            raise UsageError(f"{flag} {value}: must be at least "
-                             f"{0 if flag in ('--slurm-gpus', '--retries') else 1}")
-    options = {"timeout_min": args.slurm_time, "cpus_per_task": args.slurm_cpus}
-    if args.submit == "slurm":
-        options.update(slurm_partition=args.slurm_partition, gpus_per_node=args.slurm_gpus,
-                       slurm_additional_parameters=extra or None)
-    elif args.slurm_partition or args.slurm_gpus or extra:
-        raise UsageError("--slurm-partition, --slurm-gpus and --slurm-extra need --submit slurm")
-    return {k: v for k, v in options.items() if v is not None}
-
-
-def _submit_run(args, experiment, shard) -> int:
-    """The run as a job array of --shards jobs (processes.submission)."""
-    from twoobserve_jax.processes import submission
-
-    if shard is not None:
-        raise UsageError("--shard with --submit: --shards N makes the shards")
-    submission.check_submission(args.submit, args.shards, experiment.n_lanes, args.out,
-                                bool(args.resume or args.checkpoint_every))
-    options = slurm_options(args)
-    say = (lambda line: None) if args.quiet else (lambda line: print(line, file=sys.stderr))
-    path = submission.submit(args.submit, without_options(args.argv), args.shards, args.out,
-                             options, retries=args.retries, detach=args.detach,
-                             force=args.force, say=say)
-    if path is not None:
-        print(f"merged {args.shards} shards into {path}", file=sys.stderr)
     return 0
 
 
@@ -389,7 +325,7 @@ def cmd_paper(args) -> int:
               seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
               evaluation=args.eval,
               dtype=args.dtype, workers=args.workers, pin=args.pin,
-              command=recorded_command(args.argv), submission=_protocol_submission(args))
+              command=recorded_command(args.argv), submission=protocol_submission(args))
     return 0
 
 
@@ -405,18 +341,8 @@ def cmd_suite(args) -> int:
               maps=maps,
               evaluation=args.eval,
               workers=args.workers, pin=args.pin,
-              command=recorded_command(args.argv), submission=_protocol_submission(args))
+              command=recorded_command(args.argv), submission=protocol_submission(args))
     return 0
-
-
-def _protocol_submission(args) -> dict | None:
-    """A protocol's jobs as a job array: {"scheduler", "options", "retries"}, or None."""
-    if args.submit is None:
-        return None
-    from twoobserve_jax.processes.submission import import_submitit
-
-    import_submitit()
-    return {"scheduler": args.submit, "options": slurm_options(args), "retries": args.retries}
 
 
 def recorded_command(argv) -> str:
