@@ -178,6 +178,9 @@ def compiled_loops():
         safe = best_safe(q, 1, c1, c0, a0, next_cell, is_goal)
         return a0, (safe if safe >= 0 else a1)
 
+    # The step-and-learn lines are il's written out again, not a shared function: one that
+    # returns the new cells and flags made il's loop 1.8x slower (155 against 85 ns a step,
+    # alternating, the same episodes bit for bit).
     @numba.njit(cache=False)
     def twoobserve(seed, episodes, cap, next_cell, bump, is_goal, start, goal, n_cells,
                    distance, sight, danger):
