@@ -10,7 +10,7 @@ import twoobserve_jax
 
 PACKAGE = pathlib.Path(twoobserve_jax.__file__).parent
 # Bottom to top; a module may import its own layer and those below (docs/architecture.md).
-LAYERS = [("options",), ("primitives", "world"), ("learners", "marl"), ("engine",), ("files",),
+LAYERS = [("options",), ("primitives", "world", "shards"), ("learners", "marl"), ("engine",), ("files",),
           ("analysis",), ("run",), ("processes",), ("api",), ("protocols",),
           ("cli", "__main__")]
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
@@ -121,10 +121,11 @@ def test_every_layer_folder_says_what_it_owns():
         assert doc and len(doc) > 80, folder.name
 
 
-READING = ["twoobserve_jax.analysis.report", "twoobserve_jax.analysis.plots",
-           "twoobserve_jax.analysis.statistics", "twoobserve_jax.files.results",
-           "twoobserve_jax.files.reading", "twoobserve_jax.files.shards",
-           "twoobserve_jax.world.tables", "twoobserve_jax.world.search",
+# Every module of files/ and analysis/, and what reading a result or a map needs besides.
+READING = [*(f"twoobserve_jax.{path.parent.name}.{path.stem}"
+             for folder in ("files", "analysis") for path in sorted((PACKAGE / folder).glob("*.py"))
+             if path.stem != "__init__"),
+           "twoobserve_jax.shards", "twoobserve_jax.world.tables", "twoobserve_jax.world.search",
            "twoobserve_jax.options", "twoobserve_jax.cli.parser"]
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from twoobserve_jax.cli.parser import main
-from twoobserve_jax.files import shards
+from twoobserve_jax import shards
 from twoobserve_jax.files.reading import read_arrays
 from twoobserve_jax.files.results import load_result
 

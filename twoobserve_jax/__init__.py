@@ -23,7 +23,7 @@ MOVED = {
     "env": "world.env (the step) and twoobserve_jax.world.tables (build_tables)",
     "gla": "learners.gla", "glanet": "learners.glanet", "features": "learners.features",
     "cache": "run.compile_cache", "outputs": "files.outputs", "reading": "files.reading",
-    "results": "files.results", "checkpoint": "files.checkpoint", "shards": "files.shards",
+    "results": "files.results", "checkpoint": "files.checkpoint",
     "report": "analysis.report", "plots": "analysis.plots", "config": "run.config",
     "experiment": "run.experiment", "memory": "run.memory", "host": "run.host",
     "execution": "run.execution", "progress": "run.progress", "protocol": "protocols.common",

@@ -2,8 +2,9 @@
 
 ``statistics`` has the moving averages, IQM / mean / median with bootstrap intervals and the
 settling point; ``report`` turns a result directory into tables and curves; ``plots`` draws
-figures from arrays. It imports ``files`` and ``options`` only, and no JAX: a reader's
-machine needs none to look at results.
+figures from arrays; ``gla_distance`` reads what 2observe's GLAs learned by distance. No JAX
+at import (``gla_distance`` loads the GLA layer when it evaluates one): a reader's machine
+needs none to look at results.
 """
 
 

@@ -13,8 +13,7 @@ import sys
 from twoobserve_jax.files.outputs import (FIGURE_SIGNATURES, check_file, check_result_dir,
                                           csv_text, is_figure, write_file)
 from twoobserve_jax.cli.submitting import protocol_submission, submit_run
-from twoobserve_jax.files.shards import check_shard
-from twoobserve_jax.options import LEARNER_NAMES, PAIR_TABLE_LEARNERS, ConfigError
+from twoobserve_jax.options import LEARNER_NAMES, PAIR_TABLE_LEARNERS
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS
 from twoobserve_jax.world.mapfile import load_map
 
@@ -124,22 +123,13 @@ def cmd_params(args) -> int:
 def cmd_run(args) -> int:
     from twoobserve_jax.api import auto_workers, load_gla, resolve_workers, run_prepared
     from twoobserve_jax.files.results import save_result
-    from twoobserve_jax.run.config import seed_range
+    from twoobserve_jax.run.config import parse_shard, seed_range
     from twoobserve_jax.run.experiment import prepare
     from twoobserve_jax.run.progress import ProgressPrinter
 
     fixed = _assignments(args.set, "--set", multi=False)
     grid = _assignments(args.grid, "--grid", multi=True)
-    shard = None
-    if args.shard is not None:
-        index, sep, count = args.shard.partition("/")
-        if not sep:
-            raise UsageError(f"--shard {args.shard!r}: expected I/N, e.g. 0/4")
-        try:
-            shard = check_shard((index, count))
-        except ConfigError:
-            raise UsageError(f"--shard {args.shard}: I/N with integers N >= 1 and "
-                             f"0 <= I < N, e.g. 0/4") from None
+    shard = parse_shard(args.shard)
     init_state = None
     if args.init_gla is not None:
         if args.learner != "2observe":

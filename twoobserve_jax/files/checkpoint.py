@@ -26,13 +26,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 
+from twoobserve_jax.files.leaves import load_leaves, save_leaves
 from twoobserve_jax.files.outputs import write_atomically
-from twoobserve_jax.files.reading import read_arrays, read_json
+from twoobserve_jax.files.reading import read_json
+from twoobserve_jax.files.sink import new_sink, open_sink
 from twoobserve_jax.options import ConfigError
-from twoobserve_jax.engine.lanes import Position
 
 # The layout's version; a checkpoint of another version is refused.
 FORMAT = 3
@@ -86,7 +86,7 @@ class RunCheckpoint:
         try:
             if checkpointing.resume:
                 _same(self.directory, saved, identity)
-                self.metrics = np.load(self.directory / "metrics.npy", mmap_mode="r+")
+                self.metrics = open_sink(self.metrics_path)
                 if self.metrics.shape != tuple(shape):
                     raise CheckpointError(f"{self.directory}/metrics.npy has shape "
                                           f"{self.metrics.shape}; this run needs {tuple(shape)}")
@@ -94,9 +94,7 @@ class RunCheckpoint:
                 if (self.directory / "identity.json").exists():
                     raise CheckpointError(f"{self.directory} already holds a checkpoint: resume "
                                           f"it (--resume {self.directory}) or remove it")
-                self.metrics = np.lib.format.open_memmap(self.directory / "metrics.npy",
-                                                         mode="w+", dtype=np.int64,
-                                                         shape=tuple(shape))
+                self.metrics = new_sink(shape, self.metrics_path)
                 write_atomically(self.directory / "identity.json",
                                   lambda f: f.write(json.dumps(identity, indent=1).encode()))
         except BaseException:
@@ -148,35 +146,30 @@ class ProgramCheckpoint:
     def due(self) -> bool:
         return time.monotonic() - self.last >= self.shard.every_seconds
 
-    def save(self, state, position: Position) -> None:
+    def save(self, leaves, position) -> None:
+        """Save a state's ``leaves`` and its ``position`` (block index, executed and useful
+        steps, elapsed seconds), after flushing the metrics rows written before it."""
         if self.shard.metrics is not None:
             self.shard.metrics.flush()  # the rows before the state that says they were written
-        leaves = {f"leaf_{i}": np.asarray(jax.device_get(leaf))
-                  for i, leaf in enumerate(jax.tree.leaves(state))}
-
-        def write(handle):
-            np.savez(handle, counters=np.asarray(position[:3], np.int64),
-                     elapsed=np.float64(position.elapsed), **leaves)
-        write_atomically(self.path, write)
+        save_leaves(self.path, leaves, counters=np.asarray(position[:3], np.int64),
+                    elapsed=np.float64(position[3]))
         self.last = time.monotonic()
 
-    def restore(self, like) -> tuple[Any, Position] | None:
-        """The saved (state, Position), shaped as ``like``, or None if this program has no
-        checkpoint yet."""
+    def restore(self, like) -> tuple[list, tuple] | None:
+        """The saved (leaves, position), checked against the leaves ``like`` (their shapes and
+        dtypes), or None if this program has no checkpoint yet."""
         if not self.path.exists():
             return None
-        current = jax.tree.leaves(like)
-        data = read_arrays(self.path, [*(f"leaf_{i}" for i in range(len(current))),
-                                       "counters", "elapsed"])
-        leaves = [data[f"leaf_{i}"] for i in range(len(current))]
-        counters, elapsed = data["counters"], float(data["elapsed"])
-        for saved, now in zip(leaves, current):
-            if saved.shape != now.shape or saved.dtype != now.dtype:
+        leaves, named = load_leaves(self.path, ["counters", "elapsed"])
+        if len(leaves) != len(like):
+            raise CheckpointError(f"{self.path} holds a state of {len(leaves)} arrays; this "
+                                  f"run's has {len(like)}")
+        for saved, now in zip(leaves, like):
+            if saved.shape != tuple(now.shape) or saved.dtype != now.dtype:
                 raise CheckpointError(f"{self.path} holds a state of another shape: "
                                       f"{saved.shape} {saved.dtype} against {now.shape} "
                                       f"{now.dtype}")
-        state = jax.tree.unflatten(jax.tree.structure(like), leaves)
-        return state, Position(*(int(v) for v in counters), elapsed)
+        return leaves, (*(int(v) for v in named["counters"]), float(named["elapsed"]))
 
 
 def _lock(directory: Path) -> int:

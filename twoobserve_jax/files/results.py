@@ -9,16 +9,17 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import sys
 from pathlib import Path
 
 import numpy as np
 
 import twoobserve_jax
-from twoobserve_jax.files import shards
+from twoobserve_jax import shards
 from twoobserve_jax.files.outputs import RESULT_KEYS, check_result_dir, write_directory
 from twoobserve_jax.files.reading import DamagedFile, read_arrays, read_json
-from twoobserve_jax.options import describe
+from twoobserve_jax.options import ConfigError, describe
 from twoobserve_jax.primitives import backend
 
 
@@ -86,7 +87,7 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
             evaluation["lane_index"] = metrics["lane_index"]
         files["evaluation.npz"] = lambda p: _savez(p, evaluation)
     if result.learned is not None:
-        tables = shards.learned_to_files(result.learned)
+        tables = learned_to_files(result.learned)
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_directory(out, files, force, option)
 
@@ -191,11 +192,11 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
             raise MergeError(f"some parts have tables.npz and {', '.join(missing)} not: run "
                              f"every shard with --save-tables, or none")
         try:
-            tables = shards.learned_to_files(shards.merge_lanes(
+            tables = learned_to_files(shards.merge_lanes(
                 [piece for d, metrics, _ in parts for piece in shards.point_pieces(
                     _tables(Path(d) / "tables.npz", *shape[:2]),
                     _lanes_of(metrics["lane_index"], shape))], *shape[:2]))
-        except shards.ConfigError as error:
+        except ConfigError as error:
             raise MergeError(str(error)) from None
         files["tables.npz"] = lambda p: _savez(p, tables)
     return write_directory(out, files, force, option)
@@ -219,7 +220,35 @@ def _lanes_of(lane_index: np.ndarray, shape) -> np.ndarray:
 def _tables(path: Path, n_points: int, n_seeds: int) -> dict:
     arrays = read_arrays(path)
     try:
-        return shards.learned_from_files(arrays, n_points, n_seeds)
-    except shards.ConfigError as error:
-        raise shards.ConfigError(f"{path}: {error}") from None
+        return learned_from_files(arrays, n_points, n_seeds)
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}") from None
 
+
+def learned_to_files(tables: dict) -> dict[str, np.ndarray]:
+    """Final tables as the arrays of ``tables.npz``: a stacked field by its name, a field per
+    grid point as ``NAME_g``."""
+    files = {}
+    for name, value in tables.items():
+        if isinstance(value, list):
+            files.update({f"{name}_{g}": v for g, v in enumerate(value) if v is not None})
+        else:
+            files[name] = value
+    return files
+
+
+def learned_from_files(arrays: dict, n_points: int, n_seeds: int) -> dict:
+    """``learned_to_files``'s inverse."""
+    tables: dict = {}
+    for name, value in arrays.items():
+        # A learner's field names never end in _digits: those are per-point arrays.
+        match = re.fullmatch(r"(.+)_(\d+)", name)
+        if match and value.shape[:1] == (n_seeds,) and int(match.group(2)) < n_points:
+            points = tables.setdefault(match.group(1), [None] * n_points)
+            points[int(match.group(2))] = value
+        elif not match and value.shape[:2] == (n_points, n_seeds):
+            tables[name] = value
+        else:
+            raise ConfigError(f"tables: {name} has shape {value.shape}, not [G, S, ...] or a "
+                              f"grid point's [S, ...]")
+    return tables

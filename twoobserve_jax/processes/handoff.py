@@ -22,16 +22,8 @@ import jax
 import numpy as np
 
 from twoobserve_jax.engine import Position
-from twoobserve_jax.files.outputs import write_atomically
+from twoobserve_jax.files.leaves import load_leaves, save_leaves
 from twoobserve_jax.run.host import ProgramRun
-
-
-def _save(path: Path, arrays: dict) -> None:
-    write_atomically(path, lambda handle: np.savez(handle, **arrays))
-
-
-def _leaves(data) -> list:
-    return [data[f"leaf_{i}"] for i in range(sum(n.startswith("leaf_") for n in data.files))]
 
 
 class LaneHandoff:
@@ -63,9 +55,8 @@ class LaneHandoff:
     def offer(self, ids, leaves, sink_lanes, block_index: int) -> None:
         stem = f"{self.name}-{self.worker}-{self.count}"
         self.count += 1
-        _save(self.directory / f"{stem}.offer",
-              {"sink_lanes": sink_lanes, "block_index": np.int64(block_index),
-               **{f"leaf_{i}": leaf for i, leaf in enumerate(leaves)}})
+        save_leaves(self.directory / f"{stem}.offer", leaves, sink_lanes=sink_lanes,
+                    block_index=np.int64(block_index))
         self.outstanding.append((ids, self.directory / f"{stem}.back"))
 
     def returned(self):
@@ -74,8 +65,8 @@ class LaneHandoff:
         for ids, path in self.outstanding:
             while not path.exists():
                 time.sleep(0.01)
-            with np.load(path) as data:
-                out.append((ids, _leaves(data), int(data["useful"]), int(data["executed"])))
+            leaves, named = load_leaves(path, ["useful", "executed"])
+            out.append((ids, leaves, int(named["useful"]), int(named["executed"])))
         self.outstanding = []
         return out
 
@@ -109,9 +100,8 @@ class LaneHandoff:
         return None
 
     def _run_offer(self, program, path: Path, sink: np.ndarray) -> None:
-        with np.load(path) as data:
-            sink_lanes, block_index = data["sink_lanes"], int(data["block_index"])
-            leaves = _leaves(data)
+        leaves, named = load_leaves(path, ["sink_lanes", "block_index"])
+        sink_lanes, block_index = named["sink_lanes"], int(named["block_index"])
         state = jax.tree.unflatten(jax.tree.structure(program.state_shape()), leaves)
         state = state._replace(lane=np.arange(len(sink_lanes), dtype=state.lane.dtype))
         run = ProgramRun(program, sink=sink, sink_lanes=sink_lanes, state=state,
@@ -119,10 +109,9 @@ class LaneHandoff:
         while not run.done:
             run.round()
         final, _, stats = run.finish()
-        _save(path.with_suffix(".back"),
-              {"useful": np.int64(stats.useful_steps),
-               "executed": np.int64(stats.executed_lane_steps),
-               **{f"leaf_{i}": leaf for i, leaf in enumerate(jax.tree.leaves(final))}})
+        save_leaves(path.with_suffix(".back"), jax.device_get(jax.tree.leaves(final)),
+                    useful=np.int64(stats.useful_steps),
+                    executed=np.int64(stats.executed_lane_steps))
 
     def finished(self) -> None:
         (self.directory / f"finished-{self.worker}").touch()

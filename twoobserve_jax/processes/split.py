@@ -25,7 +25,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from twoobserve_jax.files import shards
+from twoobserve_jax import shards
+from twoobserve_jax.files.sink import new_sink, open_sink
 from twoobserve_jax.processes.claims import CompileClaims
 from twoobserve_jax.processes.handoff import LaneHandoff, SharingRunner
 from twoobserve_jax.processes.pool import WorkerPool
@@ -62,7 +63,7 @@ def run_shard(experiment: Experiment, shard: tuple[int, int], show_progress: boo
     if show_progress:
         from twoobserve_jax.run.progress import ProgressPrinter
         progress = ProgressPrinter(f"worker {shard[0] + 1}/{shard[1]}", tty=False)
-    sink = np.load(metrics_path, mmap_mode="r+")
+    sink = open_sink(metrics_path)
     runner = None
     if checkpoint is not None:
         checkpoint = dataclasses.replace(checkpoint, metrics=sink)
@@ -89,8 +90,7 @@ def run_split(experiment: Experiment, count: int, show_progress: bool,
             flat, metrics_path = checkpoint.metrics, checkpoint.metrics_path
         else:
             metrics_path = os.path.join(run_dir, "metrics.npy")
-            flat = np.lib.format.open_memmap(metrics_path, mode="w+", dtype=np.int64,
-                                             shape=experiment.metrics_shape)
+            flat = new_sink(experiment.metrics_shape, metrics_path)
         jobs = [(experiment, (i, count), show_progress, str(metrics_path), run_dir,
                  checkpoint and checkpoint.shard(i, count)) for i in range(count)]
         parts = WorkerPool(count - 1, first_core=1, numbering=(1, count)).run(

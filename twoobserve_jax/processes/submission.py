@@ -2,7 +2,7 @@
 retried, and merged into the run's result.
 
 ``twoobserve run ... --submit slurm --shards N --out OUT`` submits N jobs, one per shard
-(``files.shards``), each running ``twoobserve run ... --shard I/N --workers 1 --out
+(``twoobserve_jax.shards``), each running ``twoobserve run ... --shard I/N --workers 1 --out
 OUT.parts/I``. While they run, OUT.parts/ also holds submitit's folder (its pickles and each
 job's log) and ``submission.json``, what ``collect`` reads. A job that fails or is preempted
 is named and submitted again, up to ``retries`` times. When every shard has ended, the parts

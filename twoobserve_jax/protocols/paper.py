@@ -29,14 +29,12 @@ import os
 import time
 from pathlib import Path
 
-import jax.numpy as jnp
-import numpy as np
 
+from twoobserve_jax.analysis.gla_distance import coordination_by_distance, danger_by_distance
 from twoobserve_jax.analysis.plots import figure3, gla_distance
 from twoobserve_jax.analysis.statistics import greedy_summary, settle_text, summarise, window_text
 from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
-from twoobserve_jax.learners import gla, sizes
-from twoobserve_jax.learners.features import make_feature_map
+from twoobserve_jax.learners import sizes
 from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
 from twoobserve_jax.options import QUICK as OPTION_QUICK
 from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records, run_jobs,
@@ -110,37 +108,6 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
 # (label, learner, params) of every job per map; the ablation after the paper's learners.
 PROGRAMS = [(learner, learner, {}) for learner in PAPER_LEARNERS] + [
     (label, "2observe", params) for label, params in ABLATIONS.items()]
-def coordination_by_distance(u: np.ndarray, tables, features: str) -> np.ndarray:
-    """[S, n, D] p(coordinate) at each Manhattan distance 1..D_max for parameters u
-    [S, n, 2, dim] (the agents' own cells do not matter for these feature maps)."""
-    feature_map = make_feature_map(features, tables)
-    max_d = int(np.asarray(tables.distance).max())
-    if features == "distance":
-        xs = np.stack([np.arange(1, max_d + 1), np.ones(max_d)], -1).astype(np.float32)
-    else:
-        xs = np.eye(feature_map.dim, dtype=np.float32)[1:max_d + 1]
-    p = np.zeros((*u.shape[:2], max_d))
-    for s in range(u.shape[0]):
-        for agent in range(u.shape[1]):
-            for k, x in enumerate(xs):
-                p[s, agent, k] = float(gla.probabilities(jnp.asarray(u[s, agent]),
-                                                         jnp.asarray(x))[gla.COORDINATE])
-    return p
-
-
-def danger_by_distance(tables) -> dict:
-    """Per distance 1..D_max: the fraction of in-sight cell pairs from which some joint action
-    collides (the rules' `possible` danger)."""
-    distance, sight = np.asarray(tables.distance), np.asarray(tables.sight)
-    possible = np.asarray(tables.collision_possible)
-    d = np.arange(1, distance.max() + 1)
-    frac = []
-    for k in d:
-        pairs = sight & (distance == k)
-        frac.append(possible[pairs].mean() if pairs.any() else 0.0)
-    return {"distances": d, "danger": np.asarray(frac)}
-
-
 def _summary_markdown(summary: dict) -> str:
     proto = summary["protocol"]
     lines = ["# Reproduction summary",

@@ -21,6 +21,7 @@ import numpy as np
 from twoobserve_jax.learners import (HPARAM_SPECS, HYPERPARAMETERS, LEARNERS, STATIC_OPTIONS,
                                      TABLE_HYPERPARAMETERS, static_defaults)
 
+from twoobserve_jax.shards import check_shard
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EVALUATION_EPISODES,  # noqa: F401
                                     DTYPES, MAX_EVALUATION_EPISODES, SEED_LIMIT, ConfigError,
                                     describe)
@@ -173,6 +174,20 @@ def seed_range(first_seed: int, seeds: int) -> range:
         raise ConfigError(f"first_seed={first_seed} seeds={seeds}: seeds {first_seed}.."
                           f"{first_seed + seeds - 1} must lie in [0, 2**32)")
     return range(first_seed, first_seed + seeds)
+
+
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    """``--shard I/N`` as (I, N), checked (None for no shard)."""
+    if text is None:
+        return None
+    index, sep, count = text.partition("/")
+    try:
+        if not sep:
+            raise ConfigError
+        return check_shard((index, count))
+    except ConfigError:
+        raise ConfigError(f"--shard {text}: expected I/N with integers N >= 1 and "
+                          f"0 <= I < N, e.g. 0/4") from None
 
 
 def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> None:

@@ -18,7 +18,8 @@ import numpy as np
 
 from twoobserve_jax.engine import METRIC_NAMES, make_program
 from twoobserve_jax.engine.evaluation import EVALUATION_NAMES
-from twoobserve_jax.files import shards
+from twoobserve_jax import shards
+from twoobserve_jax.files.sink import new_sink
 from twoobserve_jax.learners import HPARAM_SPECS, HParams, make_learner
 from twoobserve_jax.learners.qlearning import CACHE_FIELDS
 from twoobserve_jax.options import DEFAULT_DTYPE, PAIR_TABLE_LEARNERS, ConfigError, episode_metrics
@@ -202,7 +203,7 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     planned, need = checked_plan(experiment, mask, sink_given=sink is not None)
     shape = experiment.metrics_shape
     if sink is None:
-        sink = memory.temporary_memmap(shape) if need.streamed else np.zeros(shape, np.int64)
+        sink = new_sink(shape, streamed=need.streamed)
     learned_pieces, evaluated, programs = [], [], []
     for number, (static, program, lanes) in enumerate(planned):
         report = None if progress is None else (

@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 from twoobserve_jax.engine import BLOCK_STEPS, n_metrics
-from twoobserve_jax.files import shards
+from twoobserve_jax import shards
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
                                     DEFAULT_SEEDS, ConfigError, describe)
 from twoobserve_jax.run import config as cfg

@@ -208,9 +208,12 @@ class ProgramRun:
                            else np.asarray(sink_lanes))
         if state is None:
             state = program.initial_state()
-            restored = checkpoint.restore(state) if checkpoint is not None else None
+            restored = (checkpoint.restore(jax.tree.leaves(state)) if checkpoint is not None
+                        else None)
             if restored is not None:
-                state, position = restored
+                leaves, saved_at = restored
+                state = jax.tree.unflatten(jax.tree.structure(state), leaves)
+                position = Position(*saved_at)
         self.lanes = LaneSet(program, state)
         program.executable(self.lanes.first_size())
         self.first_compile = program.compile_seconds
@@ -242,7 +245,7 @@ class ProgramRun:
                                    max(int(np.asarray(out.longest).max()) for out in outs),
                                    self.block_index * BLOCK_STEPS))
         if self.checkpoint is not None and self.checkpoint.due():
-            self.checkpoint.save(lanes.lane_state(), self.position())
+            self.checkpoint.save(_host_leaves(lanes.lane_state()), self.position())
 
     def release(self, count: int):
         """``count`` live lanes to run elsewhere: (lane ids, their state's leaves, their sink
@@ -260,7 +263,7 @@ class ProgramRun:
         """(final LaneState in lane order, sink, ProgramStats)."""
         state = self.lanes.lane_state()
         if self.checkpoint is not None:  # finished: a resume skips this program's work
-            self.checkpoint.save(state, self.position())
+            self.checkpoint.save(_host_leaves(state), self.position())
         program = self.program
         stats = ProgramStats(static={}, lanes=program.n_lanes,
                              wall_seconds=time.perf_counter() - self.start,
@@ -269,6 +272,11 @@ class ProgramRun:
                              first_compile_seconds=self.first_compile,
                              lanes_handed_off=self.handed_off)
         return state, self.sink, stats
+
+
+def _host_leaves(state) -> list[np.ndarray]:
+    """A state's leaves as host arrays, in the pytree's order (what a checkpoint saves)."""
+    return [np.asarray(leaf) for leaf in jax.device_get(jax.tree.leaves(state))]
 
 
 def execute(program: Program, progress: Callable[[Progress], None] | None = None,

@@ -197,14 +197,3 @@ def check_map_tables(n_cells: int, learner: str, host_available: int | None = No
             f"{n_cells:,} x {n_cells:,} cells: an estimated {human(need)} (a host and a "
             f"device copy), more than the {human(host_available)} of memory available. Use a "
             f"smaller map, or a learner that needs no pair tables (il, js, mmdp, cq)")
-
-
-def temporary_memmap(shape) -> np.ndarray:
-    """A zeroed int64 memory map in the temporary directory, its file already unlinked (the
-    mapping lives on; the disk space is freed with the arrays)."""
-    handle, path = tempfile.mkstemp(prefix="twoobserve-metrics-", suffix=".npy")
-    os.close(handle)
-    try:
-        return np.lib.format.open_memmap(path, mode="w+", dtype=np.int64, shape=shape)
-    finally:
-        os.unlink(path)

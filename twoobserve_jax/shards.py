@@ -1,4 +1,5 @@
-"""Shards of an experiment's lanes and the one merge of per-lane arrays.
+"""Lane arithmetic: which lanes a shard runs, and the one merge of per-lane arrays (NumPy
+only, no files).
 
 Shard (I, N) runs the lanes (g, s) with (g + s) % N == I: a deterministic 1/N of the grid,
 dealt along diagonals so that each shard gets a share of every seed and of every grid point
@@ -108,34 +109,3 @@ def stack_points(per_point: list):
     if all(v is not None for v in per_point) and len({v.shape for v in per_point}) == 1:
         return np.stack(per_point)
     return per_point
-
-
-def learned_to_files(tables: dict) -> dict[str, np.ndarray]:
-    """Final tables as the arrays of ``tables.npz``: a stacked field by its name, a field per
-    grid point as ``NAME_g``."""
-    files = {}
-    for name, value in tables.items():
-        if isinstance(value, list):
-            files.update({f"{name}_{g}": v for g, v in enumerate(value) if v is not None})
-        else:
-            files[name] = value
-    return files
-
-
-def learned_from_files(arrays: dict, n_points: int, n_seeds: int) -> dict:
-    """``learned_to_files``'s inverse."""
-    import re
-
-    tables: dict = {}
-    for name, value in arrays.items():
-        # A learner's field names never end in _digits: those are per-point arrays.
-        match = re.fullmatch(r"(.+)_(\d+)", name)
-        if match and value.shape[:1] == (n_seeds,) and int(match.group(2)) < n_points:
-            points = tables.setdefault(match.group(1), [None] * n_points)
-            points[int(match.group(2))] = value
-        elif not match and value.shape[:2] == (n_points, n_seeds):
-            tables[name] = value
-        else:
-            raise ConfigError(f"tables: {name} has shape {value.shape}, not [G, S, ...] or a "
-                              f"grid point's [S, ...]")
-    return tables
