@@ -170,3 +170,26 @@ def test_the_search_module_agrees_with_a_cell_by_cell_search(name):
             assert found[grid.cell_number(cell)] == reference.get(cell, -1), (agent, cell)
         assert shortest_paths(moves)[agent] == reference[grid.goals[agent]]
     assert fewest_steps(moves) == max(shortest_paths(moves))
+
+
+def test_a_run_searches_its_map_once(monkeypatch, tmp_path):
+    """The loader's reachability check, the static tables, the engine's rows per block and
+    the run's size estimate read one search of the map (``world.facts``)."""
+    from twoobserve_jax.api import run_experiment
+    from twoobserve_jax.world import dynamics, facts, search
+
+    calls = {"motion": 0, "distances": 0}
+
+    def counted(name, function):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return function(*args, **kwargs)
+        return wrapper
+
+    text = bundled_map_path("isr").read_text()
+    monkeypatch.setattr(facts, "motion", counted("motion", dynamics.motion))
+    monkeypatch.setattr(search, "distances", counted("distances", search.distances))
+    grid = parse_map(text, name="isr")
+    assert calls == {"motion": 1, "distances": grid.n_agents}
+    run_experiment(grid, "il", seeds=2, episodes=3, workers=1)
+    assert calls == {"motion": 1, "distances": grid.n_agents}

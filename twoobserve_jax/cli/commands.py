@@ -49,17 +49,16 @@ def _assignments(items: list[str], flag: str, multi: bool) -> dict:
 
 
 def cmd_maps(args) -> int:
-    from twoobserve_jax.world.dynamics import motion
-    from twoobserve_jax.world.search import joint_optimum_of, shortest_paths
+    from twoobserve_jax.world.facts import map_facts
 
     rows = []
     for name in BUNDLED_MAPS:
         grid = load_map(name)
-        moves = motion(grid)
+        facts = map_facts(grid)
         rows.append({"name": name, "free_cells": grid.n_free, "agents": grid.n_agents,
                      "height": grid.height, "width": grid.width,
-                     "shortest_paths": shortest_paths(moves),
-                     "joint_optimum": joint_optimum_of(grid, moves),
+                     "shortest_paths": list(facts.shortest_paths),
+                     "joint_optimum": facts.joint_optimum,
                      "description": grid.comments[0] if grid.comments else ""})
     if args.format == "json":
         print(json.dumps(rows, indent=2))
@@ -74,11 +73,10 @@ def cmd_maps(args) -> int:
 
 
 def cmd_show(args) -> int:
-    from twoobserve_jax.world.dynamics import motion
-    from twoobserve_jax.world.search import shortest_paths
+    from twoobserve_jax.world.facts import map_facts
 
     grid = load_map(args.map)
-    paths = shortest_paths(motion(grid))
+    paths = map_facts(grid).shortest_paths
     print(f"{grid.name}: {grid.height}x{grid.width}, {grid.n_free} free cells, "
           f"{grid.n_agents} agents")
     print(grid.render(numbering=False))

@@ -261,10 +261,11 @@ def make_serial(chunk_blocks: Callable, rows_per_block: int, n_columns: int) -> 
 
 
 def make_blocks(learner: Learner, tables: environment.EnvTables,
-                max_steps: int | None) -> Blocks:
+                max_steps: int | None, fewest_steps: int | None = None) -> Blocks:
     """The pure functions of ``learner`` on ``tables`` (device arrays); ``max_steps``: whether
-    episodes are capped (None: unbounded; the cap's value is an input, ``limits[1]``)."""
-    rows_per_block = episode_rows_per_block(tables, max_steps)
+    episodes are capped (None: unbounded; the cap's value is an input, ``limits[1]``);
+    ``fewest_steps``: the map's shortest episode (``episode_rows_per_block``)."""
+    rows_per_block = episode_rows_per_block(tables, max_steps, fewest_steps)
     n_columns = n_metrics(learner.name, tables.n_agents)
     chunk_blocks = make_chunk_blocks(make_lane_step(learner, tables, max_steps),
                                      learner.n_words, tables.n_agents, rows_per_block,

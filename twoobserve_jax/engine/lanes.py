@@ -89,11 +89,14 @@ class BlockOutput(NamedTuple):
     blocks: jnp.ndarray
 
 
-def episode_rows_per_block(tables: environment.EnvTables, max_steps: int | None) -> int:
+def episode_rows_per_block(tables: environment.EnvTables, max_steps: int | None,
+                           fewest_steps: int | None = None) -> int:
     """How many episodes one lane can end in one block: the one under way when the block
-    starts, then at most one per shortest possible episode (``search.fewest_steps``, or
-    the cap if shorter)."""
-    shortest = max(1, search.fewest_steps(tables))
+    starts, then at most one per shortest possible episode (the cap if shorter).
+    ``fewest_steps``: the map's (``world.facts``), searched from ``tables`` when not given."""
+    if fewest_steps is None:
+        fewest_steps = search.fewest_steps(tables)
+    shortest = max(1, fewest_steps)
     if max_steps is not None:
         shortest = min(shortest, max_steps)
     return 1 + (BLOCK_STEPS - 1) // shortest

@@ -236,12 +236,14 @@ def default_program(learner: str, tables, lanes: int, episodes: int,
 
 def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, seeds: np.ndarray,
                  episodes: int, max_steps: int | None = None, init_learner: Any = None,
-                 chunks: Sequence[int] | None = None) -> Program:
+                 chunks: Sequence[int] | None = None,
+                 fewest_steps: int | None = None) -> Program:
     """The program for lanes with per-lane hyperparameters ``hp`` ([N] leaves) and seeds
     ``seeds`` ([N] ints). ``max_steps``: the per-episode step cap, None for unbounded episodes.
     ``init_learner``, if given, replaces the learner's initial state (leading axis N).
     ``chunks``: the chunk sizes, distinct, largest first, the last a serial chunk's (default
-    ``chunk_sizes`` for the default device). Call it, and run it, inside
+    ``chunk_sizes`` for the default device). ``fewest_steps``: the map's shortest episode
+    (``world.facts``; searched from ``tables`` when not given). Call it, and run it, inside
     ``jax.enable_x64(True)``."""
     check_x64()
     tables = environment.EnvTables(*map(jnp.asarray, tables))
@@ -251,7 +253,7 @@ def make_program(learner: Learner, tables: environment.EnvTables, hp: HParams, s
         raise ValueError(f"chunk sizes {chunks} must be distinct positive sizes, largest first")
     sizes = tuple(chunks) if chunks is not None else chunk_sizes(n_lanes,
                                                                  jax.devices()[0].platform)
-    blocks = make_blocks(learner, tables, max_steps)
+    blocks = make_blocks(learner, tables, max_steps, fewest_steps)
     # Seeds and hyperparameters are arguments, not constants: equal lane counts share it.
     init = functools.partial(jax.jit(blocks.init), np.asarray(seeds, np.uint32), hp,
                              init_learner)

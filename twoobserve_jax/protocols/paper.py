@@ -41,7 +41,7 @@ from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records,
                                              run_record)
 from twoobserve_jax.world.gridmap import PAPER_MAPS
 from twoobserve_jax.world.mapfile import load_map
-from twoobserve_jax.world.search import joint_optimum_of
+from twoobserve_jax.world.facts import map_facts
 from twoobserve_jax.world.tables import build_tables
 
 OUTPUT_FILES = ("figure3.png", "figure3.svg", "summary.md", "summary.csv", "state_space.md",
@@ -74,7 +74,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     for map_name in maps:
         grid = load_map(map_name)
         tables = build_tables(grid)
-        optima[map_name] = joint_optimum_of(grid)
+        optima[map_name] = map_facts(grid).joint_optimum
         curves[map_name] = {}
         gla_curves = {}
         for label, learner, params in configs:

@@ -41,7 +41,7 @@ from twoobserve_jax.protocols.common import (jsonable, memory_refusal, protocol,
                                              run_jobs, run_record)
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS
 from twoobserve_jax.world.mapfile import load_map
-from twoobserve_jax.world.search import joint_optimum_of
+from twoobserve_jax.world.facts import map_facts
 
 OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite_run.json", "suite.png")
 ONEHOT = "2observe (features=onehot)"
@@ -116,7 +116,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     rows, curves, optima = [], {}, {}
     for name in maps:
         grid = load_map(name)
-        optima[name] = joint_optimum_of(grid)
+        optima[name] = map_facts(grid).joint_optimum
         curves[name] = {}
         for label, learner, params in PROGRAMS:
             cap = cap_of(name, label)

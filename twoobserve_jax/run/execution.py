@@ -29,6 +29,7 @@ from twoobserve_jax.run import memory
 from twoobserve_jax.run.experiment import Experiment
 from twoobserve_jax.run.host import ProgramStats, execute
 from twoobserve_jax.world.gridmap import GridMap
+from twoobserve_jax.world.facts import map_facts
 from twoobserve_jax.world.tables import build_tables
 
 
@@ -108,6 +109,7 @@ def plan_programs(experiment: Experiment, mask: np.ndarray):
     """[(static options, Program, lanes [(point, seed)])] for the lanes ``mask`` [G, S]
     selects, one program per static options; nothing is compiled."""
     tables = build_tables(experiment.map, pairs=experiment.learner in PAIR_TABLE_LEARNERS)
+    facts = map_facts(experiment.map)
     float_dtype = jnp.dtype(experiment.dtype)
     n_seeds = len(experiment.seeds)
     groups: dict[tuple, list[int]] = {}
@@ -131,7 +133,8 @@ def plan_programs(experiment: Experiment, mask: np.ndarray):
                                                  experiment.init_state,
                                                  [k for _, k in lanes], n_seeds)
         planned.append((static, make_program(learner, tables, hp, seeds, experiment.episodes,
-                                             experiment.max_steps, init_learner=init_learner),
+                                             experiment.max_steps, init_learner=init_learner,
+                                             fewest_steps=facts.fewest_steps),
                         lanes))
     return planned
 

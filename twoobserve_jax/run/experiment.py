@@ -55,13 +55,12 @@ class Experiment:
         (or the cap, if shorter), searched once; where the map is too large for that search,
         the longest single-agent shortest path. Real runs take several times it
         (exploration, the first episodes' search), trapped lanes far more."""
-        from twoobserve_jax.world.dynamics import motion
-        from twoobserve_jax.world.search import fewest_steps, joint_optimum_of
+        from twoobserve_jax.world.facts import map_facts
 
-        moves = motion(self.map)
-        optimum = joint_optimum_of(self.map, moves)
+        facts = map_facts(self.map)
+        optimum = facts.joint_optimum
         if optimum is None:
-            optimum = fewest_steps(moves)
+            optimum = facts.fewest_steps
         shortest = max(1, optimum)
         if self.max_steps is not None:
             shortest = min(shortest, self.max_steps)

@@ -12,9 +12,8 @@ import re
 
 import numpy as np
 
-from twoobserve_jax.world.dynamics import motion
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, MAX_FREE_CELLS, GridMap, MapError, frozen
-from twoobserve_jax.world.search import shortest_paths
+from twoobserve_jax.world.facts import map_facts
 
 
 def parse_map(text: str, name: str = "map", source: str | None = None) -> GridMap:
@@ -99,7 +98,7 @@ class _Parser:
                        starts=tuple(self.starts[k] for k in range(n_agents)),
                        goals=tuple(self.goals[k] for k in range(n_agents)),
                        comments=self.comments)
-        for agent, path in enumerate(shortest_paths(motion(grid))):
+        for agent, path in enumerate(map_facts(grid).shortest_paths):
             if path < 0:
                 self.fail(*self.goal_where[agent],
                           f"agent {agent + 1}'s goal is unreachable from its start")

@@ -12,7 +12,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from twoobserve_jax.world.dynamics import N_ACTIONS, motion, pair_collides
+from twoobserve_jax.world.dynamics import N_ACTIONS, pair_collides
+from twoobserve_jax.world.facts import map_facts
 from twoobserve_jax.world.gridmap import MAX_FREE_CELLS, GridMap
 
 # Bit fields of EnvTables.move: the cell number's field holds every cell of a map.
@@ -150,7 +151,7 @@ def build_tables(grid: GridMap, pairs: bool = True) -> EnvTables:
     pairs: build the [F, F] tables (distance, sight, collision_possible) that 2observe and
       loc read; without them those fields are empty [0, 0] arrays, so learners that never
       read them start at once on any map (``options.PAIR_TABLE_LEARNERS``)."""
-    next_cell, bump, is_goal, start, goal = motion(grid)
+    next_cell, bump, is_goal, start, goal = map_facts(grid).motion
     coords = np.array(grid.free_cells, np.int32).reshape(-1, 2)
     if pairs:
         distance = (np.abs(coords[:, None, 0] - coords[None, :, 0])
