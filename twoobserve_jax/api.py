@@ -22,10 +22,11 @@ from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVA
                                     DEFAULT_SEEDS, ConfigError)
 from twoobserve_jax.run.execution import ExperimentResult, check_whole_run, run_lanes
 from twoobserve_jax.run.experiment import Experiment, prepare
-from twoobserve_jax.run.host import Progress
+from twoobserve_jax.run.config import check_time_budget
+from twoobserve_jax.run.host import Progress, TimeBudgetSpent
 
-__all__ = ["Checkpointing", "ExperimentResult", "Experiment", "Progress", "load_gla",
-           "prepare", "resolve_workers", "run_experiment"]
+__all__ = ["Checkpointing", "ExperimentResult", "Experiment", "Progress", "TimeBudgetSpent",
+           "load_gla", "prepare", "resolve_workers", "run_experiment"]
 
 
 def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = DEFAULT_SEEDS,
@@ -38,8 +39,8 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = DEFAU
                    dtype: str = DEFAULT_DTYPE,
                    workers: int | str = 1,
                    checkpoint: Checkpointing | None = None,
-                   evaluation_episodes: int = DEFAULT_EVALUATION_EPISODES
-                   ) -> ExperimentResult:
+                   evaluation_episodes: int = DEFAULT_EVALUATION_EPISODES,
+                   time_budget: float | None = None) -> ExperimentResult:
     """Run every (grid point, seed) lane of an experiment.
 
     The run enables 64-bit JAX types for its own duration only (``jax.enable_x64(True)`` as a
@@ -80,6 +81,10 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = DEFAU
       evaluation_episodes: greedy episodes per lane after training (epsilon 0, nothing
         learns, each capped at ``options.EVAL_STEP_CAP`` steps, on a random stream
         of their own); the result's ``evaluation`` holds them. 0: none.
+      time_budget: stop each program once it has run this many seconds (compiles excluded;
+        a resumed run's earlier seconds included), raising ``TimeBudgetSpent`` with where it
+        stood, after saving the checkpoint if there is one: a pilot that a later call with a
+        larger budget resumes. One worker only. None (the default): no limit.
 
     Before anything compiles the run's memory is estimated (``memory.estimate``); a run that
     does not fit is refused with a ConfigError that gives the figure and the limit.
@@ -87,12 +92,17 @@ def run_experiment(map_or_path, learner: str, seeds: int | Sequence[int] = DEFAU
     experiment = prepare(map_or_path, learner, seeds, episodes, params, grid, max_steps, dtype,
                          save_tables, init_state, evaluation_episodes)
     count = resolve_workers(workers, experiment, shard)
-    return run_prepared(experiment, count, shard, progress, checkpoint)
+    return run_prepared(experiment, count, shard, progress, checkpoint, time_budget)
 
 
 def run_prepared(experiment: Experiment, workers: int = 1, shard=None, progress=None,
-                 checkpoint: Checkpointing | None = None) -> ExperimentResult:
+                 checkpoint: Checkpointing | None = None,
+                 time_budget: float | None = None) -> ExperimentResult:
     """``run_experiment`` for an experiment ``prepare`` validated and a worker count."""
+    time_budget = check_time_budget(time_budget)
+    if time_budget is not None and workers > 1:
+        raise ConfigError(f"time_budget={time_budget:g} with workers={workers}: a time "
+                          f"budget stops one process's programs; use workers=1")
     run_checkpoint = None
     if checkpoint is not None:
         run_checkpoint = RunCheckpoint(checkpoint, experiment.identity(shard, workers),
@@ -104,9 +114,10 @@ def run_prepared(experiment: Experiment, workers: int = 1, shard=None, progress=
             return run_split(experiment, workers, progress is not None, run_checkpoint)
         with jax.enable_x64(True):
             if run_checkpoint is None:
-                return run_lanes(experiment, shard, None, progress)
+                return run_lanes(experiment, shard, None, progress, time_budget=time_budget)
             return run_lanes(experiment, shard, run_checkpoint.metrics, progress,
-                             run_checkpoint.shard(0, 1, run_checkpoint.metrics))
+                             run_checkpoint.shard(0, 1, run_checkpoint.metrics),
+                             time_budget=time_budget)
     finally:
         if run_checkpoint is not None:
             run_checkpoint.close()

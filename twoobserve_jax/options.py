@@ -35,6 +35,11 @@ EVAL_STEP_CAP = 1_000
 # The JaxMARL and PettingZoo environments' episode cap unless given: the evaluation's, so that
 # a deep learner's episodes end where the tabular learners' greedy ones do.
 ENV_STEP_CAP = EVAL_STEP_CAP
+# The suite's pilots: each program without a cap first runs unbounded for PILOT_SECONDS of
+# its own running time; one that has not finished then runs again with PILOT_CAP steps an
+# episode at most.
+PILOT_SECONDS = 300.0
+PILOT_CAP = 10_000
 # `paper --quick` and `suite --quick`: the same files, fast (smoke tests, not the protocol).
 QUICK = {"paper": {"seeds": 3, "episodes": 1_000, "max_steps": 5_000, "window": 20, "tail": 200},
          "suite": {"seeds": 2, "episodes": 300, "max_steps": 2_000, "window": 20, "tail": 100}}

@@ -326,10 +326,9 @@ def cmd_suite(args) -> int:
     _cache(args)
     run_suite(args.out, quick=args.quick, force=args.force, quiet=args.quiet, seeds=args.seeds,
               episodes=args.episodes, max_steps=args.max_steps, caps=caps, dtype=args.dtype,
-              maps=maps,
-              evaluation=args.eval,
-              workers=args.workers, pin=args.pin,
-              command=recorded_command(args.argv), submission=protocol_submission(args))
+              maps=maps, evaluation=args.eval, workers=args.workers, pin=args.pin,
+              command=recorded_command(args.argv), submission=protocol_submission(args),
+              pilot=args.pilot, pilot_cap=args.pilot_cap)
     return 0
 
 

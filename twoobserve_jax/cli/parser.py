@@ -29,7 +29,8 @@ from twoobserve_jax.files.reading import DamagedFile
 from twoobserve_jax.files.results import MergeError
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
                                     DEFAULT_SEEDS, DEFAULT_TAIL, DEFAULT_WINDOW, DTYPES,
-                                    EVAL_STEP_CAP, LEARNER_NAMES, ConfigError, as_flags)
+                                    EVAL_STEP_CAP, LEARNER_NAMES, PILOT_CAP, PILOT_SECONDS,
+                                    ConfigError, as_flags)
 from twoobserve_jax.processes.pool import WorkerFailed
 from twoobserve_jax.processes.submission import ShardFailed
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS, MapError
@@ -228,7 +229,17 @@ def _protocol_parsers(sub) -> None:
                            help="a step cap for one map, or one program on it (PROGRAM: il, "
                                 "js, mmdp, 2observe, cq, loc, onehot), where unbounded episodes "
                                 "take "
-                                "too long; the table says which cap each program ran with")
+                                "too long; the table says which cap each program ran with; a "
+                                "program given a cap runs no pilot")
+            p.add_argument("--pilot", type=float, default=PILOT_SECONDS, metavar="SECONDS",
+                           help="each program without a cap first runs unbounded for this "
+                                "many seconds of its own running, checkpointed: one that "
+                                "finishes keeps that result; one that does not runs again "
+                                "with --pilot-cap, and its pilot's checkpoint stays in OUT, "
+                                "so that a longer pilot goes on from it (inf: every program "
+                                "to its end; pilots.json: each pilot's figures)")
+            p.add_argument("--pilot-cap", type=int, default=PILOT_CAP, metavar="STEPS",
+                           help="the step cap of a program whose pilot did not finish")
             p.add_argument("--maps", action="append", default=None, metavar="MAP,MAP,...",
                            help="the bundled maps to run, comma-separated, or the flag "
                                 f"repeated (default: all {len(BUNDLED_MAPS)})")

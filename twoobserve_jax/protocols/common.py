@@ -8,7 +8,9 @@ seed-averaged row of its table. Its record is a directory
 checkpoint (``files.checkpoint``, saved every minute); once it has finished, also
 ``outcome.pkl``. So a record is a half-finished run (resumed) or a finished job (reused), and
 the two commands share the jobs they have in common. The records are removed once the output
-files are written.
+files are written, except an unfinished pilot's (the suite's ``--pilot``): a job without a cap
+that stopped when its seconds were spent keeps its checkpoint, and the next pilot of it, with
+more seconds, goes on from there.
 """
 
 from __future__ import annotations
@@ -64,28 +66,38 @@ def job_workers(workers: int | None) -> int:
     return max(1, int(workers if workers is not None else cores.count()))
 
 
-def run_job(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
+def run_job(job, proto: dict, quiet: bool, lines: bool, store: str,
+            pilot: float | None = None) -> dict:
     """One job of the protocol, as plain arrays, through its record in ``store``.
-    ``lines``: progress as whole lines (workers share the terminal)."""
-    from twoobserve_jax.api import Checkpointing, run_experiment
+    ``lines``: progress as whole lines (workers share the terminal). ``pilot``: the seconds
+    an unbounded job may run (``run_experiment``'s ``time_budget``); one that does not finish
+    in them returns ``{"finished": False, "pilot": its figures, "record": its directory}``
+    and keeps its record, so that a longer pilot goes on from where it stopped."""
+    from twoobserve_jax.api import Checkpointing, TimeBudgetSpent, run_experiment
     from twoobserve_jax.run.progress import ProgressPrinter
 
     map_name, label, learner, params, cap = job
     key = hashlib.sha256(json.dumps([job, proto], sort_keys=True, default=str).encode())
     record = Path(store) / f"{map_name}-{learner}-{key.hexdigest()[:16]}"
-    finished = record / "outcome.pkl"
-    if finished.exists():
-        with open(finished, "rb") as handle:
-            return {**pickle.load(handle), "reused": True}
+    outcome_path = record / "outcome.pkl"
+    if outcome_path.exists():
+        with open(outcome_path, "rb") as handle:
+            return {"finished": True, **pickle.load(handle), "reused": True}
     printer = None if quiet else ProgressPrinter(f"{map_name} {label}",
                                                  tty=False if lines else None)
     record.parent.mkdir(parents=True, exist_ok=True)
     checkpoint = Checkpointing(record, resume=(record / "identity.json").exists())
-    result = run_experiment(map_name, learner, seeds=proto["seeds"], episodes=proto["episodes"],
-                            params=params, max_steps=cap, dtype=proto["dtype"],
-                            save_tables=learner == "2observe", progress=printer,
-                            checkpoint=checkpoint, evaluation_episodes=proto["evaluation"])
-    outcome = {"metrics": {k: np.array(v[0]) for k, v in result.metrics.items()},
+    try:
+        result = run_experiment(map_name, learner, seeds=proto["seeds"],
+                                episodes=proto["episodes"], params=params, max_steps=cap,
+                                dtype=proto["dtype"], save_tables=learner == "2observe",
+                                progress=printer, checkpoint=checkpoint,
+                                evaluation_episodes=proto["evaluation"],
+                                time_budget=pilot if cap is None else None)
+    except TimeBudgetSpent as spent:
+        return {"finished": False, "record": str(record), "pilot": stopped_pilot(spent)}
+    outcome = {"finished": True,
+               "metrics": {k: np.array(v[0]) for k, v in result.metrics.items()},
                "evaluation": (None if result.evaluation is None
                               else {k: np.array(v[0]) for k, v in result.evaluation.items()}),
                "u": result.learned["u"][0] if learner == "2observe" else None,
@@ -93,8 +105,28 @@ def run_job(job, proto: dict, quiet: bool, lines: bool, store: str) -> dict:
                "useful_steps": result.useful_steps,
                "executed_lane_steps": result.executed_lane_steps,
                "utilisation": result.utilisation}
-    write_atomically(finished, lambda handle: pickle.dump(outcome, handle))
+    write_atomically(outcome_path, lambda handle: pickle.dump(outcome, handle))
     return outcome
+
+
+def stopped_pilot(spent) -> dict:
+    """A pilot's figures where its budget ran out (``run.host.TimeBudgetSpent``)."""
+    progress = spent.progress
+    return {"finished": False, "seconds": progress.elapsed,
+            "episodes_done": progress.episodes_done, "episodes_total": progress.episodes_total,
+            "lanes_running": progress.live_lanes,
+            "longest_episode": max(spent.longest_ended, progress.longest_episode),
+            "lane_steps_per_second": progress.executed_lane_steps / max(progress.elapsed, 1e-9)}
+
+
+def finished_pilot(outcome: dict) -> dict:
+    """A finished unbounded job's figures, as a pilot's."""
+    seconds = outcome["wall_seconds"] - outcome["compile_seconds"]
+    steps = outcome["metrics"]["steps"]
+    return {"finished": True, "seconds": seconds, "episodes_done": int(steps.size),
+            "episodes_total": int(steps.size), "lanes_running": 0,
+            "longest_episode": int(steps.max()),
+            "lane_steps_per_second": outcome["executed_lane_steps"] / max(seconds, 1e-9)}
 
 
 def memory_refusal(job, proto: dict):
@@ -120,17 +152,18 @@ def run_packed_job(packed: tuple) -> dict:
 
 
 def run_jobs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
-             store: Path, submission: dict | None = None) -> dict:
+             store: Path, submission: dict | None = None, pilot: float | None = None) -> dict:
     """{(map, label): run_job(...)} for every job, ``workers`` at a time, each worker
     pinned to a core of its own; or, with ``submission`` ({"scheduler", "options",
-    "retries"}), as one job array on that scheduler (processes.submission)."""
+    "retries"}), as one job array on that scheduler (processes.submission). ``pilot``: the
+    seconds each job without a cap may run (``run_job``)."""
     from twoobserve_jax.processes import cores
     from twoobserve_jax.processes.pool import WorkerPool
 
     if submission is not None and jobs:
         from twoobserve_jax.processes.submission import run_array
 
-        packed = [(j, proto, True, True, str(store)) for j in jobs]
+        packed = [(j, proto, True, True, str(store), pilot) for j in jobs]
         say = (lambda line: None) if quiet else (lambda line: print(line, file=sys.stderr))
         results = run_array(submission["scheduler"], submission["options"],
                             submission["retries"], run_packed_job, packed,
@@ -140,9 +173,9 @@ def run_jobs(jobs, proto: dict, quiet: bool, workers: int | None, pin: bool,
     if workers == 1:
         if pin:
             cores.pin()
-        return {(j[0], j[1]): run_job(j, proto, quiet, False, str(store)) for j in jobs}
+        return {(j[0], j[1]): run_job(j, proto, quiet, False, str(store), pilot) for j in jobs}
     ordered = sorted(jobs, key=lambda j: j[1] not in SLOW_FIRST)
-    results = WorkerPool(workers).run(run_job, [(j, proto, quiet, True, str(store))
+    results = WorkerPool(workers).run(run_job, [(j, proto, quiet, True, str(store), pilot)
                                                     for j in ordered])
     return {(j[0], j[1]): r for j, r in zip(ordered, results)}
 
@@ -164,8 +197,15 @@ def run_record(command: str, wall: float, outcomes: dict, workers: int | None) -
             "versions": versions()}
 
 
-def remove_records(store: Path) -> None:
-    shutil.rmtree(store, ignore_errors=True)
+def remove_records(store: Path, keep=()) -> None:
+    """Remove the jobs' records, all but the directories ``keep`` (unfinished pilots)."""
+    keep = {Path(path).resolve() for path in keep}
+    if not keep:
+        shutil.rmtree(store, ignore_errors=True)
+        return
+    for path in Path(store).iterdir() if Path(store).is_dir() else ():
+        if path.resolve() not in keep:
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink()
 
 
 def jsonable(value):

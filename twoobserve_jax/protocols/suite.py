@@ -35,15 +35,18 @@ from twoobserve_jax.analysis.statistics import (STATISTIC_TEXT, greedy_summary, 
                                                 settle_text, summarise, window_text)
 from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
 from twoobserve_jax.learners import LEARNERS
-from twoobserve_jax.options import DEFAULT_DTYPE, EVAL_STEP_CAP, ConfigError
+from twoobserve_jax.options import (DEFAULT_DTYPE, EVAL_STEP_CAP, PILOT_CAP, PILOT_SECONDS,
+                                    ConfigError)
 from twoobserve_jax.options import QUICK as OPTION_QUICK
-from twoobserve_jax.protocols.common import (jsonable, memory_refusal, protocol, remove_records,
-                                             run_jobs, run_record)
+from twoobserve_jax.protocols.common import (finished_pilot, jsonable, memory_refusal, protocol,
+                                             remove_records, run_jobs, run_record)
+from twoobserve_jax.run.config import check_time_budget, is_integer
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS
 from twoobserve_jax.world.mapfile import load_map
 from twoobserve_jax.world.facts import map_facts
 
-OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite_run.json", "suite.png")
+OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite_run.json", "pilots.json",
+                "suite.png")
 ONEHOT = "2observe (features=onehot)"
 PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
     (ONEHOT, "2observe", {"features": "onehot"})]
@@ -92,10 +95,14 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
               max_steps: int | None = None, caps: dict[str, int] | None = None,
               maps=BUNDLED_MAPS, dtype: str = DEFAULT_DTYPE, workers: int | None = None,
               pin: bool = False, command: str | None = None,
-              evaluation: int | None = None, submission: dict | None = None) -> dict:
+              evaluation: int | None = None, submission: dict | None = None,
+              pilot: float | None = PILOT_SECONDS, pilot_cap: int = PILOT_CAP) -> dict:
     """Run every program and write the files; returns the machine-readable summary.
-    ``submission``: as run_paper's, the jobs as a job array on a scheduler."""
+    ``submission``: as run_paper's, the jobs as a job array on a scheduler. ``pilot``: the
+    seconds each program without a cap runs unbounded first (None or inf: to its end);
+    ``pilot_cap``: the cap of a program whose pilot did not finish."""
     maps = check_maps(maps)
+    budget, pilot_cap = check_pilot(pilot, pilot_cap)
     out = check_protocol_dir(out, OUTPUT_FILES, force)
     proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     caps = dict(caps or {})
@@ -110,18 +117,26 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     jobs = [(name, label, learner, params, cap_of(name, label))
             for name in maps for label, learner, params in PROGRAMS]
     refused = {(j[0], j[1]): r for j in jobs if (r := memory_refusal(j, proto)) is not None}
+    runnable = [j for j in jobs if (j[0], j[1]) not in refused]
     store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
-    outcomes = run_jobs([j for j in jobs if (j[0], j[1]) not in refused], proto, quiet,
-                        workers, pin, store, submission)
+    outcomes = run_jobs(runnable, proto, quiet, workers, pin, store, submission, budget)
+    pilots = {key: o["pilot"] if not o["finished"] else finished_pilot(o)
+              for key, o in outcomes.items() if budget is not None
+              and cap_of(*key) is None}
+    stopped = {key: o["record"] for key, o in outcomes.items() if not o["finished"]}
+    capped = [(*j[:4], pilot_cap) for j in runnable if (j[0], j[1]) in stopped]
+    outcomes.update(run_jobs(capped, proto, quiet, workers, pin, store, submission))
+    used = {(j[0], j[1]): j[4] for j in [*runnable, *capped]}
     rows, curves, optima = [], {}, {}
     for name in maps:
         grid = load_map(name)
         optima[name] = map_facts(grid).joint_optimum
         curves[name] = {}
         for label, learner, params in PROGRAMS:
-            cap = cap_of(name, label)
             head = {"map": name, "cells": grid.n_free, "agents": grid.n_agents,
-                    "learner": label, "joint_optimum": optima[name], "max_steps": cap,
+                    "learner": label, "joint_optimum": optima[name],
+                    "max_steps": used.get((name, label), cap_of(name, label)),
+                    "cap_from": cap_origin((name, label), caps, proto, stopped),
                     "refused": None}
             if (name, label) in refused:
                 rows.append({**head, "refused": refused[(name, label)].needed})
@@ -135,15 +150,58 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
                             else {}),
                          "longest_episode": int(metrics["steps"].max())})
     wall = time.perf_counter() - start
-    summary = {"protocol": proto, "caps": caps, "maps": list(maps), "rows": rows,
+    summary = {"protocol": proto, "caps": caps, "pilot_seconds": budget,
+               "pilot_cap": pilot_cap, "maps": list(maps), "rows": rows,
                "joint_optima": optima}
     record = run_record(command or "twoobserve suite", wall, outcomes, workers)
+    _write_all(out, summary, record, pilot_file(pilots, used, budget, pilot_cap), curves)
+    remove_records(store, keep=stopped.values())
+    if not quiet:
+        print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
+    return summary
+
+
+def check_pilot(pilot, pilot_cap) -> tuple[float | None, int]:
+    """(the pilot's seconds, None for no limit; the cap after a pilot), or a ConfigError
+    naming --pilot or --pilot-cap."""
+    try:
+        budget = check_time_budget(pilot)
+    except ConfigError:
+        raise ConfigError(f"--pilot {pilot}: a pilot's seconds are a number > 0 (inf: every "
+                          f"program unbounded to its end)") from None
+    if not is_integer(pilot_cap) or int(pilot_cap) < 1:
+        raise ConfigError(f"--pilot-cap {pilot_cap}: the cap after a pilot is a whole number "
+                          f"of steps >= 1")
+    return budget, int(pilot_cap)
+
+
+def cap_origin(key, caps: dict, proto: dict, stopped: dict) -> str | None:
+    """Where a program's cap comes from: 'pilot' (its pilot did not finish), 'cap' (--cap),
+    'protocol' (--max-steps or --quick), None (unbounded)."""
+    if key in stopped:
+        return "pilot"
+    if f"{key[0]}:{key[1]}" in caps or key[0] in caps:
+        return "cap"
+    return None if proto["max_steps"] is None else "protocol"
+
+
+def pilot_file(pilots: dict, used: dict, budget, pilot_cap: int) -> dict:
+    """The contents of pilots.json: each piloted program's figures and what the suite then
+    ran."""
+    return {"pilot_seconds": budget, "pilot_cap": pilot_cap,
+            "programs": [{"map": key[0], "learner": key[1], **figures,
+                          "suite_cap": used[key]} for key, figures in pilots.items()]}
+
+
+def _write_all(out: Path, summary: dict, record: dict, pilots: dict, curves: dict) -> None:
+    proto, optima = summary["protocol"], summary["joint_optima"]
 
     def write(tmp: Path) -> None:
         (tmp / "suite.md").write_text(markdown(summary))
-        (tmp / "suite.csv").write_text(csv_text(rows))
+        (tmp / "suite.csv").write_text(csv_text(summary["rows"]))
         (tmp / "suite.json").write_text(json.dumps(summary, indent=2, default=jsonable))
         (tmp / "suite_run.json").write_text(json.dumps(record, indent=2, default=jsonable))
+        (tmp / "pilots.json").write_text(json.dumps(pilots, indent=2, default=jsonable))
         comparison_figure(curves, STYLES, proto["window"],
                           f"twoobserve suite: {proto['seeds']} seeds x {proto['episodes']:,} "
                           f"episodes per map; {window_text(proto['window'])}; "
@@ -151,14 +209,30 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
                           height=9.0, log_episodes=True, column_width=3.6)
 
     replace_files(out, OUTPUT_FILES, write)
-    remove_records(store)
-    if not quiet:
-        print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
-    return summary
 
 
 def maps_text(maps) -> str:
     return "every bundled map" if tuple(maps) == BUNDLED_MAPS else ", ".join(maps)
+
+
+def pilot_text(summary: dict) -> str:
+    """What the pilots were, for the table's caption ('' without pilots)."""
+    seconds = summary.get("pilot_seconds")
+    if seconds is None or not any(r.get("cap_from") == "pilot" or r["max_steps"] is None
+                                  for r in summary["rows"]):
+        return ""
+    return (f" Each program without a cap first ran unbounded as a pilot of {seconds:g} s "
+            f"of its own running; one whose pilot did not finish ran again with a "
+            f"{summary['pilot_cap']:,}-step cap ('(pilot)' in column 'cap'), and its trapped "
+            f"seeds stay trapped for the rest of the run. Each pilot's figures (episodes "
+            f"done, lanes still running, the longest episode, steps a second): pilots.json.")
+
+
+def cap_text(row: dict) -> str:
+    """A row's cap: 'none', the cap, or the cap and '(pilot)' where a pilot set it."""
+    if row["max_steps"] is None:
+        return "none"
+    return f"{row['max_steps']:,}" + (" (pilot)" if row.get("cap_from") == "pilot" else "")
 
 
 def markdown(summary: dict) -> str:
@@ -177,6 +251,7 @@ def markdown(summary: dict) -> str:
              f"({window_text(proto['window'])}) stays within 10% of its final value ('no': "
              f"never). How the run went (its command, times, workers and versions): "
              f"suite_run.json."
+             + pilot_text(summary)
              + (f" Greedy: {proto['evaluation']} evaluation episodes per seed after training "
                 f"(epsilon 0, nothing learns, at most {EVAL_STEP_CAP:,} steps each); 'greedy "
                 f"own steps' is the mean over agents of their own steps to the goal (the cap "
@@ -200,7 +275,7 @@ def markdown(summary: dict) -> str:
             return (f"{r[name + '_iqm']:.2f} [{r[name + '_iqm_low']:.2f}, "
                     f"{r[name + '_iqm_high']:.2f}]")
         lines.append(f"| {r['map']} | {r['cells']} | {r['agents']} | {r['learner']} | "
-                     f"{'none' if r['max_steps'] is None else format(r['max_steps'], ',')} | "
+                     f"{cap_text(r)} | "
                      f"{cell('steps')} ({r['joint_optimum']}) | {cell('collisions')} | "
                      f"{cell('coordinations')} | "
                      f"{greedy_text(r) if 'greedy_arrived' in r else '-'} | "

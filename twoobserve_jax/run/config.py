@@ -216,6 +216,20 @@ def check_counts(seeds: Sequence[int], episodes: int, max_steps: int | None) -> 
                           f"episodes)")
 
 
+def check_time_budget(seconds) -> float | None:
+    """A run's time budget: None (no limit) or a number of seconds > 0; infinity is None."""
+    if seconds is None:
+        return None
+    try:
+        value = float(seconds)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not value > 0:
+        raise ConfigError(f"time_budget={seconds!r}: the seconds each program may run must be "
+                          f"a number > 0 (None or inf: no limit)")
+    return None if math.isinf(value) else value
+
+
 def check_evaluation(episodes) -> int:
     """The greedy evaluation's episodes per lane: an integer in [0, MAX_EVALUATION_EPISODES]."""
     try:

@@ -186,7 +186,7 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
               progress: Callable[[int, int, dict, Any], None] | None = None,
               checkpoint: Any = None,
               compiler_for: Callable[[str], Any] | None = None,
-              runner: Any = None) -> ExperimentResult:
+              runner: Any = None, time_budget: float | None = None) -> ExperimentResult:
     """Run the lanes of ``shard`` (all lanes for None) in this process.
 
     sink: the flat metrics [G * S, E, M] to write into (a worker's: the run's shared file);
@@ -199,7 +199,11 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
     runner: how each program runs, ``execute(name, program, progress, sink, sink_lanes,
       checkpoint)``, and what follows the last, ``finished(programs by name, sink)``
       (``processes.handoff.SharingRunner``: the workers of one run); default the host loop.
+    time_budget: each program's seconds of running before it stops (``host.TimeBudgetSpent``);
+      without a ``runner`` only.
     Call it inside ``jax.enable_x64(True)``."""
+    if time_budget is not None and runner is not None:
+        raise ValueError("a time budget stops the host loop of one process: give no runner")
     start = time.perf_counter()
     n_points, n_seeds = len(experiment.points), len(experiment.seeds)
     mask = shards.lane_mask(n_points, n_seeds, shard)
@@ -216,7 +220,7 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
         flat_lanes = np.asarray([i * n_seeds + k for i, k in lanes])
         saves = checkpoint and checkpoint.program(number)
         if runner is None:
-            state, _, stats = execute(program, report, sink, flat_lanes, saves)
+            state, _, stats = execute(program, report, sink, flat_lanes, saves, time_budget)
         else:
             state, _, stats = runner.execute(program_name(static), program, report, sink,
                                              flat_lanes, saves)

@@ -19,7 +19,8 @@ from typing import Any, Callable, NamedTuple
 import jax
 import numpy as np
 
-from twoobserve_jax.engine import BLOCK_STEPS, BlockOutput, Position, Program, plan_chunks
+from twoobserve_jax.engine import (BLOCK_STEPS, METRIC_NAMES, BlockOutput, Position, Program,
+                                   plan_chunks)
 
 
 @dataclasses.dataclass
@@ -62,6 +63,18 @@ class Progress(NamedTuple):
     elapsed: float
     longest_episode: int = 0
     sequential_steps: int = 0
+
+
+class TimeBudgetSpent(Exception):
+    """A program stopped because it had run its time budget (``ProgramRun``'s
+    ``time_budget``), its checkpoint saved if it has one, so that a resume goes on from there.
+    ``progress``: where it stood; ``longest_ended``: the most steps of an episode it ended."""
+
+    def __init__(self, progress: Progress, longest_ended: int, time_budget: float):
+        super().__init__(f"the time budget of {time_budget:g} s was spent with "
+                         f"{progress.episodes_done:,} of {progress.episodes_total:,} episodes "
+                         f"done and {progress.live_lanes} lane(s) still running")
+        self.progress, self.longest_ended, self.time_budget = progress, longest_ended, time_budget
 
 
 def write_rows(sink: np.ndarray, sink_lanes: np.ndarray, out: BlockOutput) -> int:
@@ -193,15 +206,20 @@ class ProgramRun:
 
     ``sink`` [R, E, M] (an array or a memory map; default a new [N, E, M] array) takes each
     call's ended episodes, program lane j into row ``sink_lanes[j]`` (default j).
-    ``checkpoint``, if given, has ``restore(state)`` (None, or the (state, Position) to go on
-    from), ``due()`` and ``save(state, Position)``. ``state`` and ``position``, if given, are
-    where the lanes start instead of the program's initial state."""
+    ``checkpoint``, if given, has ``restore(leaves)`` (None, or the saved (leaves, position)
+    to go on from), ``due()`` and ``save(leaves, position)``. ``state`` and ``position``, if
+    given, are where the lanes start instead of the program's initial state.
+    ``time_budget``: the seconds of running (compiles excluded, a resumed run's earlier
+    seconds included) after which ``round`` saves the checkpoint and raises
+    ``TimeBudgetSpent``; None: no limit."""
 
     def __init__(self, program: Program, progress: Callable[[Progress], None] | None = None,
                  sink: np.ndarray | None = None, sink_lanes: np.ndarray | None = None,
-                 checkpoint: Any = None, state: Any = None, position: Position = Position()):
+                 checkpoint: Any = None, state: Any = None, position: Position = Position(),
+                 time_budget: float | None = None):
         self.start = time.perf_counter()
         self.program, self.progress, self.checkpoint = program, progress, checkpoint
+        self.time_budget = time_budget
         self.sink = sink if sink is not None else np.zeros(
             (program.n_lanes, program.episodes, program.n_metrics), np.int64)
         self.sink_lanes = (np.arange(program.n_lanes) if sink_lanes is None
@@ -238,14 +256,19 @@ class ProgramRun:
         self.useful, self.executed = self.useful + useful, self.executed + executed
         self.block_index += blocks
         self.elapsed = self.begun.elapsed + time.perf_counter() - self.running
+        report = Progress(lanes.episodes_done(), self.program.n_lanes * self.program.episodes,
+                          self.executed, lanes.live, self.elapsed,
+                          max(int(np.asarray(out.longest).max()) for out in outs),
+                          self.block_index * BLOCK_STEPS)
         if self.progress is not None:
-            self.progress(Progress(lanes.episodes_done(), self.program.n_lanes
-                                   * self.program.episodes, self.executed, lanes.live,
-                                   self.elapsed,
-                                   max(int(np.asarray(out.longest).max()) for out in outs),
-                                   self.block_index * BLOCK_STEPS))
-        if self.checkpoint is not None and self.checkpoint.due():
+            self.progress(report)
+        spent = (self.time_budget is not None and self.elapsed >= self.time_budget
+                 and not self.done)
+        if self.checkpoint is not None and (spent or self.checkpoint.due()):
             self.checkpoint.save(_host_leaves(lanes.lane_state()), self.position())
+        if spent:
+            steps = self.sink[self.sink_lanes, :, METRIC_NAMES.index("steps")]
+            raise TimeBudgetSpent(report, int(steps.max(initial=0)), self.time_budget)
 
     def release(self, count: int):
         """``count`` live lanes to run elsewhere: (lane ids, their state's leaves, their sink
@@ -281,10 +304,11 @@ def _host_leaves(state) -> list[np.ndarray]:
 
 def execute(program: Program, progress: Callable[[Progress], None] | None = None,
             sink: np.ndarray | None = None, sink_lanes: np.ndarray | None = None,
-            checkpoint: Any = None):
+            checkpoint: Any = None, time_budget: float | None = None):
     """Run a program to the end (``ProgramRun``'s arguments): (final LaneState in lane order,
-    sink, ProgramStats). KeyboardInterrupt propagates after the current call."""
-    run = ProgramRun(program, progress, sink, sink_lanes, checkpoint)
+    sink, ProgramStats). KeyboardInterrupt propagates after the current call, and
+    ``TimeBudgetSpent`` after the call that spends ``time_budget``."""
+    run = ProgramRun(program, progress, sink, sink_lanes, checkpoint, time_budget=time_budget)
     while not run.done:
         run.round()
     return run.finish()
