@@ -165,6 +165,15 @@ def make_lane_step(learner: Learner, tables: environment.EnvTables,
     return lane_step
 
 
+def next_step_words(keys, block_index, n_words: int) -> jnp.ndarray:
+    """[BLOCK_STEPS, B, n_words]: the words each step of block ``block_index`` chooses the
+    next step's actions from. Step t chooses step t + 1's from that step's words; the last
+    step chooses the next block's first from its words (block_words(key, b + 1, 1)[0])."""
+    return jnp.concatenate(
+        [rng.block_words(keys, block_index, BLOCK_STEPS - 1, n_words, first_step=1),
+         rng.block_words(keys, block_index + 1, 1, n_words)], 0)
+
+
 def make_chunk_blocks(lane_step: Callable, n_words: int, n_agents: int, rows_per_block: int,
                       n_columns: int) -> Callable:
     """chunk_blocks(part, block_index, limits, blocks, capacity): blocks ``block_index``, ...
@@ -175,13 +184,10 @@ def make_chunk_blocks(lane_step: Callable, n_words: int, n_agents: int, rows_per
     def block_steps(part, rows, first, block_index, limits):
         """Block ``block_index``'s BLOCK_STEPS steps of the lanes ``part``, the episodes they
         end written into ``rows`` (a lane's episode e at row e - first)."""
-        # Step t chooses step t + 1's actions from that step's words; the last step chooses the
-        # next block's first from its words (block_words(key, b + 1, 1)[0]).
-        next_words = jnp.concatenate(
-            [rng.block_words(part.key, block_index, BLOCK_STEPS - 1, n_words, first_step=1),
-             rng.block_words(part.key, block_index + 1, 1, n_words)], 0)
         step = functools.partial(lane_step, first, limits)
-        (part, ints, extra, rows), _ = jax.lax.scan(step, (*pack(part), rows), next_words)
+        (part, ints, extra, rows), _ = jax.lax.scan(step, (*pack(part), rows),
+                                                    next_step_words(part.key, block_index,
+                                                                    n_words))
         return unpack(part, ints, extra, n_agents), rows
 
     def chunk_blocks(part, block_index, limits, blocks, capacity):
