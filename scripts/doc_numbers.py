@@ -277,13 +277,27 @@ NUMBERS = {
 
 
 def _longest_pilot(program: str) -> int:
-    pilots = load("n_agents/pilots.json")
-    return max(p.get("longest_episode") or 0 for p in pilots if p["program"] == program)
+    """The longest episode an unfinished n-agent pilot of ``program`` reached."""
+    pilots = load("n_agents/pilots.json")["programs"]
+    return max(p["longest_episode"] for p in pilots
+               if p["learner"] == program and not p["finished"])
+
+
+def suite_pilots_table() -> str:
+    """docs/suite.md's table of the suite's pilots that took at least 10 s: results/suite/
+    pilots.json (scripts/pilot_table.py)."""
+    if str(ROOT / "scripts") not in sys.path:  # pilot_table lies beside this script
+        sys.path.insert(0, str(ROOT / "scripts"))
+    import pilot_table
+
+    summary = load("suite/suite.json")
+    return pilot_table.markdown(load("suite/pilots.json"), summary["maps"], min_seconds=10.0)
 
 
 QUOTES = {"paper": paper_table, "suite": suite_table, "suite_greedy": suite_greedy_table,
           "n_agents": n_agents_table, "deep": deep_table, "cq_table1": cq_table,
-          "traps": traps_table, "loops": loops_table, **NUMBERS}
+          "traps": traps_table, "loops": loops_table, "suite_pilots": suite_pilots_table,
+          **NUMBERS}
 
 
 def documents(root: Path = ROOT) -> list[Path]:

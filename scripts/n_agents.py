@@ -210,15 +210,16 @@ def main() -> int:
         "copies of its lane state) exceeds this machine's memory.", "",
         *result_table(summary["rows"]), "",
         "![steps, collisions and state-action space](n_agents.png)", "",
-        *([] if pilots is None else [
+        *([] if pilots is None or not pilots["programs"] else [
             "## Pilots", "",
-            "Each program first ran unbounded, 10 seeds x 10,000 episodes, for at most 300 s in "
-            "a process pinned to one core, two at a time on this 2-core machine "
-            f"(`scripts/n_agent_pilots.sh`, then `python scripts/pilot_table.py`; the figures "
-            f"are in `{args.suite}/pilots.json`). A program that finished runs unbounded "
-            "above; one that did not carries the cap, and its trapped seeds stay trapped for "
-            "the rest of the run (the bootstrap intervals show it).", "",
-            pilot_table.markdown(pilots, summary["maps"]), ""]),
+            f"Each program without a cap first ran unbounded as a pilot of "
+            f"{pilots['pilot_seconds']:g} s of its own running, in the same command (its "
+            f"figures are in `{args.suite}/pilots.json`). A program that finished keeps that "
+            f"result above; one that did not ran again with a "
+            f"{pilots['pilot_cap']:,}-step cap, and its trapped seeds stay trapped for the "
+            "rest of the run (the bootstrap intervals show it). The pilots that took at "
+            "least a second:", "",
+            pilot_table.markdown(pilots, summary["maps"], min_seconds=1.0), ""]),
         reading.rstrip()]) + "\n"
     md.write_text(text)
     (out / "n_agents.json").write_text(json.dumps(

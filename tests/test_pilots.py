@@ -68,7 +68,7 @@ def test_an_unfinished_pilot_runs_again_capped_and_both_are_named(piloted):
     assert row["longest_episode"] <= 500
     assert "| cmu | 133 | 2 | il | 500 (pilot) |" in (piloted / "suite.md").read_text()
     # its checkpoint stays, for a longer pilot to go on from; nothing else does
-    kept = list((piloted / ".programs").iterdir())
+    kept = list((piloted / ".jobs").iterdir())
     assert len(kept) == 1 and kept[0].name.startswith("cmu-il-")
 
 
@@ -83,7 +83,7 @@ def test_a_pilot_resumed_gives_the_uninterrupted_result(tmp_path, monkeypatch):
     suite.run_suite(out, pilot=float("inf"), force=True, **common)
     suite.run_suite(fresh, pilot=None, **common)
     assert rows_of(out) == rows_of(fresh)
-    assert pilots_of(out)[0]["programs"] == [] and not (out / ".programs").exists()
+    assert pilots_of(out)[0]["programs"] == [] and not (out / ".jobs").exists()
 
 
 @pytest.mark.parametrize("flags, message", [

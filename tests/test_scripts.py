@@ -42,28 +42,25 @@ def test_gla_variants_refuses_an_unknown_variant(tmp_path):
     assert not (tmp_path / "gla_variants.json").exists()
 
 
-def test_the_pilot_table_reads_each_pilots_last_progress_and_its_end(tmp_path):
-    """scripts/pilot_table.py: a finished pilot by its exit status and wall time, a stopped
-    one by its last progress line (episodes done, longest episode, lane-steps a second)."""
-    (tmp_path / "summary.txt").write_text("isr il rc=124 wall=300.5\nisr cq rc=0 wall=12.2\n")
-    line = ("il on isr [1/1] episodes {done}/100,000 (5%)  ETA unknown  live lanes 9  longest "
-            "current episode {longest} steps  0.21M steps/s per lane ({rate}M lane-steps/s)")
-    (tmp_path / "log_isr_il.txt").write_text(
-        line.format(done="1,000", longest="77", rate="9.9") + "\r"
-        + line.format(done="5,123", longest="4,567,890", rate="1.8") + "\n\ntwoobserve: "
-        "interrupted; nothing was written\n")
-    (tmp_path / "log_isr_cq.txt").write_text(
-        line.format(done="100,000", longest="0", rate="0.5")
-        + "\nwrote /tmp/x: 1,612,953 steps in 13.7s (compile 9.7s, utilisation 1.00)\n")
-    done = script("pilot_table.py", str(tmp_path), "--json", str(tmp_path / "p.json"))
+def test_the_pilot_table_reads_a_suites_pilots(tmp_path):
+    """scripts/pilot_table.py: a stopped pilot by how far it got, a finished one by its
+    seconds, a short finished one left out with --min-seconds."""
+    pilot = {"lanes_running": 0, "lane_steps_per_second": 1.8e6, "episodes_total": 100_000}
+    (tmp_path / "pilots.json").write_text(json.dumps({"pilot_seconds": 300.0, "pilot_cap": 10_000,
+                                                      "programs": [
+        {**pilot, "map": "isr", "learner": "il", "finished": False, "seconds": 300.2,
+         "episodes_done": 5123, "lanes_running": 2, "longest_episode": 4_567_890,
+         "suite_cap": 10_000},
+        {**pilot, "map": "isr", "learner": "cq", "finished": True, "seconds": 12.2,
+         "episodes_done": 100_000, "longest_episode": 977, "suite_cap": None},
+        {**pilot, "map": "isr", "learner": "js", "finished": True, "seconds": 0.4,
+         "episodes_done": 100_000, "longest_episode": 50, "suite_cap": None}]}))
+    done = script("pilot_table.py", str(tmp_path), "--min-seconds", "1")
     assert done.returncode == 0, done.stderr
-    il, cq = json.loads((tmp_path / "p.json").read_text())
-    assert il == {"map": "isr", "program": "il", "finished": False, "wall_seconds": 300.5,
-                  "episodes_done": 5123, "episodes": 100_000,
-                  "lane_steps_per_second": 1.8e6, "longest_episode": 4_567_890}
-    assert cq["finished"] and cq["steps"] == 1_612_953 and "longest_episode" not in cq
-    assert "| isr | il | 5,123 of 100,000 episodes | 4,567,890 steps | 1.8M |" in done.stdout
-    assert "| isr | cq | finished in 12 s |  | 0.5M |" in done.stdout
+    assert ("| isr | il | 5,123 of 100,000 episodes | 2 | 4,567,890 steps | 1.8M | cap 10,000 |"
+            in done.stdout)
+    assert "| isr | cq | finished in 12 s |  | 977 steps | 1.8M | unbounded |" in done.stdout
+    assert "| js |" not in done.stdout and "pilot (300 s, unbounded)" in done.stdout
 
 
 def test_the_benchmark_is_a_table_of_parts_and_runs_one():

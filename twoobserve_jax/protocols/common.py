@@ -4,7 +4,7 @@ after a crash, go on where it stopped.
 
 A job is one experiment of a protocol: ``(map, label, learner, params, step cap)``, one
 seed-averaged row of its table. Its record is a directory
-``OUT/.programs/<map>-<learner>-<digest of job and protocol>/``: while the job runs, a run
+``OUT/.jobs/<map>-<learner>-<digest of job and protocol>/``: while the job runs, a run
 checkpoint (``files.checkpoint``, saved every minute); once it has finished, also
 ``outcome.pkl``. So a record is a half-finished run (resumed) or a finished job (reused), and
 the two commands share the jobs they have in common. The records are removed once the output
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twoobserve_jax.files.outputs import write_atomically
+from twoobserve_jax.files.outputs import replace_files, write_atomically
 from twoobserve_jax.files.results import versions
 from twoobserve_jax.options import (DEFAULT_DTYPE, DEFAULT_EPISODES, DEFAULT_EVALUATION_EPISODES,
                                     DEFAULT_SEEDS, DEFAULT_TAIL, DEFAULT_WINDOW)
@@ -195,6 +195,25 @@ def run_record(command: str, wall: float, outcomes: dict, workers: int | None) -
             "jobs": [{"map": map_name, "learner": label, **{k: o[k] for k in RUN_KEYS}}
                      for (map_name, label), o in outcomes.items()],
             "versions": versions()}
+
+
+def finish(out: Path, names, write, store: Path, wall: float, quiet: bool, keep=()) -> None:
+    """A protocol's ending: its files ``names`` written by ``write(tmp)`` and moved into
+    ``out`` together (``files.outputs.replace_files``), then the job records removed (all
+    but ``keep``), then a line saying so."""
+    replace_files(out, names, write)
+    remove_records(store, keep)
+    if not quiet:
+        print(f"wrote {', '.join(names)} to {out} in {wall:.1f}s", flush=True)
+
+
+def job_records(out: Path) -> Path:
+    """The folder of a protocol's job records, ``OUT/.jobs`` (a folder of the name that older
+    versions used, ``OUT/.programs``, is taken over: its records go on)."""
+    store, older = Path(out) / ".jobs", Path(out) / ".programs"
+    if older.is_dir() and not store.exists():
+        older.rename(store)
+    return store
 
 
 def remove_records(store: Path, keep=()) -> None:

@@ -18,7 +18,7 @@ smoke test, not the paper's protocol: the cap keeps trapped lanes short).
 
 The jobs are independent, so they run in ``workers`` processes at once (default: one
 per core), the slowest kinds first; each job's results are the same as when run alone.
-Each job keeps a record in ``OUT/.programs/`` until the files are written, so the same
+Each job keeps a record in ``OUT/.jobs/`` until the files are written, so the same
 command run again after a crash goes on where it stopped (``protocols.common``).
 """
 
@@ -33,11 +33,11 @@ from pathlib import Path
 from twoobserve_jax.analysis.gla_distance import coordination_by_distance, danger_by_distance
 from twoobserve_jax.analysis.plots import figure3, gla_distance
 from twoobserve_jax.analysis.statistics import greedy_summary, settle_text, summarise, window_text
-from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
+from twoobserve_jax.files.outputs import check_protocol_dir, csv_text
 from twoobserve_jax.learners import sizes
 from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
 from twoobserve_jax.options import QUICK as OPTION_QUICK
-from twoobserve_jax.protocols.common import (jsonable, protocol, remove_records, run_jobs,
+from twoobserve_jax.protocols.common import (finish, job_records, jsonable, protocol, run_jobs,
                                              run_record)
 from twoobserve_jax.world.gridmap import PAPER_MAPS
 from twoobserve_jax.world.mapfile import load_map
@@ -68,7 +68,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     configs = [(label, learner, params) for label, learner, params in PROGRAMS]
     jobs = [(map_name, label, learner, params, proto["max_steps"]) for map_name in maps
             for label, learner, params in configs]
-    store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
+    store = job_records(out)  # the jobs' records: a rerun after a crash goes on from them
     outcomes = run_jobs(jobs, proto, quiet, workers, pin, store, submission)
     curves, rows, gla_panels, optima = {}, [], {}, {}
     for map_name in maps:
@@ -98,10 +98,8 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     summary = {"protocol": proto, "maps": list(maps), "rows": rows, "joint_optima": optima,
                "state_space": {m: sizes(m) for m in maps}}
     record = run_record(command or "twoobserve paper", wall, outcomes, workers)
-    _write_all(out, curves, summary, record, gla_panels, proto)
-    remove_records(store)
-    if not quiet:
-        print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
+    finish(out, OUTPUT_FILES, _writer(curves, summary, record, gla_panels, proto), store, wall,
+           quiet)
     return summary
 
 
@@ -158,8 +156,8 @@ def _state_space_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_all(out: Path, curves, summary, record, gla_panels, proto) -> None:
-    """Write every file into a temporary directory inside ``out``, then move each into place."""
+def _writer(curves, summary, record, gla_panels, proto):
+    """What writes every file into a directory (``common.finish``'s ``write``)."""
     def write(tmp: Path) -> None:
         figure3(curves, summary["joint_optima"], proto["window"], proto["seeds"],
                 proto["episodes"], [tmp / "figure3.png", tmp / "figure3.svg"])
@@ -169,6 +167,5 @@ def _write_all(out: Path, curves, summary, record, gla_panels, proto) -> None:
         (tmp / "state_space.md").write_text(_state_space_markdown(summary))
         (tmp / "paper.json").write_text(json.dumps(summary, indent=2, default=jsonable))
         (tmp / "paper_run.json").write_text(json.dumps(record, indent=2, default=jsonable))
-
-    replace_files(out, OUTPUT_FILES, write)
+    return write
 

@@ -17,7 +17,7 @@ job that would not fit in memory (js and mmdp on four agents) is not run: its ro
 
 ``caps`` sets a step cap per map, or per map and job, where the paper's unbounded
 protocol does not finish in reasonable time; the table says which cap each job ran with.
-Each job keeps a record in ``OUT/.programs/`` until the files are written, so the same
+Each job keeps a record in ``OUT/.jobs/`` until the files are written, so the same
 command run again after a crash (or with a cap changed for one map) goes on where it stopped
 (``protocols.common``). ``--quick``: 2 seeds x
 300 episodes, cap 2,000: the same files, fast (a smoke test).
@@ -33,13 +33,13 @@ from pathlib import Path
 from twoobserve_jax.analysis.plots import LEARNER_STYLE, comparison_figure
 from twoobserve_jax.analysis.statistics import (STATISTIC_TEXT, greedy_summary, greedy_text,
                                                 settle_text, summarise, window_text)
-from twoobserve_jax.files.outputs import check_protocol_dir, csv_text, replace_files
+from twoobserve_jax.files.outputs import check_protocol_dir, csv_text
 from twoobserve_jax.learners import LEARNERS
 from twoobserve_jax.options import (DEFAULT_DTYPE, EVAL_STEP_CAP, PILOT_CAP, PILOT_SECONDS,
                                     ConfigError)
 from twoobserve_jax.options import QUICK as OPTION_QUICK
-from twoobserve_jax.protocols.common import (finished_pilot, jsonable, memory_refusal, protocol,
-                                             remove_records, run_jobs, run_record)
+from twoobserve_jax.protocols.common import (finish, finished_pilot, job_records, jsonable,
+                                             memory_refusal, protocol, run_jobs, run_record)
 from twoobserve_jax.run.config import check_time_budget, is_integer
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS
 from twoobserve_jax.world.mapfile import load_map
@@ -118,7 +118,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
             for name in maps for label, learner, params in PROGRAMS]
     refused = {(j[0], j[1]): r for j in jobs if (r := memory_refusal(j, proto)) is not None}
     runnable = [j for j in jobs if (j[0], j[1]) not in refused]
-    store = out / ".programs"  # the jobs' records: a rerun after a crash goes on from them
+    store = job_records(out)  # the jobs' records: a rerun after a crash goes on from them
     outcomes = run_jobs(runnable, proto, quiet, workers, pin, store, submission, budget)
     pilots = {key: o["pilot"] if not o["finished"] else finished_pilot(o)
               for key, o in outcomes.items() if budget is not None
@@ -154,10 +154,9 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
                "pilot_cap": pilot_cap, "maps": list(maps), "rows": rows,
                "joint_optima": optima}
     record = run_record(command or "twoobserve suite", wall, outcomes, workers)
-    _write_all(out, summary, record, pilot_file(pilots, used, budget, pilot_cap), curves)
-    remove_records(store, keep=stopped.values())
-    if not quiet:
-        print(f"wrote {', '.join(OUTPUT_FILES)} to {out} in {wall:.1f}s", flush=True)
+    finish(out, OUTPUT_FILES,
+           _writer(summary, record, pilot_file(pilots, used, budget, pilot_cap), curves),
+           store, wall, quiet, keep=stopped.values())
     return summary
 
 
@@ -193,7 +192,8 @@ def pilot_file(pilots: dict, used: dict, budget, pilot_cap: int) -> dict:
                           "suite_cap": used[key]} for key, figures in pilots.items()]}
 
 
-def _write_all(out: Path, summary: dict, record: dict, pilots: dict, curves: dict) -> None:
+def _writer(summary: dict, record: dict, pilots: dict, curves: dict):
+    """What writes every file into a directory (``common.finish``'s ``write``)."""
     proto, optima = summary["protocol"], summary["joint_optima"]
 
     def write(tmp: Path) -> None:
@@ -207,8 +207,7 @@ def _write_all(out: Path, summary: dict, record: dict, pilots: dict, curves: dic
                           f"episodes per map; {window_text(proto['window'])}; "
                           f"{STATISTIC_TEXT['iqm']}", [tmp / "suite.png"], optima=optima,
                           height=9.0, log_episodes=True, column_width=3.6)
-
-    replace_files(out, OUTPUT_FILES, write)
+    return write
 
 
 def maps_text(maps) -> str:
