@@ -31,6 +31,9 @@
    (scripts/benchmark_marl.py).
 10. profile (not in the default parts): per learner, the kernels that take a 256-lane step's
    time, from the JAX profiler's trace of one block.
+12. gpu (not in the default parts; scripts/gpu_check.sh): il and 2observe at 1e3 to 1e6
+   lanes (short capped episodes on TunnelToGoal): useful steps a second, compile, the device's
+   peak memory; then the paper grid cold (scripts/benchmark_gpu.py).
 11. loops: il and 2observe as the plain numba loops a user would write, validated against the
    engine over many seeds, and the engine's one-lane step against theirs, alternating rounds
    (scripts/benchmark_loops.py; numba is in the `benchmark` extra); then the 1000-lane sweep
@@ -53,6 +56,7 @@ import tempfile
 import time
 
 import benchmark_agents
+import benchmark_gpu
 import benchmark_loops
 import benchmark_marl
 
@@ -382,6 +386,8 @@ PARTS_HERE = {
     "sweep": lambda args: measure_sweep(args._learner, args.sweep_episodes,
                                         args.sweep_max_steps),
     "marl": lambda args: benchmark_marl.measure(),
+    "lanes": lambda args: benchmark_gpu.measure_lanes(args._learner.split(":")[0],
+                                                      int(args._learner.split(":")[1])),
     "agents_one_lane": lambda args: benchmark_agents.measure_one_lane(),
     "agents_sweep": lambda args: benchmark_agents.measure_sweep(
         args._learner.split(":")[0], int(args._learner.split(":")[1])),
@@ -408,6 +414,10 @@ PARTS = {
                          for learner in benchmark_agents.AGENT_LEARNERS
                          for n in benchmark_agents.AGENT_MAPS]},
     "marl": lambda run, args: {"marl": run("marl")},
+    "gpu": lambda run, args: {
+        "gpu_lanes": [run("lanes", f"{learner}:{lanes}") for learner in benchmark_gpu.LEARNERS
+                      for lanes in args.gpu_lanes],
+        "grid_cold": run("grid")},
     "profile": lambda run, args: {"profile": run("profile", env={
         "XLA_FLAGS": "--xla_cpu_enable_xprof_traceme=true"})},
 }
@@ -432,6 +442,9 @@ def main(argv=None) -> int:
                         help="loops: validation episodes a seed")
     parser.add_argument("--loop-speed-episodes", type=int, default=benchmark_loops.EPISODES,
                         help="loops: one lane's episodes a timed round")
+    parser.add_argument("--gpu-lanes", type=lambda text: [int(n) for n in text.split(",")],
+                        default=list(benchmark_gpu.LANE_COUNTS),
+                        help="gpu: the lane counts, comma-separated")
     parser.add_argument("--_part", help=argparse.SUPPRESS)
     parser.add_argument("--_learner", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -496,8 +509,14 @@ def print_report(report: dict) -> None:
         for k, v in report["latency"].items():
             print(f"  {k:18} {v['us_per_step']:6.2f} us  ({v['useful_steps']:,} steps, "
                   f"compile {v['compile_seconds']:.1f}s)")
+    for row in report.get("gpu_lanes", []):
+        peak = row["device_peak_bytes"]
+        print(f"  {row['learner']:9} {row['lanes']:>9,} lanes on {row['device']}: "
+              f"{row['useful_steps_per_second'] / 1e6:8.1f}M useful steps/s, compile "
+              f"{row['compile_seconds']:.1f}s, peak "
+              f"{'?' if peak is None else format(peak / 1e9, '.2f')} GB on the device")
     if "grid_cold" in report:
-        cold, warm = report["grid_cold"], report["grid_warm"]
+        cold, warm = report["grid_cold"], report.get("grid_warm", report["grid_cold"])
         s = report["settings"]
         cap = "unbounded" if s["max_steps"] is None else f"cap {s['max_steps']:,}"
         print(f"\npaper grid ({s['seeds']} seeds x {s['episodes']:,} episodes, "

@@ -72,6 +72,15 @@ def test_the_benchmark_is_a_table_of_parts_and_runs_one():
     assert "loops" in refused.stderr  # the parts are listed
 
 
+def test_the_gpu_part_measures_a_sweep_of_lanes_and_its_script_parses():
+    done = script("benchmark.py", "--_part", "lanes", "--_learner", "il:12")
+    assert done.returncode == 0, done.stderr
+    row = json.loads(done.stdout.strip().splitlines()[-1])
+    assert row["lanes"] == 12 and row["useful_steps"] > 0 and row["useful_steps_per_second"] > 0
+    assert "device_peak_bytes" in row and row["device"]
+    assert subprocess.run(["bash", "-n", str(ROOT / "scripts" / "gpu_check.sh")]).returncode == 0
+
+
 def test_the_lowered_programs_check_prints_a_hash_per_call():
     first = script("lowered_programs.py", "--first", "1")
     assert first.returncode == 0, first.stderr
