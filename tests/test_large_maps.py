@@ -130,7 +130,7 @@ def test_a_100x100_map_starts_il_at_once_and_refuses_js_at_once(tmp_path):
     path.write_text(open_map(100, 100))
     done, seconds = _run("run", "--map", str(path), "--learner", "js",
                          "--out", str(tmp_path / "js"))
-    assert done.returncode == 2 and "256.0 GB of memory" in done.stderr, done.stderr
+    assert done.returncode == 2 and "an estimated 256.0 GB" in done.stderr, done.stderr
     assert seconds < 15  # about 3 s of work; the margin is for a loaded machine
     done, seconds = _run("run", "--map", str(path), "--learner", "il", "--seeds", "1",
                          "--episodes", "1", "--max-steps", "50", "--eval", "0",
@@ -185,3 +185,31 @@ def test_the_fewest_own_steps_search_follows_the_steps_rules():
     # TunnelToGoal: one agent waits a step at the tunnel's mouth; CIT: the rules' 11.5.
     assert fewest_own_steps(motion(load_map("tunnel_to_goal"))) == 10.5
     assert fewest_own_steps(motion(load_map("cit"))) == 11.5
+
+
+NINE_AGENTS = "\n".join([
+    "+" + "---+" * 9,
+    "| " + "   ".join(str(k) for k in range(1, 10)) + " |",
+    *(["+" + "   +" * 9, "| " + "   ".join("." * 9) + " |"] * 3),
+    "+" + "   +" * 9,
+    "| " + "   ".join("abcdefghi") + " |",
+    "+" + "---+" * 9]) + "\n"
+
+
+def test_a_joint_learner_on_nine_agents_is_refused_before_its_program_is_traced(monkeypatch):
+    """mmdp on nine agents learns 45^9 x 4^9 values a lane: refused from the table shapes,
+    before the program (whose choice unrolls over 4^9 joint actions) is traced."""
+    from twoobserve_jax.api import run_experiment
+    from twoobserve_jax.engine.program import Program
+    from twoobserve_jax.run.memory import InsufficientMemory
+
+    def traced(self):
+        raise AssertionError("the program was traced before the refusal")
+
+    monkeypatch.setattr(Program, "state_shape", traced)
+    grid = parse_map(NINE_AGENTS, name="nine")
+    assert grid.n_agents == 9
+    with pytest.raises(InsufficientMemory) as refused:
+        run_experiment(grid, "mmdp", seeds=2, episodes=5)
+    assert "198,359,290,368,000,000,000 values a lane" in str(refused.value)
+    assert "e+" in refused.value.needed  # past a thousand petabytes: a power of ten

@@ -84,12 +84,12 @@ def test_three_agents_and_a_job_refused_by_its_memory_estimate(tmp_path, monkeyp
                  "--workers", "1", "--out", str(out)]) == 0
     rows = {r["learner"]: r for r in json.loads((out / "suite.json").read_text())["rows"]}
     assert set(rows) == {label for label, _, _ in PROGRAMS}
-    assert rows["mmdp"]["refused"] == "682.3 MB" and "steps_iqm" not in rows["mmdp"]
+    assert rows["mmdp"]["refused"] == "681.5 MB" and "steps_iqm" not in rows["mmdp"]
     for label, r in rows.items():
         assert r["agents"] == 3
         if label != "mmdp":
             assert r["refused"] is None and math.isfinite(r["steps_iqm"]), label
-    assert "| tunnel_to_goal_3 | 55 | 3 | mmdp | - | refused: 682.3 MB (12) |" in \
+    assert "| tunnel_to_goal_3 | 55 | 3 | mmdp | - | refused: 681.5 MB (12) |" in \
         (out / "suite.md").read_text()
     capsys.readouterr()
     assert main(["suite", "--quick", "--maps", "tunnel_to_goal_5", "--out",

@@ -122,6 +122,7 @@ def plan_programs(experiment: Experiment, mask: np.ndarray):
             continue
         static = dict(key)
         learner = make_learner(experiment.learner, tables, dtype=float_dtype, **static)
+        memory.check_learned_values(learner, len(lanes), float_dtype.itemsize, jax.devices()[0])
         # A hyperparameter the learner does not read keeps its default (the same program).
         hp = HParams(**{name: jnp.asarray([experiment.points[i].get(name, spec[0])
                                            for i, _ in lanes], float_dtype)

@@ -10,6 +10,7 @@ limit, before anything compiles.
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import tempfile
@@ -63,11 +64,12 @@ def fits_in_memory(metrics_bytes: int, host_available: int | None = None) -> boo
 
 
 def human(n: float) -> str:
+    """Bytes in decimal units; past a thousand petabytes, as a power of ten."""
     for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
-        if abs(n) < 1000 or unit == "PB":
+        if abs(n) < 1000:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1000
-    return f"{n:.1f} PB"
+    return f"{n * 1e15:.1e} B"
 
 
 def available_host_bytes() -> int:
@@ -105,7 +107,7 @@ def program_device_bytes(program) -> int:
         serial = program.sizes[-1]
         most = min(program.n_lanes, program.sizes[-2] // 2)
         row_lanes += -(-most // serial) * serial * program.blocks_per_call(serial)
-    state_bytes = sum(np.prod(leaf.shape[1:], dtype=np.int64) * leaf.dtype.itemsize
+    state_bytes = sum(math.prod(leaf.shape[1:]) * leaf.dtype.itemsize  # Python ints: no wrap
                       for leaf in jax.tree.leaves(state)) * max(lanes, program.n_lanes)
     rows = row_lanes * program.rows_per_block * program.n_metrics * 8
     words = BLOCK_STEPS * lanes * program.learner.n_words * 4
@@ -179,6 +181,26 @@ def check_metrics(metrics_bytes: int, host_available: int | None = None,
             f"than the {human(free)} free on {path} for a memory map. Run fewer lanes or "
             f"episodes, or split it into shards (--shard I/N, or the API's shard argument)")
 
+
+
+def check_learned_values(learner, lanes: int, itemsize: int, device,
+                         host_available: int | None = None) -> None:
+    """Refuse, from the learner's table shapes alone (before its program is traced: a
+    joint-action learner's choice unrolls over 4**n actions), lanes whose learned values do
+    not fit: ``lanes`` x its values x their bytes x ``STATE_COPIES`` against the device's
+    memory, or the host's on a CPU (``itemsize``: a value's bytes). ``estimate`` makes the
+    full figure afterwards."""
+    need = STATE_COPIES * lanes * learner.n_values * itemsize
+    limit = device_limit_bytes(device)
+    if limit is None:
+        limit = available_host_bytes() if host_available is None else host_available
+    if need > limit:
+        raise InsufficientMemory(
+            f"learner={learner.name!r} learns {learner.n_values:,} values a lane on this map: "
+            f"{lanes:,} lane(s) need at least an estimated {human(need)} ({STATE_COPIES} "
+            f"copies of the lane state), more than the {human(limit)} of memory available. "
+            f"Use a learner whose tables grow more slowly with the agents (il, 2observe, cq, "
+            f"loc), a smaller map, or fewer lanes a program (--shard I/N)", human(need))
 
 
 def check_map_tables(n_cells: int, learner: str, host_available: int | None = None) -> None:
