@@ -29,7 +29,7 @@ def piloted(tmp_path_factory):
     whose first episodes take millions of steps, does not and runs again capped."""
     out = tmp_path_factory.mktemp("pilots") / "suite"
     patch = pytest.MonkeyPatch()
-    patch.setattr(suite, "PROGRAMS", [IL])
+    patch.setattr(suite, "JOBS_PER_MAP", [IL])
     try:
         suite.run_suite(out, maps=("tunnel_to_goal", "cmu"), seeds=2, episodes=20, pilot=1.0,
                         pilot_cap=500, evaluation=0, workers=1, quiet=True)
@@ -75,7 +75,7 @@ def test_an_unfinished_pilot_runs_again_capped_and_both_are_named(piloted):
 def test_a_pilot_resumed_gives_the_uninterrupted_result(tmp_path, monkeypatch):
     """js on cmu stops in a 0.05-s pilot; the same suite with no limit goes on from its
     checkpoint, and its rows equal a suite run without a pilot, value for value."""
-    monkeypatch.setattr(suite, "PROGRAMS", [JS])
+    monkeypatch.setattr(suite, "JOBS_PER_MAP", [JS])
     common = dict(maps=("cmu",), seeds=2, episodes=3000, evaluation=2, workers=1, quiet=True)
     out, fresh = tmp_path / "resumed", tmp_path / "fresh"
     suite.run_suite(out, pilot=0.05, **common)

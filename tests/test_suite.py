@@ -10,7 +10,7 @@ import pytest
 from twoobserve_jax.cli.parser import main
 from twoobserve_jax.options import ConfigError
 from twoobserve_jax.protocols.common import RUN_KEYS
-from twoobserve_jax.protocols.suite import OUTPUT_FILES, PROGRAMS, parse_caps
+from twoobserve_jax.protocols.suite import OUTPUT_FILES, JOBS_PER_MAP, parse_caps
 MAPS = ("isr", "mit", "cmu")
 
 
@@ -33,7 +33,7 @@ def test_numbers_are_finite_and_in_range(quick):
     summary = json.loads((quick / "suite.json").read_text())
     rows = summary["rows"]
     assert {(r["map"], r["learner"]) for r in rows} == {
-        (m, label) for m in MAPS for label, _, _ in PROGRAMS}
+        (m, label) for m in MAPS for label, _, _ in JOBS_PER_MAP}
     for r in rows:
         cap = {"cmu": 1500}.get(r["map"], 1000 if (r["map"], r["learner"]) == ("mit", "il")
                                 else 2000)
@@ -53,7 +53,7 @@ def test_numbers_are_finite_and_in_range(quick):
     with open(quick / "suite.csv") as handle:
         assert len(list(csv.DictReader(handle))) == len(rows)
     text = (quick / "suite.md").read_text()
-    assert "cmu (cap 1,500)" in text and text.count("\n| cmu |") == len(PROGRAMS)
+    assert "cmu (cap 1,500)" in text and text.count("\n| cmu |") == len(JOBS_PER_MAP)
     record = json.loads((quick / "suite_run.json").read_text())
     assert {(j["map"], j["learner"]) for j in record["jobs"]} == {
         (r["map"], r["learner"]) for r in rows}
@@ -83,7 +83,7 @@ def test_three_agents_and_a_job_refused_by_its_memory_estimate(tmp_path, monkeyp
     assert main(["suite", "--quick", "--quiet", "--maps", "tunnel_to_goal_3", "--episodes", "20",
                  "--workers", "1", "--out", str(out)]) == 0
     rows = {r["learner"]: r for r in json.loads((out / "suite.json").read_text())["rows"]}
-    assert set(rows) == {label for label, _, _ in PROGRAMS}
+    assert set(rows) == {label for label, _, _ in JOBS_PER_MAP}
     assert rows["mmdp"]["refused"] == "681.5 MB" and "steps_iqm" not in rows["mmdp"]
     for label, r in rows.items():
         assert r["agents"] == 3

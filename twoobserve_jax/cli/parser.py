@@ -222,30 +222,29 @@ def _protocol_parsers(sub) -> None:
         p.add_argument("--episodes", type=int, default=None,
                        help="override the episodes (default: 10,000; --quick: fewer)")
         p.add_argument("--max-steps", type=int, default=None,
-                       help="a per-episode step cap for every program (default: none, as in "
+                       help="a per-episode step cap for every job (default: none, as in "
                             "the paper; --quick: its cap)")
         if name == "suite":
-            p.add_argument("--cap", action="append", metavar="MAP[:PROGRAM]=STEPS",
-                           help="a step cap for one map, or one program on it (PROGRAM: il, "
-                                "js, mmdp, 2observe, cq, loc, onehot), where unbounded episodes "
-                                "take "
-                                "too long; the table says which cap each program ran with; a "
-                                "program given a cap runs no pilot")
+            p.add_argument("--cap", action="append", metavar="MAP[:LEARNER]=STEPS",
+                           help="a step cap for one map, or one learner's job on it (LEARNER: "
+                                "il, js, mmdp, 2observe, cq, loc, onehot), where unbounded "
+                                "episodes take too long; the table says which cap each job ran "
+                                "with; a job given a cap runs no pilot")
             p.add_argument("--pilot", type=float, default=PILOT_SECONDS, metavar="SECONDS",
-                           help="each program without a cap first runs unbounded for this "
-                                "many seconds of its own running, checkpointed: one that "
-                                "finishes keeps that result; one that does not runs again "
-                                "with --pilot-cap, and its pilot's checkpoint stays in OUT, "
-                                "so that a longer pilot goes on from it (inf: every program "
-                                "to its end; pilots.json: each pilot's figures)")
+                           help="each job without a cap first runs unbounded for this many "
+                                "seconds of its own running, checkpointed: one that finishes "
+                                "keeps that result; one that does not runs again with "
+                                "--pilot-cap, and its pilot's checkpoint stays in OUT, so that "
+                                "a longer pilot goes on from it (inf: every job to its end; "
+                                "pilots.json: each pilot's figures)")
             p.add_argument("--pilot-cap", type=int, default=PILOT_CAP, metavar="STEPS",
-                           help="the step cap of a program whose pilot did not finish")
+                           help="the step cap of a job whose pilot did not finish")
             p.add_argument("--maps", action="append", default=None, metavar="MAP,MAP,...",
                            help="the bundled maps to run, comma-separated, or the flag "
                                 f"repeated (default: all {len(BUNDLED_MAPS)})")
         _evaluation(p)
         p.add_argument("--workers", type=int, default=None,
-                       help="worker processes, one core each, each running whole programs "
+                       help="worker processes, one core each, each running whole jobs "
                             "(default: one per core)")
         _submission(p, run=False)
         _common(p, quiet="no progress output", force="replace the files in a non-empty --out")

@@ -65,7 +65,7 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
     out = check_protocol_dir(out, OUTPUT_FILES, force)
     proto = protocol(QUICK, quick, seeds, episodes, max_steps, dtype, evaluation)
     start = time.perf_counter()
-    configs = [(label, learner, params) for label, learner, params in PROGRAMS]
+    configs = [(label, learner, params) for label, learner, params in JOBS_PER_MAP]
     jobs = [(map_name, label, learner, params, proto["max_steps"]) for map_name in maps
             for label, learner, params in configs]
     store = job_records(out)  # the jobs' records: a rerun after a crash goes on from them
@@ -104,8 +104,10 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
 
 
 # (label, learner, params) of every job per map; the ablation after the paper's learners.
-PROGRAMS = [(learner, learner, {}) for learner in PAPER_LEARNERS] + [
+JOBS_PER_MAP = [(learner, learner, {}) for learner in PAPER_LEARNERS] + [
     (label, "2observe", params) for label, params in ABLATIONS.items()]
+
+
 def _summary_markdown(summary: dict) -> str:
     proto = summary["protocol"]
     lines = ["# Reproduction summary",

@@ -48,7 +48,7 @@ from twoobserve_jax.world.facts import map_facts
 OUTPUT_FILES = ("suite.md", "suite.csv", "suite.json", "suite_run.json", "pilots.json",
                 "suite.png")
 ONEHOT = "2observe (features=onehot)"
-PROGRAMS = [(learner, learner, {}) for learner in LEARNERS] + [
+JOBS_PER_MAP = [(learner, learner, {}) for learner in LEARNERS] + [
     (ONEHOT, "2observe", {"features": "onehot"})]
 QUICK = OPTION_QUICK["suite"]
 STYLES = {**LEARNER_STYLE, ONEHOT: ("tab:purple", "2observe (onehot)", "--")}
@@ -66,8 +66,8 @@ def parse_caps(items) -> dict[str, int]:
         name, sep, value = item.partition("=")
         map_name, colon, program = name.partition(":")
         if not sep or map_name not in BUNDLED_MAPS or (colon and program not in CAP_NAMES):
-            raise ConfigError(f"--cap {item!r}: expected MAP=STEPS or MAP:PROGRAM=STEPS with MAP "
-                              f"one of {', '.join(BUNDLED_MAPS)} and PROGRAM one of "
+            raise ConfigError(f"--cap {item!r}: expected MAP=STEPS or MAP:LEARNER=STEPS with MAP "
+                              f"one of {', '.join(BUNDLED_MAPS)} and LEARNER one of "
                               f"{', '.join(CAP_NAMES)}")
         if colon:
             name = f"{map_name}:{CAP_NAMES[program]}"
@@ -115,7 +115,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
 
     start = time.perf_counter()
     jobs = [(name, label, learner, params, cap_of(name, label))
-            for name in maps for label, learner, params in PROGRAMS]
+            for name in maps for label, learner, params in JOBS_PER_MAP]
     refused = {(j[0], j[1]): r for j in jobs if (r := memory_refusal(j, proto)) is not None}
     runnable = [j for j in jobs if (j[0], j[1]) not in refused]
     store = job_records(out)  # the jobs' records: a rerun after a crash goes on from them
@@ -132,7 +132,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
         grid = load_map(name)
         optima[name] = map_facts(grid).joint_optimum
         curves[name] = {}
-        for label, learner, params in PROGRAMS:
+        for label, learner, params in JOBS_PER_MAP:
             head = {"map": name, "cells": grid.n_free, "agents": grid.n_agents,
                     "learner": label, "joint_optimum": optima[name],
                     "max_steps": used.get((name, label), cap_of(name, label)),
