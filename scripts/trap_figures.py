@@ -71,10 +71,11 @@ def trace_lane(program, state, lane: int, block_index: int, steps: int):
     return np.asarray(cells[:, 0]), after
 
 
-def facts_of(grid, tables, q: np.ndarray, visits: np.ndarray) -> list[dict]:
+def facts_of(grid, tables, q: np.ndarray, q_after: np.ndarray, visits: np.ndarray) -> list[dict]:
     """Per agent, what keeps it there: the cells holding 90% of its steps, the greedy values
-    there, the share of steps in cells whose greedy value is exactly 0, and its most visited
-    cell's distance to the goal and Q values."""
+    there, the share of steps in cells whose greedy value is exactly 0, its most visited
+    cell's distance to the goal and Q values, and how many of those 90% cells' Q values
+    changed at all during the trace."""
     out = []
     for agent in range(visits.shape[0]):
         share = visits[agent] / visits[agent].sum()
@@ -83,7 +84,9 @@ def facts_of(grid, tables, q: np.ndarray, visits: np.ndarray) -> list[dict]:
         greedy = q[agent].max(-1)
         to_goal = distances(tables, int(np.asarray(tables.goal)[agent]))
         most = int(order[0])
+        changed = (q[agent, top] != q_after[agent, top]).any(-1)
         out.append({"cells_holding_90_percent": int(top.size),
+                    "of_them_with_q_changed_in_the_trace": int(changed.sum()),
                     "greedy_value_min_there": float(greedy[top].min()),
                     "greedy_value_max_there": float(greedy[top].max()),
                     "share_in_zero_valued_cells": float(share[greedy == 0].sum()),
@@ -134,7 +137,8 @@ def one_program(directory: Path, steps: int, out: Path) -> dict | None:
             "episodes_ended": int(lengths.size),
             "ended_over_100k_steps": int((lengths >= 100_000).sum()),
             "longest_ended": int(lengths.max(initial=0)),
-            "agents": facts_of(grid, tables, q, visits)}
+            "agents": facts_of(grid, tables, q, np.asarray(after.learner.q[0], np.float64),
+                               visits)}
 
 
 def records(paths) -> list[Path]:
@@ -161,8 +165,9 @@ def markdown(programs: list[dict], reading: str) -> str:
              "traps.json.", ""]
     for p in programs:
         agents = "; ".join(
-            f"agent {k + 1}: 90% of steps in {a['cells_holding_90_percent']} cell(s), greedy "
-            f"values there {a['greedy_value_min_there']:.3g} to "
+            f"agent {k + 1}: 90% of steps in {a['cells_holding_90_percent']} cell(s) "
+            f"({a['of_them_with_q_changed_in_the_trace']} of them learned anything in the "
+            f"trace), greedy values there {a['greedy_value_min_there']:.3g} to "
             f"{a['greedy_value_max_there']:.3g}, {100 * a['share_in_zero_valued_cells']:.0f}% "
             f"of steps in cells valued exactly 0, {100 * a['share_at_goal']:.0f}% at its goal"
             for k, a in enumerate(p["agents"]))
