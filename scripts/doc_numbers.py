@@ -25,6 +25,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "scripts"))  # the quotes' modules beside this script
+import pilot_table  # noqa: E402
+import speed_quotes  # noqa: E402
 DOCUMENTS = ("README.md", "docs/*.md")
 BLOCK = re.compile(r"^(?P<indent>[ \t]*)(?P<head><!-- from: (?P<name>[\w.]+) -->\n)"
                    r"(?P<text>.*?)^(?P=indent)<!-- end -->", re.S | re.M)
@@ -273,6 +276,14 @@ NUMBERS = {
     "loop_2observe": lambda: f"{loop_ratio('2observe'):.2f}x",
     "sweep_loop_il": lambda: f"{sweep_over_loop('il'):.2f}x",
     "sweep_loop_2observe": lambda: f"{sweep_over_loop('2observe'):.2f}x",
+    "loop_il_ns": lambda: f"{min(_loops()['loops']['il']['loop_ns']):.0f} ns",
+    "serial_il_maps": speed_quotes.serial_il_range,
+    "serial_maps": speed_quotes.serial_range,
+    "agents_il_3": lambda: speed_quotes.agents_step("il", 3),
+    "agents_2observe_3": lambda: speed_quotes.agents_step("2observe", 3),
+    "agents_il_4": lambda: speed_quotes.agents_step("il", 4),
+    "agents_2observe_4": lambda: speed_quotes.agents_step("2observe", 4),
+    "env_rate": speed_quotes.env_rate_two_agents,
 }
 
 
@@ -286,15 +297,12 @@ def _longest_pilot(program: str) -> int:
 def suite_pilots_table() -> str:
     """docs/suite.md's table of the suite's pilots that took at least 10 s: results/suite/
     pilots.json (scripts/pilot_table.py)."""
-    if str(ROOT / "scripts") not in sys.path:  # pilot_table lies beside this script
-        sys.path.insert(0, str(ROOT / "scripts"))
-    import pilot_table
-
     summary = load("suite/suite.json")
     return pilot_table.markdown(load("suite/pilots.json"), summary["maps"], min_seconds=10.0)
 
 
-QUOTES = {"paper": paper_table, "suite": suite_table, "suite_greedy": suite_greedy_table,
+QUOTES = {"speed_targets": speed_quotes.targets_table, "speed_maps": speed_quotes.maps_table,
+          "paper": paper_table, "suite": suite_table, "suite_greedy": suite_greedy_table,
           "n_agents": n_agents_table, "deep": deep_table, "cq_table1": cq_table,
           "traps": traps_table, "loops": loops_table, "suite_pilots": suite_pilots_table,
           **NUMBERS}
