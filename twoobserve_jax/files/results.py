@@ -87,8 +87,8 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
             evaluation["lane_index"] = metrics["lane_index"]
         files["evaluation.npz"] = lambda p: _savez(p, evaluation)
     if result.learned is not None:
-        tables = learned_to_files(result.learned)
-        files["tables.npz"] = lambda p: _savez(p, tables)
+        learned = learned_to_files(result.learned)
+        files["tables.npz"] = lambda p: _savez(p, learned)
     return write_directory(out, files, force, option)
 
 
@@ -185,20 +185,20 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
     if evaluations[0] is not None:
         evaluation = _merge_partial(evaluations, shape)
         files["evaluation.npz"] = lambda p: _savez(p, evaluation)
-    with_tables = [(Path(d) / "tables.npz").exists() for d, _, _ in parts]
-    if any(with_tables):
-        if not all(with_tables):
-            missing = [d for (d, _, _), has in zip(parts, with_tables) if not has]
+    with_learned = [(Path(d) / "tables.npz").exists() for d, _, _ in parts]
+    if any(with_learned):
+        if not all(with_learned):
+            missing = [d for (d, _, _), has in zip(parts, with_learned) if not has]
             raise MergeError(f"some parts have tables.npz and {', '.join(missing)} not: run "
                              f"every shard with --save-tables, or none")
         try:
-            tables = learned_to_files(shards.merge_lanes(
+            learned = learned_to_files(shards.merge_lanes(
                 [piece for d, metrics, _ in parts for piece in shards.point_pieces(
-                    _tables(Path(d) / "tables.npz", *shape[:2]),
+                    _learned(Path(d) / "tables.npz", *shape[:2]),
                     _lanes_of(metrics["lane_index"], shape))], *shape[:2]))
         except ConfigError as error:
             raise MergeError(str(error)) from None
-        files["tables.npz"] = lambda p: _savez(p, tables)
+        files["tables.npz"] = lambda p: _savez(p, learned)
     return write_directory(out, files, force, option)
 
 
@@ -217,7 +217,7 @@ def _lanes_of(lane_index: np.ndarray, shape) -> np.ndarray:
     return mask.reshape(shape[:2])
 
 
-def _tables(path: Path, n_points: int, n_seeds: int) -> dict:
+def _learned(path: Path, n_points: int, n_seeds: int) -> dict:
     arrays = read_arrays(path)
     try:
         return learned_from_files(arrays, n_points, n_seeds)
@@ -225,11 +225,11 @@ def _tables(path: Path, n_points: int, n_seeds: int) -> dict:
         raise ConfigError(f"{path}: {error}") from None
 
 
-def learned_to_files(tables: dict) -> dict[str, np.ndarray]:
+def learned_to_files(learned: dict) -> dict[str, np.ndarray]:
     """Final tables as the arrays of ``tables.npz``: a stacked field by its name, a field per
     grid point as ``NAME_g``."""
     files = {}
-    for name, value in tables.items():
+    for name, value in learned.items():
         if isinstance(value, list):
             files.update({f"{name}_{g}": v for g, v in enumerate(value) if v is not None})
         else:
@@ -239,16 +239,16 @@ def learned_to_files(tables: dict) -> dict[str, np.ndarray]:
 
 def learned_from_files(arrays: dict, n_points: int, n_seeds: int) -> dict:
     """``learned_to_files``'s inverse."""
-    tables: dict = {}
+    learned: dict = {}
     for name, value in arrays.items():
         # A learner's field names never end in _digits: those are per-point arrays.
         match = re.fullmatch(r"(.+)_(\d+)", name)
         if match and value.shape[:1] == (n_seeds,) and int(match.group(2)) < n_points:
-            points = tables.setdefault(match.group(1), [None] * n_points)
+            points = learned.setdefault(match.group(1), [None] * n_points)
             points[int(match.group(2))] = value
         elif not match and value.shape[:2] == (n_points, n_seeds):
-            tables[name] = value
+            learned[name] = value
         else:
             raise ConfigError(f"tables: {name} has shape {value.shape}, not [G, S, ...] or a "
                               f"grid point's [S, ...]")
-    return tables
+    return learned

@@ -189,8 +189,8 @@ def run_record(command: str, wall: float, outcomes: dict, workers: int | None) -
     """How a protocol ran, the contents of its ``*_run.json``: the command, the wall time,
     the worker count, each job's times and the versions. ``outcomes``: run_jobs's result."""
     return {"command": command, "wall_seconds": wall, "workers": job_workers(workers),
-            "reused_programs": sum(bool(o.get("reused")) for o in outcomes.values()),
-            "programs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
+            "reused_jobs": sum(bool(o.get("reused")) for o in outcomes.values()),
+            "jobs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),
             "compile_seconds": sum(o["compile_seconds"] for o in outcomes.values()),
             "jobs": [{"map": map_name, "learner": label, **{k: o[k] for k in RUN_KEYS}}
                      for (map_name, label), o in outcomes.items()],
