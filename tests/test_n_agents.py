@@ -201,7 +201,7 @@ def test_every_learner_runs_on_three_agents_and_js_mmdp_on_four_are_refused_at_o
     # four copies, at 100 and 10 lanes: more than any machine here has
     for learner, seeds in (("js", 100), ("mmdp", 10)):
         begin = time.perf_counter()
-        with pytest.raises(ConfigError, match=r"needs an estimated \d+\.\d GB of memory"):
+        with pytest.raises(ConfigError, match=r"need at least an estimated \d+\.\d GB"):
             run_experiment("tunnel_to_goal_4", learner, seeds=seeds, episodes=1, max_steps=10,
                            workers=2)
         assert time.perf_counter() - begin < 5
