@@ -22,6 +22,24 @@ def test_workers_give_the_one_process_result():
     assert two.lane_mask.all() and two.shard is None
 
 
+def test_a_split_run_is_estimated_once_and_its_shards_run_under_that_plan(monkeypatch):
+    """The parent estimates the whole run before the workers start; shard 0, which runs in
+    this process, builds its programs without a second estimate, and the result reports the
+    whole run's figure."""
+    from twoobserve_jax.run import memory
+
+    estimates = []
+    original = memory.estimate
+
+    def counted(*args, **kwargs):
+        estimates.append(original(*args, **kwargs))
+        return estimates[-1]
+
+    monkeypatch.setattr(memory, "estimate", counted)
+    two = run_experiment("isr", "il", seeds=4, episodes=5, max_steps=500, workers=2)
+    assert len(estimates) == 1 and two.memory == estimates[0]
+
+
 def test_workers_that_each_hold_whole_grid_points_merge_to_arrays():
     kwargs = dict(seeds=1, episodes=5, grid={"alpha": [0.05, 0.2]}, max_steps=500,
                   save_tables=True)

@@ -110,8 +110,9 @@ def run_prepared(experiment: Experiment, workers: int = 1, shard=None, progress=
     try:
         if workers > 1:
             from twoobserve_jax.processes.split import run_split
-            check_whole_run(experiment)  # the workers run side by side: the whole run must fit
-            return run_split(experiment, workers, progress is not None, run_checkpoint)
+            # The workers run side by side: the whole run must fit, checked once here.
+            need = check_whole_run(experiment)
+            return run_split(experiment, workers, progress is not None, run_checkpoint, need)
         with jax.enable_x64(True):
             if run_checkpoint is None:
                 return run_lanes(experiment, shard, None, progress, time_budget=time_budget)

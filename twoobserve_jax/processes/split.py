@@ -56,9 +56,11 @@ def sweep_stale_runs(root: str | None = None) -> None:
 
 
 def run_shard(experiment: Experiment, shard: tuple[int, int], show_progress: bool,
-              metrics_path: str, run_dir: str, checkpoint=None) -> ExperimentResult:
+              metrics_path: str, run_dir: str, checkpoint=None,
+              checked=None) -> ExperimentResult:
     """One shard of a split run, in whichever process runs it: its lanes' metrics go into the
-    shared file ``metrics_path``, and the result comes back without them."""
+    shared file ``metrics_path``, and the result comes back without them. ``checked``: the
+    whole run's MemoryEstimate (``execution.check_whole_run``)."""
     progress = None
     if show_progress:
         from twoobserve_jax.run.progress import ProgressPrinter
@@ -72,16 +74,17 @@ def run_shard(experiment: Experiment, shard: tuple[int, int], show_progress: boo
     with jax.enable_x64(True):
         result = run_lanes(experiment, shard, sink, progress, checkpoint,
                            compiler_for=lambda name: CompileClaims(run_dir, name),
-                           runner=runner)
+                           runner=runner, checked=checked)
     sink.flush()
     result.metrics = None
     return result
 
 
 def run_split(experiment: Experiment, count: int, show_progress: bool,
-              checkpoint=None) -> ExperimentResult:
+              checkpoint=None, checked=None) -> ExperimentResult:
     """The experiment's lanes over ``count`` processes; ``checkpoint``: the run's
-    ``checkpoint.RunCheckpoint`` (its metrics file is the shared one), or None."""
+    ``checkpoint.RunCheckpoint`` (its metrics file is the shared one), or None; ``checked``:
+    the whole run's MemoryEstimate, which the workers' shares of the plan run under."""
     start = time.perf_counter()
     sweep_stale_runs()
     run_dir = tempfile.mkdtemp(prefix=f"{RUN_PREFIX}{os.getpid()}-")
@@ -92,7 +95,7 @@ def run_split(experiment: Experiment, count: int, show_progress: bool,
             metrics_path = os.path.join(run_dir, "metrics.npy")
             flat = new_sink(experiment.metrics_shape, metrics_path)
         jobs = [(experiment, (i, count), show_progress, str(metrics_path), run_dir,
-                 checkpoint and checkpoint.shard(i, count)) for i in range(count)]
+                 checkpoint and checkpoint.shard(i, count), checked) for i in range(count)]
         parts = WorkerPool(count - 1, first_core=1, numbering=(1, count)).run(
             run_shard, jobs[1:], here=jobs[0])
     finally:

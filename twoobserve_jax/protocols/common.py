@@ -72,8 +72,11 @@ def run_job(job, proto: dict, quiet: bool, lines: bool, store: str,
     ``lines``: progress as whole lines (workers share the terminal). ``pilot``: the seconds
     an unbounded job may run (``run_experiment``'s ``time_budget``); one that does not finish
     in them returns ``{"finished": False, "pilot": its figures, "record": its directory}``
-    and keeps its record, so that a longer pilot goes on from where it stopped."""
+    and keeps its record, so that a longer pilot goes on from where it stopped. A job that
+    does not fit in memory returns ``{"refused": the figure it needs, "message": why}``: the
+    estimate its own run makes, before anything compiles, is the only one."""
     from twoobserve_jax.api import Checkpointing, TimeBudgetSpent, run_experiment
+    from twoobserve_jax.run.memory import InsufficientMemory
     from twoobserve_jax.run.progress import ProgressPrinter
 
     map_name, label, learner, params, cap = job
@@ -96,6 +99,8 @@ def run_job(job, proto: dict, quiet: bool, lines: bool, store: str,
                                 time_budget=pilot if cap is None else None)
     except TimeBudgetSpent as spent:
         return {"finished": False, "record": str(record), "pilot": stopped_pilot(spent)}
+    except InsufficientMemory as refusal:
+        return {"finished": True, "refused": refusal.needed, "message": str(refusal)}
     outcome = {"finished": True,
                "metrics": {k: np.array(v[0]) for k, v in result.metrics.items()},
                "evaluation": (None if result.evaluation is None
@@ -127,23 +132,6 @@ def finished_pilot(outcome: dict) -> dict:
             "episodes_total": int(steps.size), "lanes_running": 0,
             "longest_episode": int(steps.max()),
             "lane_steps_per_second": outcome["executed_lane_steps"] / max(seconds, 1e-9)}
-
-
-def memory_refusal(job, proto: dict):
-    """The ``run.memory.InsufficientMemory`` a job alone is refused with (its estimate over
-    its lanes, before anything compiles), or None where it fits."""
-    from twoobserve_jax.run.execution import check_whole_run
-    from twoobserve_jax.run.experiment import prepare
-    from twoobserve_jax.run.memory import InsufficientMemory
-
-    map_name, _, learner, params, cap = job
-    experiment = prepare(map_name, learner, proto["seeds"], proto["episodes"], params, None,
-                         cap, proto["dtype"], learner == "2observe", None, proto["evaluation"])
-    try:
-        check_whole_run(experiment)
-    except InsufficientMemory as refusal:
-        return refusal
-    return None
 
 
 def run_packed_job(packed: tuple) -> dict:
@@ -187,7 +175,9 @@ RUN_KEYS = ("wall_seconds", "compile_seconds", "utilisation", "executed_lane_ste
 
 def run_record(command: str, wall: float, outcomes: dict, workers: int | None) -> dict:
     """How a protocol ran, the contents of its ``*_run.json``: the command, the wall time,
-    the worker count, each job's times and the versions. ``outcomes``: run_jobs's result."""
+    the worker count, each job's times and the versions. ``outcomes``: run_jobs's result
+    (a job refused for its memory ran nothing and is left out)."""
+    outcomes = {key: o for key, o in outcomes.items() if "refused" not in o}
     return {"command": command, "wall_seconds": wall, "workers": job_workers(workers),
             "reused_jobs": sum(bool(o.get("reused")) for o in outcomes.values()),
             "jobs_wall_seconds": sum(o["wall_seconds"] for o in outcomes.values()),

@@ -36,6 +36,7 @@ from twoobserve_jax.analysis.statistics import greedy_summary, settle_text, summ
 from twoobserve_jax.files.outputs import check_protocol_dir, csv_text
 from twoobserve_jax.learners import sizes
 from twoobserve_jax.options import DEFAULT_DTYPE, PAPER_LEARNERS
+from twoobserve_jax.run.memory import InsufficientMemory
 from twoobserve_jax.options import QUICK as OPTION_QUICK
 from twoobserve_jax.protocols.common import (finish, job_records, jsonable, protocol, run_jobs,
                                              run_record)
@@ -70,6 +71,9 @@ def run_paper(out: str | os.PathLike, quick: bool = False, force: bool = False,
             for label, learner, params in configs]
     store = job_records(out)  # the jobs' records: a rerun after a crash goes on from them
     outcomes = run_jobs(jobs, proto, quiet, workers, pin, store, submission)
+    for outcome in outcomes.values():
+        if "refused" in outcome:  # every job of the paper is one of its tables' rows
+            raise InsufficientMemory(outcome["message"], outcome["refused"])
     curves, rows, gla_panels, optima = {}, [], {}, {}
     for map_name in maps:
         grid = load_map(map_name)

@@ -39,7 +39,7 @@ from twoobserve_jax.options import (DEFAULT_DTYPE, EVAL_STEP_CAP, PILOT_CAP, PIL
                                     ConfigError)
 from twoobserve_jax.options import QUICK as OPTION_QUICK
 from twoobserve_jax.protocols.common import (finish, finished_pilot, job_records, jsonable,
-                                             memory_refusal, protocol, run_jobs, run_record)
+                                             protocol, run_jobs, run_record)
 from twoobserve_jax.run.config import check_time_budget, is_integer
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS
 from twoobserve_jax.world.mapfile import load_map
@@ -116,17 +116,16 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
     start = time.perf_counter()
     jobs = [(name, label, learner, params, cap_of(name, label))
             for name in maps for label, learner, params in JOBS_PER_MAP]
-    refused = {(j[0], j[1]): r for j in jobs if (r := memory_refusal(j, proto)) is not None}
-    runnable = [j for j in jobs if (j[0], j[1]) not in refused]
     store = job_records(out)  # the jobs' records: a rerun after a crash goes on from them
-    outcomes = run_jobs(runnable, proto, quiet, workers, pin, store, submission, budget)
+    outcomes = run_jobs(jobs, proto, quiet, workers, pin, store, submission, budget)
+    refused = {key: o["refused"] for key, o in outcomes.items() if "refused" in o}
     pilots = {key: o["pilot"] if not o["finished"] else finished_pilot(o)
               for key, o in outcomes.items() if budget is not None
-              and cap_of(*key) is None}
+              and cap_of(*key) is None and key not in refused}
     stopped = {key: o["record"] for key, o in outcomes.items() if not o["finished"]}
-    capped = [(*j[:4], pilot_cap) for j in runnable if (j[0], j[1]) in stopped]
+    capped = [(*j[:4], pilot_cap) for j in jobs if (j[0], j[1]) in stopped]
     outcomes.update(run_jobs(capped, proto, quiet, workers, pin, store, submission))
-    used = {(j[0], j[1]): j[4] for j in [*runnable, *capped]}
+    used = {(j[0], j[1]): j[4] for j in [*jobs, *capped]}
     rows, curves, optima = [], {}, {}
     for name in maps:
         grid = load_map(name)
@@ -139,7 +138,7 @@ def run_suite(out: str | os.PathLike, quick: bool = False, force: bool = False,
                     "cap_from": cap_origin((name, label), caps, proto, stopped),
                     "refused": None}
             if (name, label) in refused:
-                rows.append({**head, "refused": refused[(name, label)].needed})
+                rows.append({**head, "refused": refused[(name, label)]})
                 continue
             result = outcomes[(name, label)]
             metrics = result["metrics"]

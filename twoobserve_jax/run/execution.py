@@ -174,12 +174,14 @@ def checked_plan(experiment: Experiment, mask: np.ndarray, sink_given: bool = Fa
     return planned, need
 
 
-def check_whole_run(experiment: Experiment) -> None:
+def check_whole_run(experiment: Experiment):
     """``checked_plan`` over every lane of the run, in 64-bit types: the memory a run needs
-    when all its lanes run side by side (a split run's workers, a protocol's job)."""
+    when all its lanes run side by side (a split run's workers), its MemoryEstimate. The
+    workers then run their shares of that plan without estimating again (``run_lanes``'s
+    ``checked``)."""
     with jax.enable_x64(True):
-        checked_plan(experiment, shards.lane_mask(len(experiment.points),
-                                                  len(experiment.seeds), None))
+        return checked_plan(experiment, shards.lane_mask(len(experiment.points),
+                                                         len(experiment.seeds), None))[1]
 
 
 def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
@@ -187,7 +189,8 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
               progress: Callable[[int, int, dict, Any], None] | None = None,
               checkpoint: Any = None,
               compiler_for: Callable[[str], Any] | None = None,
-              runner: Any = None, time_budget: float | None = None) -> ExperimentResult:
+              runner: Any = None, time_budget: float | None = None,
+              checked: Any = None) -> ExperimentResult:
     """Run the lanes of ``shard`` (all lanes for None) in this process.
 
     sink: the flat metrics [G * S, E, M] to write into (a worker's: the run's shared file);
@@ -202,13 +205,19 @@ def run_lanes(experiment: Experiment, shard: tuple[int, int] | None = None,
       (``processes.handoff.SharingRunner``: the workers of one run); default the host loop.
     time_budget: each program's seconds of running before it stops (``host.TimeBudgetSpent``);
       without a ``runner`` only.
+    checked: the MemoryEstimate of the whole run these lanes are a shard of, made by
+      ``check_whole_run`` before the workers started: their programs are built without a
+      second estimate.
     Call it inside ``jax.enable_x64(True)``."""
     if time_budget is not None and runner is not None:
         raise ValueError("a time budget stops the host loop of one process: give no runner")
     start = time.perf_counter()
     n_points, n_seeds = len(experiment.points), len(experiment.seeds)
     mask = shards.lane_mask(n_points, n_seeds, shard)
-    planned, need = checked_plan(experiment, mask, sink_given=sink is not None)
+    if checked is None:
+        planned, need = checked_plan(experiment, mask, sink_given=sink is not None)
+    else:
+        planned, need = plan_programs(experiment, mask), checked
     shape = experiment.metrics_shape
     if sink is None:
         sink = new_sink(shape, streamed=need.streamed)
