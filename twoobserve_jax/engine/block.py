@@ -184,10 +184,10 @@ def make_chunk_blocks(lane_step: Callable, n_words: int, n_agents: int, rows_per
     def block_steps(part, rows, first, block_index, limits):
         """Block ``block_index``'s BLOCK_STEPS steps of the lanes ``part``, the episodes they
         end written into ``rows`` (a lane's episode e at row e - first)."""
+        # The words first, then the packed carry: the order the program was written in.
+        next_words = next_step_words(part.key, block_index, n_words)
         step = functools.partial(lane_step, first, limits)
-        (part, ints, extra, rows), _ = jax.lax.scan(step, (*pack(part), rows),
-                                                    next_step_words(part.key, block_index,
-                                                                    n_words))
+        (part, ints, extra, rows), _ = jax.lax.scan(step, (*pack(part), rows), next_words)
         return unpack(part, ints, extra, n_agents), rows
 
     def chunk_blocks(part, block_index, limits, blocks, capacity):

@@ -35,9 +35,9 @@ def make_trace(learner: Learner, tables: environment.EnvTables,
         part = carry
         first = part.episode
         rows = jnp.zeros((first.shape[0], rows_per_block + 1, n_columns), COUNTER_DTYPE)
+        next_words = next_step_words(part.key, block_index, learner.n_words)
         (part, ints, extra, _), cells = jax.lax.scan(
-            lambda c, w: step(first, limits, c, w), (*pack(part), rows),
-            next_step_words(part.key, block_index, learner.n_words))
+            lambda c, w: step(first, limits, c, w), (*pack(part), rows), next_words)
         return unpack(part, ints, extra, n_agents), cells
 
     def trace(state: LaneState, block_index, limits, blocks: int):
