@@ -29,12 +29,11 @@ from twoobserve_jax.analysis.gla_distance import coordination_by_distance
 from twoobserve_jax.analysis.trap_plots import trap_figure
 from twoobserve_jax.engine import BLOCK_STEPS
 from twoobserve_jax.engine.trace import make_trace
-from twoobserve_jax.files.checkpoint import read_identity
-from twoobserve_jax.files.leaves import load_leaves
+from twoobserve_jax.files.checkpoint import DEFAULT_EVERY_SECONDS, ShardCheckpoint, read_identity
 from twoobserve_jax.run.execution import plan_programs
 from twoobserve_jax.run.experiment import prepare
 from twoobserve_jax.world.gridmap import BUNDLED_MAPS
-from twoobserve_jax.world.mapfile import load_map, parse_map
+from twoobserve_jax.world.mapfile import bundled_map_path, parse_map
 from twoobserve_jax.world.search import distances
 
 READING = "## Reading"
@@ -42,7 +41,7 @@ READING = "## Reading"
 
 def map_of(text: str):
     """The GridMap of a checkpoint's map text, named as the bundled map it is, if it is one."""
-    name = next((n for n in BUNDLED_MAPS if load_map(n).text == text), "map")
+    name = next((n for n in BUNDLED_MAPS if bundled_map_path(n).read_text() == text), "map")
     return parse_map(text, name=name)
 
 
@@ -56,9 +55,13 @@ def restore(directory: Path):
     mask = np.ones((len(experiment.points), len(experiment.seeds)), bool)
     [(_, program, _)] = plan_programs(experiment, mask)
     like = program.state_shape()
-    leaves, named = load_leaves(directory / "program_0.npz", ["counters"])
-    state = jax.tree.unflatten(jax.tree.structure(like), leaves)
-    return experiment, program, state, int(named["counters"][0])
+    # The checkpoint's own restore, which checks the saved leaves against this program's.
+    restored = ShardCheckpoint(str(directory), DEFAULT_EVERY_SECONDS).program(0).restore(
+        jax.tree.leaves(like))
+    if restored is None:
+        raise SystemExit(f"{directory}: no saved program state (program_0.npz)")
+    leaves, position = restored
+    return experiment, program, jax.tree.unflatten(jax.tree.structure(like), leaves), position[0]
 
 
 def trace_lane(program, state, lane: int, block_index: int, steps: int):

@@ -23,7 +23,7 @@ import numpy as np
 
 from twoobserve_jax.engine import Position
 from twoobserve_jax.files.leaves import load_leaves, save_leaves
-from twoobserve_jax.run.host import ProgramRun
+from twoobserve_jax.run.host import ProgramRun, host_leaves
 
 
 class LaneHandoff:
@@ -109,7 +109,7 @@ class LaneHandoff:
         while not run.done:
             run.round()
         final, _, stats = run.finish()
-        save_leaves(path.with_suffix(".back"), jax.device_get(jax.tree.leaves(final)),
+        save_leaves(path.with_suffix(".back"), host_leaves(final),
                     useful=np.int64(stats.useful_steps),
                     executed=np.int64(stats.executed_lane_steps))
 

@@ -213,8 +213,12 @@ def remove_records(store: Path, keep=()) -> None:
         shutil.rmtree(store, ignore_errors=True)
         return
     for path in Path(store).iterdir() if Path(store).is_dir() else ():
-        if path.resolve() not in keep:
-            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink()
+        if path.resolve() in keep:
+            continue
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink()
 
 
 def jsonable(value):

@@ -265,7 +265,7 @@ class ProgramRun:
         spent = (self.time_budget is not None and self.elapsed >= self.time_budget
                  and not self.done)
         if self.checkpoint is not None and (spent or self.checkpoint.due()):
-            self.checkpoint.save(_host_leaves(lanes.lane_state()), self.position())
+            self.checkpoint.save(host_leaves(lanes.lane_state()), self.position())
         if spent:
             steps = self.sink[self.sink_lanes, :, METRIC_NAMES.index("steps")]
             raise TimeBudgetSpent(report, int(steps.max(initial=0)), self.time_budget)
@@ -286,7 +286,7 @@ class ProgramRun:
         """(final LaneState in lane order, sink, ProgramStats)."""
         state = self.lanes.lane_state()
         if self.checkpoint is not None:  # finished: a resume skips this program's work
-            self.checkpoint.save(_host_leaves(state), self.position())
+            self.checkpoint.save(host_leaves(state), self.position())
         program = self.program
         stats = ProgramStats(static={}, lanes=program.n_lanes,
                              wall_seconds=time.perf_counter() - self.start,
@@ -297,8 +297,9 @@ class ProgramRun:
         return state, self.sink, stats
 
 
-def _host_leaves(state) -> list[np.ndarray]:
-    """A state's leaves as host arrays, in the pytree's order (what a checkpoint saves)."""
+def host_leaves(state) -> list[np.ndarray]:
+    """A state's leaves as host arrays, in the pytree's order (what a checkpoint and a
+    hand-off save)."""
     return [np.asarray(leaf) for leaf in jax.device_get(jax.tree.leaves(state))]
 
 
