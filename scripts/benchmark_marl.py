@@ -1,12 +1,14 @@
-"""The ``marl`` part of scripts/benchmark.py: the JaxMARL environment's throughput and IPPO's.
+"""The ``marl`` part of scripts/benchmark.py: the JaxMARL environment's throughput and the deep
+learners'.
 
 - environment: random actions, 4,096 environments vmapped, a jitted ``lax.scan`` of 1,000
   steps (auto-reset included), the best of 3 after one untimed call; environment steps (one
   joint step of one environment) per second, per observation on tunnel_to_goal and per map
   with ``own``;
-- IPPO: ``make_train`` at its defaults (16 environments x 128 steps a rollout), 2 seeds vmapped,
-  500,000 environment steps each on tunnel_to_goal, timed on its second call (the first
-  compiles): environment steps per second, the updates included.
+- each deep learner (IPPO, MAPPO, IQL, VDN, QMIX): ``make_train`` at its defaults, 2 seeds
+  vmapped, 500,000 environment steps each on tunnel_to_goal with ``own``, one greedy
+  evaluation at the end, timed on its second call: environment steps per second, the updates
+  and the evaluation included; the first call's extra time is its compile.
 """
 
 from __future__ import annotations
@@ -47,13 +49,14 @@ def measure_env(name: str, observation: str) -> dict:
             "env_steps_per_second": ENVS * STEPS / best}
 
 
-def measure_ippo() -> dict:
+def measure_learner(name: str) -> dict:
     import jax
 
-    from twoobserve_jax.marl.ippo import configure, make_train
+    from twoobserve_jax.marl.learners import learner
 
-    config = configure({"MAP": "tunnel_to_goal", "TOTAL_TIMESTEPS": 500_000})
-    train = jax.jit(jax.vmap(make_train(config)))
+    config = learner(name).configure({"ENV_NAME": "tunnel_to_goal", "TOTAL_TIMESTEPS": 500_000,
+                                      "TEST_INTERVAL": 0})
+    train = jax.jit(jax.vmap(learner(name).make_train(config)))
     begin = time.perf_counter()
     jax.block_until_ready(train(jax.random.split(jax.random.PRNGKey(0), 2)))
     first = time.perf_counter() - begin
@@ -61,14 +64,17 @@ def measure_ippo() -> dict:
     jax.block_until_ready(train(jax.random.split(jax.random.PRNGKey(1), 2)))
     wall = time.perf_counter() - begin
     steps = 2 * config["NUM_UPDATES"] * config["NUM_STEPS"] * config["NUM_ENVS"]
-    return {"seeds": 2, "env_steps": steps, "first_call_seconds": first, "wall_seconds": wall,
+    return {"learner": name, "seeds": 2, "env_steps": steps, "first_call_seconds": first,
+            "wall_seconds": wall, "compile_seconds": first - wall,
             "env_steps_per_second": steps / wall}
 
 
 def measure() -> dict:
     envs = [measure_env("tunnel_to_goal", o) for o in ("own", "sight", "joint")]
     envs += [measure_env(name, "own") for name in ("isr", "cmu", "tunnel_to_goal_4")]
-    return {"env": envs, "ippo": measure_ippo()}
+    from twoobserve_jax.marl.learners import LEARNERS
+
+    return {"env": envs, "learners": [measure_learner(name) for name in LEARNERS]}
 
 
 def print_marl(report: dict) -> None:
@@ -78,8 +84,7 @@ def print_marl(report: dict) -> None:
     for row in report["marl"]["env"]:
         print(f"  {row['map']:16} {row['observation']:6} {row['agents']} agents "
               f"{row['env_steps_per_second'] / 1e6:6.2f}M environment steps/s")
-    ippo = report["marl"]["ippo"]
-    print(f"IPPO (tunnel_to_goal, own, {ippo['seeds']} seeds vmapped): "
-          f"{ippo['env_steps_per_second'] / 1e3:.0f}k environment steps/s "
-          f"({ippo['env_steps']:,} steps in {ippo['wall_seconds']:.1f}s; first call, with the "
-          f"compile, {ippo['first_call_seconds']:.1f}s)")
+    print("Deep learners (tunnel_to_goal, own, 2 seeds vmapped, 500,000 steps each):")
+    for row in report["marl"]["learners"]:
+        print(f"  {row['learner']:6} {row['env_steps_per_second'] / 1e3:6.0f}k environment "
+              f"steps/s, compile {row['compile_seconds']:.1f}s")

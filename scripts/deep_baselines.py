@@ -32,20 +32,23 @@ TABULAR = ("il", "js", "2observe", "cq")
 def train_and_evaluate(name: str, observation: str, timesteps: int, seeds: int) -> dict:
     import jax
 
-    from twoobserve_jax.marl.ippo import configure, evaluate_greedy, make_train
+    from twoobserve_jax.marl.ippo import configure, make_train
+    from twoobserve_jax.marl.learners import evaluate
 
-    config = configure({"MAP": name, "OBSERVATION": observation, "TOTAL_TIMESTEPS": timesteps})
+    config = configure({"ENV_NAME": name, "ENV_KWARGS": {"observation": observation},
+                        "TOTAL_TIMESTEPS": timesteps, "TEST_INTERVAL": 0})
     begin = time.perf_counter()
     out = jax.jit(jax.vmap(make_train(config)))(jax.random.split(jax.random.PRNGKey(0), seeds))
     jax.block_until_ready(out)
     wall = time.perf_counter() - begin
+    returns = np.asarray(out["metrics"]["returns"])
     row = {"map": name, "learner": f"IPPO ({observation})", "seeds": seeds,
            "env_steps_per_seed": config["NUM_UPDATES"] * config["NUM_STEPS"] * config["NUM_ENVS"],
-           "wall_seconds": wall,
-           "first_returns": float(np.asarray(out["returns"])[:, :5].mean()),
-           "last_returns": float(np.asarray(out["returns"])[:, -5:].mean())}
-    for kind, key in (("greedy", None), ("sampled", jax.random.PRNGKey(7))):
-        ev = jax.tree.map(np.asarray, evaluate_greedy(config, out["params"], sample_key=key))
+           "wall_seconds": wall, "first_returns": float(returns[:, :5].mean()),
+           "last_returns": float(returns[:, -5:].mean())}
+    evaluation = jax.tree.map(np.asarray, evaluate("ippo", config, out["runner_state"][0].params,
+                                                   key=jax.random.PRNGKey(7)))
+    for kind, ev in evaluation.items():
         row.update({f"{kind}_steps": float(ev["steps"].mean()),
                     f"{kind}_own_steps": float(ev["own_steps"].mean()),
                     f"{kind}_collisions": float(ev["collisions"].mean()),

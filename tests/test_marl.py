@@ -1,9 +1,9 @@
-"""The maps as JaxMARL and PettingZoo environments, and IPPO on them.
+"""The maps as JaxMARL and PettingZoo environments (the deep learners: test_deep.py).
 
 JaxMARL's base-API checks (spaces, ``contains`` on reset and step observations, the 5-tuple of
 agent dicts, ``"__all__"``) and its LogWrapper; the same trajectories as the engine's step and
 as the rules written out in plain Python, for 2, 3 and 4 agents; PettingZoo's parallel API and
-seed tests on every bundled map; bad input; a short IPPO run that improves."""
+seed tests on every bundled map; bad input; IPPO's once-hanging program."""
 
 import jax
 import jax.numpy as jnp
@@ -178,46 +178,6 @@ def test_bad_input_is_refused_by_name():
             zoo.step(bad)
 
 
-IPPO_RUN = """
-import json, jax, numpy as np
-from twoobserve_jax.marl.ippo import evaluate_greedy, make_train
-config = {"MAP": "tunnel_to_goal", "TOTAL_TIMESTEPS": 60_000, "NUM_ENVS": 8, "NUM_STEPS": 64}
-out = jax.jit(make_train(config))(jax.random.PRNGKey(0))
-greedy = evaluate_greedy(config, jax.tree.map(lambda leaf: leaf[None], out["params"]),
-                         episodes=2, cap=50)
-print(json.dumps({"returns": np.asarray(out["returns"]).tolist(),
-                  "shapes": [list(greedy["own_steps"].shape), list(greedy["steps"].shape)]}))
-"""
-
-
-def test_ippo_improves_on_tunnel_to_goal():
-    """In a process of its own with a time limit, tried twice: XLA:CPU has been seen to hang
-    (every thread idle) on IPPO's training program now and then (results/deep_baselines.md)."""
-    import json
-    import subprocess
-    import sys
-
-    from twoobserve_jax.marl.ippo import make_train
-
-    for attempt in range(2):
-        try:
-            done = subprocess.run([sys.executable, "-c", IPPO_RUN], capture_output=True,
-                                  text=True, timeout=180)
-            break
-        except subprocess.TimeoutExpired:
-            if attempt == 1:
-                raise
-    assert done.returncode == 0, done.stderr[-2000:]
-    out = json.loads(done.stdout.strip().splitlines()[-1])
-    returns = np.asarray(out["returns"])
-    assert returns[-10:].mean() > returns[:10].mean() + 20  # from about -80 to above -20
-    assert out["shapes"] == [[1, 2, 2], [1, 2]]
-    with pytest.raises(ValueError, match="unknown key"):
-        make_train({"LEARNING_RATE": 1e-3})
-    with pytest.raises(ValueError, match="less than one rollout"):
-        make_train({"TOTAL_TIMESTEPS": 10})
-
-
 def test_the_orthogonal_initializer_without_lapack():
     from twoobserve_jax.marl.orthogonal import orthogonal, orthonormal_columns
 
@@ -236,8 +196,8 @@ def test_the_orthogonal_initializer_without_lapack():
 HANG_RUN = """
 import jax
 from twoobserve_jax.marl.ippo import configure, make_train
-config = configure({"MAP": "isr", "OBSERVATION": "joint", "TOTAL_TIMESTEPS": 128,
-                    "NUM_ENVS": 8, "NUM_STEPS": 16})
+config = configure({"ENV_NAME": "isr", "ENV_KWARGS": {"observation": "joint"},
+                    "TOTAL_TIMESTEPS": 128, "NUM_ENVS": 8, "NUM_STEPS": 16})
 train = jax.jit(jax.vmap(make_train(config)))
 keys = jax.random.split(jax.random.PRNGKey(0), 10)
 assert "lapack" not in train.lower(keys).as_text()
@@ -258,28 +218,6 @@ def test_the_once_hanging_training_program_never_hangs():
     done = subprocess.run([sys.executable, "-c", HANG_RUN], capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 0 and done.stdout.strip().endswith("done"), done.stderr[-2000:]
-
-
-def test_ippo_config_mistakes_are_refused_by_name():
-    from twoobserve_jax.marl.ippo import ActorCritic, configure, evaluate_greedy, make_train
-
-    with pytest.raises(ValueError, match=r"NUM_MINIBATCHES=3 does not divide a rollout's "
-                                         r"4096 samples \(2 agents x NUM_ENVS 16 x NUM_STEPS "
-                                         r"128\)"):
-        make_train({"NUM_MINIBATCHES": 3})
-    for key, value in (("NUM_ENVS", 0), ("UPDATE_EPOCHS", 2.5), ("HIDDEN", True)):
-        with pytest.raises(ValueError, match=f"{key}={value!r}: use a whole number >= 1"):
-            configure({key: value})
-    with pytest.raises(ValueError, match="TOTAL_TIMESTEPS='1e6': use a whole number"):
-        configure({"TOTAL_TIMESTEPS": "1e6"})
-    assert configure({"TOTAL_TIMESTEPS": 1e6})["TOTAL_TIMESTEPS"] == 1_000_000  # YAML's 1e6
-    config = {"MAP": "tunnel_to_goal", "OBSERVATION": "own"}
-    params = ActorCritic(4).init(jax.random.PRNGKey(0), jnp.zeros(25))
-    with pytest.raises(ValueError, match="evaluate_greedy: params need a leading seeds axis"):
-        evaluate_greedy(config, params)
-    greedy = evaluate_greedy(config, jax.tree.map(lambda leaf: leaf[None], params), episodes=1,
-                             cap=5)
-    assert greedy["steps"].shape == (1, 1)
 
 
 def test_the_human_render_mode_draws_in_a_window():

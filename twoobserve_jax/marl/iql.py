@@ -1,0 +1,26 @@
+"""IQL: independent deep Q-learning, each agent's own TD error on its own reward (the deep ``il``)
+(``marl.qlearning``), with a flashbax replay buffer, as JaxMARL's Q-learning baselines train
+it, feed-forward.
+
+    out = jax.jit(jax.vmap(make_train({"ENV_NAME": "isr", "TOTAL_TIMESTEPS": 1e6})))(keys)
+"""
+
+from __future__ import annotations
+
+from twoobserve_jax.marl import qlearning
+
+NAME = "IQL"
+MIXER = None
+DEFAULTS = {**qlearning.DEFAULTS, **(qlearning.MIXER_DEFAULTS if MIXER == "qmix" else {})}
+
+
+def configure(config: dict | None = None) -> dict:
+    return qlearning.configure(NAME, config, MIXER)
+
+
+def make_train(config: dict | None = None):
+    return qlearning.make_train(configure(config), MIXER)
+
+
+def policy(config: dict | None = None):
+    return qlearning.policy(configure(config), MIXER)
