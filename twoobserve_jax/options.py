@@ -25,6 +25,10 @@ DEFAULT_EPISODES = 10_000
 # as moving averages over DEFAULT_WINDOW episodes.
 DEFAULT_TAIL = 500
 DEFAULT_WINDOW = 100
+# A deep learner's result (``twoobserve deep``): its "episodes" are the learning curve's
+# checkpoints, so a report reads the last one and a curve draws every one.
+DEFAULT_DEEP_TAIL = 1
+DEFAULT_DEEP_WINDOW = 1
 # Seeds are 32-bit: each lies in [0, SEED_LIMIT).
 SEED_LIMIT = 2 ** 32
 # Greedy evaluation episodes per lane after training (0: none), and the most allowed.

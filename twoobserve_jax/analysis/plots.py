@@ -171,15 +171,17 @@ def _line_label(params: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in params.items()) or "all runs"
 
 
-def sweep_figure(lines: list, metric: str, title: str, path: Path) -> None:
+def sweep_figure(lines: list, metric: str, title: str, path: Path, x=None,
+                 x_label: str = "episode") -> None:
     """Learning curves of a sweep: lines = [(params, (estimate, low, high) [E])], one per grid
-    point or group. A log y axis where the curves span decades; with more than LEGEND_LINES
-    lines, colour follows the line's order in the grid (a colour bar names the first axis's
-    values) instead of a legend entry each."""
+    point or group, over ``x`` [E] (default: episodes 1..E). A log y axis where the curves
+    span decades; with more than LEGEND_LINES lines, colour follows the line's order in the
+    grid (a colour bar names the first axis's values) instead of a legend entry each."""
     fig, ax = plt.subplots(figsize=(8.5, 5.2))
     many = len(lines) > LEGEND_LINES
     cmap = plt.get_cmap("viridis")
-    episode = np.arange(1, len(lines[0][1][0]) + 1) if lines else np.arange(1)
+    episode = np.asarray(x) if x is not None else \
+        np.arange(1, len(lines[0][1][0]) + 1) if lines else np.arange(1)
     everything = np.concatenate([np.ravel(band) for _, bands in lines for band in bands])
     log_y = _spans_decades(everything)
     for k, (params, (estimate, low, high)) in enumerate(lines):
@@ -192,7 +194,7 @@ def sweep_figure(lines: list, metric: str, title: str, path: Path) -> None:
             ax.fill_between(episode[thin], floor, high[thin], color=color, alpha=0.15, lw=0)
     if log_y:
         ax.set_yscale("log")
-    if len(episode) > 1 and episode[-1] / episode[0] >= 1000:
+    if len(episode) > 1 and episode[0] > 0 and episode[-1] / episode[0] >= 1000:
         ax.set_xscale("log")
     if many:
         first_axis = list(lines[0][0])[:1]
@@ -205,7 +207,7 @@ def sweep_figure(lines: list, metric: str, title: str, path: Path) -> None:
         bar.set_ticklabels([_line_label(lines[t][0]) for t in ticks], fontsize=7)
     else:
         ax.legend(fontsize=8)
-    ax.set_xlabel("episode")
+    ax.set_xlabel(x_label)
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3, which="both")
     ax.set_title("\n".join(textwrap.wrap(title, 95)), fontsize=9)

@@ -24,7 +24,8 @@ from twoobserve_jax.analysis.statistics import (DEFAULT_STATISTIC, STATISTIC_TEX
                                                 greedy_summary, greedy_text, point_estimate,
                                                 settle_episode, settle_text)
 from twoobserve_jax.files.results import load_evaluation, load_result
-from twoobserve_jax.options import DEFAULT_TAIL, DEFAULT_WINDOW, ConfigError, episode_metrics
+from twoobserve_jax.options import (DEFAULT_DEEP_TAIL, DEFAULT_DEEP_WINDOW, DEFAULT_TAIL,
+                                    DEFAULT_WINDOW, ConfigError, episode_metrics)
 
 REPORTED = ("steps", "collisions", "coordinations")
 # The moving average a settle episode is read from: 100 episodes, or a tenth of a short run.
@@ -48,6 +49,25 @@ class Sweep:
         self.points = self.config["points"]
         self.axes = list(self.config["grid"])
         self.episodes = int(self.config["episodes"])
+        # A deep learner's result: its "episodes" are the learning curve's checkpoints.
+        self.deep = self.config.get("kind") == "deep"
+        self.unit = "checkpoint" if self.deep else "episode"
+        self.default_tail = DEFAULT_DEEP_TAIL if self.deep else DEFAULT_TAIL
+        self.default_window = DEFAULT_DEEP_WINDOW if self.deep else DEFAULT_WINDOW
+
+    def x_values(self) -> tuple[np.ndarray, str]:
+        """A curve's x axis: the episode, or a deep result's environment steps a seed."""
+        if self.deep:
+            return np.asarray(self.config["env_steps"]), "environment steps a seed"
+        return np.arange(1, self.episodes + 1), "episode"
+
+    def useful_steps(self, points: list[int]) -> int:
+        """The environment steps the runs of these points took: every training episode's,
+        or a deep result's training steps."""
+        if self.deep:
+            return int(self.config["env_steps"][-1]) * self.config["seeds"] * len(points)
+        steps, _ = self.runs("steps", points)
+        return int(steps.sum(dtype=np.int64))
 
     def groups(self, by: str | None = None) -> list[tuple[dict, list[int]]]:
         """[(the row's hyperparameters, its grid point indices)]: every point, or one row per
@@ -74,19 +94,19 @@ class Sweep:
                 np.repeat(np.asarray(points), values.shape[1]))
 
 
-def sweep_table(directory, tail: int = DEFAULT_TAIL, by: str | None = None,
+def sweep_table(directory, tail: int | None = None, by: str | None = None,
                 statistic: str = DEFAULT_STATISTIC, sort: str | None = None,
                 descending: bool = False) -> list[dict]:
     """One dict per grid point (or per value of ``by``): its hyperparameters, then for each
     of steps, collisions and coordinations over the last ``tail`` episodes the statistic
     and its interval (``steps``, ``steps_low``, ``steps_high``), the settle episode (None: it
     never settled), the truncated fraction, useful steps, and the runs pooled. Sorted by
-    ``sort`` (a column)."""
+    ``sort`` (a column). ``tail`` None: 500 episodes, a deep result's last checkpoint."""
     check_statistic(statistic)
-    if tail < 1:
+    if tail is not None and tail < 1:
         raise ConfigError(f"--tail {tail}: must be >= 1")
     sweep = Sweep(directory)
-    tail = min(tail, sweep.episodes)
+    tail = read_tail(sweep, tail)
     rows = []
     for params, points in sweep.groups(by):
         row = dict(params)
@@ -102,7 +122,7 @@ def sweep_table(directory, tail: int = DEFAULT_TAIL, by: str | None = None,
                                                           max(1, sweep.episodes // 10)),
                                                tail, statistic=statistic)
         row["truncated_fraction"] = float(truncated.mean())
-        row["useful_steps"] = int(steps.sum(dtype=np.int64))
+        row["useful_steps"] = sweep.useful_steps(points)
         row["runs"] = int(steps.shape[0])
         for name in episode_metrics(sweep.config["learner"]):  # per agent, at the last episode
             row[f"{name}_end"] = float(sweep.metrics[name][points][:, :, -1].mean())
@@ -126,25 +146,32 @@ SORT_NAMES = {"settles": "settle_episode", "truncated": "truncated_fraction",
               "greedy collisions": "greedy_collisions"}
 
 
-def sweep_curves(directory, metric: str = "steps", window: int = DEFAULT_WINDOW,
+def read_tail(sweep: Sweep, tail: int | None) -> int:
+    """The episodes (a deep result: checkpoints) a table reads: ``tail``, at most all."""
+    return min(sweep.default_tail if tail is None else tail, sweep.episodes)
+
+
+def sweep_curves(directory, metric: str = "steps", window: int | None = None,
                  by: str | None = None,
-                 statistic: str = DEFAULT_STATISTIC) -> tuple[list[tuple[dict, tuple]], dict]:
+                 statistic: str = DEFAULT_STATISTIC) -> tuple[list[tuple[dict, tuple]], Sweep]:
     """[(the line's hyperparameters, (estimate, low, high) [E] each)] of the ``window``-episode
-    moving average, one line per grid point or per value of ``by``; and the config."""
+    moving average (None: 100 episodes, a deep result's every checkpoint), one line per grid
+    point or per value of ``by``; and the sweep."""
     check_statistic(statistic)
-    if window < 1:
+    if window is not None and window < 1:
         raise ConfigError(f"--window {window}: must be >= 1")
     sweep = Sweep(directory)
+    window = sweep.default_window if window is None else window
     lines = []
     for params, points in sweep.groups(by):
         runs, strata = sweep.runs(metric, points)
         lines.append((params, curve_aggregate(moving_average(runs, window), statistic,
                                               strata)))
-    return lines, sweep.config
+    return lines, sweep
 
 
 def heatmap_values(directory, axes: tuple[str, str], metric: str = "steps",
-                   tail: int = DEFAULT_TAIL, statistic: str = DEFAULT_STATISTIC):
+                   tail: int | None = None, statistic: str = DEFAULT_STATISTIC):
     """(values [len(A), len(B)] of the statistic over the last ``tail`` episodes, pooling the
     other axes, A's values, B's values): the numbers ``sweep_table`` gives those points."""
     check_statistic(statistic)
@@ -156,7 +183,7 @@ def heatmap_values(directory, axes: tuple[str, str], metric: str = "steps",
                               f"({', '.join(sweep.axes) or 'it has none'})")
     if a == b:
         raise ConfigError(f"--heatmap {a},{b}: name two different axes")
-    tail = min(tail, sweep.episodes)
+    tail = read_tail(sweep, tail)
     values_a, values_b = sweep.config["grid"][a], sweep.config["grid"][b]
     grid = np.full((len(values_a), len(values_b)), np.nan)
     for i, va in enumerate(values_a):
@@ -168,8 +195,32 @@ def heatmap_values(directory, axes: tuple[str, str], metric: str = "steps",
     return grid, values_a, values_b, sweep.config
 
 
+def intro(statistic: str, tail: int, unit: str, greedy: bool) -> str:
+    """What a table's columns read, for a tabular result (``unit`` "episode") or a deep
+    learner's (``unit`` "checkpoint": its learning curve's greedy evaluations)."""
+    if unit == "checkpoint":
+        return (f"The last {tail} checkpoint(s) of each seed's learning curve (its greedy "
+                f"evaluations during training; config.json's env_steps); "
+                f"{STATISTIC_TEXT[statistic]}. steps, collisions: of a greedy episode; "
+                f"'settles': the checkpoint from which the seeds' steps stay within 10% of "
+                f"their final value ('no': never); 'truncated': the share of greedy "
+                f"evaluations in which some agent never arrived; 'useful steps': the "
+                f"environment steps of training. Greedy: the last checkpoint's evaluation "
+                f"episodes: the mean over agents of their own steps to the goal (the cap for "
+                f"one that never arrives), mean over seeds [95% bootstrap interval], with the "
+                f"share of episodes in which every agent arrived.")
+    return (f"Last {tail} episodes per seed; {STATISTIC_TEXT[statistic]}. 'settles': the "
+            f"episode from which the seeds' smoothed steps stay within 10% of their final "
+            f"value ('no': never); 'useful steps': the environment steps of every episode "
+            f"(the work the run had to do)."
+            + (" Greedy: the evaluation episodes after training (epsilon 0, nothing "
+               "learns): the mean over agents of their own steps to the goal (the cap for "
+               "one that never arrives), mean over seeds [95% bootstrap interval], with the "
+               "share of episodes in which every agent arrived." if greedy else ""))
+
+
 def markdown(rows: list[dict], statistic: str = DEFAULT_STATISTIC, tail: int | None = None,
-             title: str | None = None) -> str:
+             title: str | None = None, unit: str = "episode") -> str:
     """The table as Markdown: each reported metric as 'estimate [low, high]'."""
     if not rows:
         return ""
@@ -184,15 +235,7 @@ def markdown(rows: list[dict], statistic: str = DEFAULT_STATISTIC, tail: int | N
     lines = []
     if title:
         lines += [f"# {title}", ""]
-    lines += [f"Last {tail} episodes per seed; {STATISTIC_TEXT[statistic]}. 'settles': the "
-              f"episode from which the seeds' smoothed steps stay within 10% of their final "
-              f"value ('no': never); 'useful steps': the environment steps of every episode "
-              f"(the work the run had to do)."
-              + (" Greedy: the evaluation episodes after training (epsilon 0, nothing "
-                 "learns): the mean over agents of their own steps to the goal (the cap for "
-                 "one that never arrives), mean over seeds [95% bootstrap interval], with the "
-                 "share of episodes in which every agent arrived." if greedy else ""), ""] \
-        if tail else []
+    lines += [intro(statistic, tail, unit, greedy), ""] if tail else []
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [str(r[k]) for k in params]

@@ -43,9 +43,11 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     return (csum[..., t + 1] - csum[..., t + 1 - width]) / width
 
 
-def window_text(window: int) -> str:
-    """How an axis label names ``moving_average``'s window."""
-    return f"moving average over min({window}, t/2 + 1) episodes"
+def window_text(window: int, unit: str = "episode") -> str:
+    """How an axis label names ``moving_average``'s window (of episodes or checkpoints)."""
+    if window == 1:
+        return f"every {unit}"
+    return f"moving average over min({window}, t/2 + 1) {unit}s"
 
 
 def settle_episode(steps: np.ndarray, window: int, tail: int, tolerance: float = 0.1,

@@ -30,7 +30,7 @@ class UsageError(Exception):
     pass
 
 
-def _assignments(items: list[str], flag: str, multi: bool) -> dict:
+def assignments(items: list[str], flag: str, multi: bool) -> dict:
     out = {}
     for item in items or []:
         name, sep, value = item.partition("=")
@@ -125,8 +125,8 @@ def cmd_run(args) -> int:
     from twoobserve_jax.run.experiment import prepare
     from twoobserve_jax.run.progress import ProgressPrinter
 
-    fixed = _assignments(args.set, "--set", multi=False)
-    grid = _assignments(args.grid, "--grid", multi=True)
+    fixed = assignments(args.set, "--set", multi=False)
+    grid = assignments(args.grid, "--grid", multi=True)
     shard = parse_shard(args.shard)
     init_state = None
     if args.init_gla is not None:
@@ -253,21 +253,21 @@ def cmd_merge(args) -> int:
 
 def cmd_report(args) -> int:
     from twoobserve_jax.analysis import report
-    from twoobserve_jax.files.results import load_config
 
     for option, path in (("--csv", args.csv), ("--json", args.json)):  # before reading
         if path is not None:
             check_file(path, args.force, option)
     rows = report.sweep_table(args.run, tail=args.tail, by=args.by, statistic=args.statistic,
                               sort=args.sort, descending=args.descending)
-    tail = min(args.tail, int(load_config(args.run)["episodes"]))  # the episodes it read
+    sweep = report.Sweep(args.run)
+    tail = report.read_tail(sweep, args.tail)  # the episodes (checkpoints) it read
     if args.csv:
         write_file(args.csv, lambda p: p.write_text(csv_text(rows)), args.force, "--csv")
     if args.json:
         write_file(args.json, lambda p: p.write_text(report.to_json(
             rows, run=str(args.run), tail=tail, by=args.by, statistic=args.statistic)),
             args.force, "--json")
-    print(report.markdown(rows, args.statistic, tail), end="")
+    print(report.markdown(rows, args.statistic, tail, unit=sweep.unit), end="")
     return 0
 
 
@@ -289,18 +289,22 @@ def cmd_plot(args) -> int:
             raise UsageError(f"--heatmap {args.heatmap!r}: expected two axes, A,B")
         values, values_a, values_b, config = report.heatmap_values(
             args.run, axes, args.metric, args.tail, args.statistic)
+        sweep = report.Sweep(args.run)
         title = (f"{config['learner']} on {config['map']['name']}: {args.metric}, last "
-                 f"{min(args.tail, config['episodes'])} episodes per seed, "
+                 f"{report.read_tail(sweep, args.tail)} {sweep.unit}s per seed, "
                  f"{args.statistic} over seeds")
         write_file(args.out, lambda p: heatmap_figure(values, axes[0], values_a, axes[1],
                                                       values_b, args.metric, title, p),
                    **figure)
     else:
-        lines, config = report.sweep_curves(args.run, args.metric, args.window, args.by,
-                                            args.statistic)
-        title = (f"{config['learner']} on {config['map']['name']}: {args.metric}, "
-                 f"{window_text(args.window)}; {STATISTIC_TEXT[args.statistic]}")
-        write_file(args.out, lambda p: sweep_figure(lines, args.metric, title, p), **figure)
+        lines, sweep = report.sweep_curves(args.run, args.metric, args.window, args.by,
+                                           args.statistic)
+        window = sweep.default_window if args.window is None else args.window
+        title = (f"{sweep.config['learner']} on {sweep.config['map']['name']}: {args.metric}, "
+                 f"{window_text(window, sweep.unit)}; {STATISTIC_TEXT[args.statistic]}")
+        x, label = sweep.x_values()
+        write_file(args.out, lambda p: sweep_figure(lines, args.metric, title, p, x, label),
+                   **figure)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

@@ -8,6 +8,8 @@
     twoobserve plot RUN_DIR --out FILE.png [--metric steps] [--window 100] [--heatmap A,B]
     twoobserve paper [--quick] [--out results]
     twoobserve suite [--quick] [--maps MAP,...] [--cap MAP=STEPS ...] [--out results/suite]
+    twoobserve deep --learner {ippo,mappo,iql,vdn,qmix} --map MAP --out DIR [--seeds 10]
+                    [--observation own] [--timesteps N] [--grid NAME=V1,V2,... ...]
 
 Bad input exits with status 2 and a message before anything compiles; a worker process that
 dies exits with status 1 naming it; Ctrl-C or SIGTERM exits with status 130 and writes
@@ -22,7 +24,7 @@ import sys
 
 from twoobserve_jax import __version__
 from twoobserve_jax.analysis.statistics import DEFAULT_STATISTIC, STATISTICS
-from twoobserve_jax.cli import commands
+from twoobserve_jax.cli import commands, deep
 from twoobserve_jax.cli.commands import UsageError
 from twoobserve_jax.files.outputs import OutputExistsError
 from twoobserve_jax.files.reading import DamagedFile
@@ -170,8 +172,9 @@ def _reading_parsers(sub) -> None:
     p = sub.add_parser("report", help="a sweep's table: one row per grid point",
                        formatter_class=HelpFormatter)
     p.add_argument("run", help="a result directory (a run, or merged shards)")
-    p.add_argument("--tail", type=int, default=DEFAULT_TAIL,
-                   help="the last episodes of each seed that its figures average")
+    p.add_argument("--tail", type=int, default=None,
+                   help=f"the last episodes of each seed that its figures average (default: "
+                        f"{DEFAULT_TAIL}; a deep result: its last checkpoint)")
     p.add_argument("--by", metavar="NAME",
                    help="one row per value of this grid axis, pooling the other axes "
                         "(default: one row per grid point)")
@@ -192,14 +195,16 @@ def _reading_parsers(sub) -> None:
     p.add_argument("--metric", default="steps", help=f"what to draw: {METRICS}")
     p.add_argument("--by", metavar="NAME",
                    help="one line per value of this axis (default: one line per grid point)")
-    p.add_argument("--window", type=int, default=DEFAULT_WINDOW,
-                   help="the curves' moving average: point t averages the last "
-                        "min(WINDOW, t/2 + 1) episodes")
+    p.add_argument("--window", type=int, default=None,
+                   help=f"the curves' moving average: point t averages the last "
+                        f"min(WINDOW, t/2 + 1) episodes (default: {DEFAULT_WINDOW}; a deep "
+                        f"result: every checkpoint)")
     p.add_argument("--heatmap", metavar="A,B",
                    help="draw the final metric over the A x B plane instead of curves, over "
                         "the last --tail episodes as `report` does (default: curves)")
-    p.add_argument("--tail", type=int, default=DEFAULT_TAIL,
-                   help="the heatmap's last episodes of each seed")
+    p.add_argument("--tail", type=int, default=None,
+                   help=f"the heatmap's last episodes of each seed (default: {DEFAULT_TAIL}; "
+                        f"a deep result: its last checkpoint)")
     p.add_argument("--statistic", choices=STATISTICS, default=DEFAULT_STATISTIC,
                    help="over seeds")
     p.add_argument("--out", required=True, help="the PNG to write")
@@ -276,6 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     _run_parser(sub)
     _reading_parsers(sub)
     _protocol_parsers(sub)
+    deep.add_parser(sub, HelpFormatter, _common)
     return parser
 
 

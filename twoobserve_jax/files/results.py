@@ -77,7 +77,7 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
         metrics = {name: value[mask] for name, value in result.metrics.items()}
         metrics["lane_index"] = np.flatnonzero(mask.reshape(-1))
     files = {
-        "metrics.npz": lambda p: _savez(p, metrics),
+        "metrics.npz": lambda p: savez(p, metrics),
         "config.json": lambda p: p.write_text(json.dumps(result_config(result, command), indent=2)),
     }
     if result.evaluation is not None:
@@ -85,14 +85,14 @@ def save_result(result, out: str | os.PathLike, force: bool = False,
         if result.shard is not None:
             evaluation = {name: value[result.lane_mask] for name, value in evaluation.items()}
             evaluation["lane_index"] = metrics["lane_index"]
-        files["evaluation.npz"] = lambda p: _savez(p, evaluation)
+        files["evaluation.npz"] = lambda p: savez(p, evaluation)
     if result.learned is not None:
         learned = learned_to_files(result.learned)
-        files["tables.npz"] = lambda p: _savez(p, learned)
+        files["tables.npz"] = lambda p: savez(p, learned)
     return write_directory(out, files, force, option)
 
 
-def _savez(path: Path, arrays: dict) -> None:
+def savez(path: Path, arrays: dict) -> None:
     with open(path, "wb") as handle:
         np.savez_compressed(handle, **arrays)
 
@@ -180,11 +180,11 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
         executed_lane_steps=sum(c["executed_lane_steps"] for _, _, c in parts),
         programs=[p for _, _, c in parts for p in c["programs"]])
     config["utilisation"] = config["useful_steps"] / max(config["executed_lane_steps"], 1)
-    files = {"metrics.npz": lambda p: _savez(p, merged),
+    files = {"metrics.npz": lambda p: savez(p, merged),
              "config.json": lambda p: p.write_text(json.dumps(config, indent=2))}
     if evaluations[0] is not None:
         evaluation = _merge_partial(evaluations, shape)
-        files["evaluation.npz"] = lambda p: _savez(p, evaluation)
+        files["evaluation.npz"] = lambda p: savez(p, evaluation)
     with_learned = [(Path(d) / "tables.npz").exists() for d, _, _ in parts]
     if any(with_learned):
         if not all(with_learned):
@@ -198,7 +198,7 @@ def merge_results(directories: list, out, force: bool = False, option: str = "ou
                     _lanes_of(metrics["lane_index"], shape))], *shape[:2]))
         except ConfigError as error:
             raise MergeError(str(error)) from None
-        files["tables.npz"] = lambda p: _savez(p, learned)
+        files["tables.npz"] = lambda p: savez(p, learned)
     return write_directory(out, files, force, option)
 
 

@@ -10,7 +10,7 @@ over seeds:
 
 from __future__ import annotations
 
-from twoobserve_jax.marl import ppo
+from twoobserve_jax.marl import ppo, training
 
 NAME = "IPPO"
 DEFAULTS = ppo.DEFAULTS
@@ -20,8 +20,13 @@ def configure(config: dict | None = None) -> dict:
     return ppo.configure(NAME, config)
 
 
+def make_parts(config: dict | None = None):
+    return ppo.make_parts(configure(config), centralised=False)
+
+
 def make_train(config: dict | None = None):
-    return ppo.make_train(configure(config), centralised=False)
+    config = configure(config)
+    return training.make_train(ppo.make_parts(config, centralised=False), config)
 
 
 def policy(config: dict | None = None):

@@ -1,8 +1,8 @@
 """The deep learners by name, and the tabular protocol's evaluation of any of them.
 
 Each learner module has ``NAME``, ``DEFAULTS``, ``configure(config)``, ``make_train(config)``
-(a pure ``train(key) -> {"runner_state", "metrics"}``) and ``policy(config) -> (act,
-init)``.
+(a pure ``train(key) -> {"runner_state", "metrics"}``), ``make_parts(config)`` (its
+``marl.training.Parts``, for a host loop) and ``policy(config) -> (act, init)``.
 
     params = out["runner_state"][0].params  # a vmapped train's, leading axis: seeds
     evaluation = evaluate("vdn", config, params)  # {"greedy": ..., "sampled": ...}

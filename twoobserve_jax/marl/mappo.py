@@ -7,7 +7,7 @@ the agent's one-hot id (``marl.ppo``), as JaxMARL's MAPPO baselines train it, fe
 
 from __future__ import annotations
 
-from twoobserve_jax.marl import ppo
+from twoobserve_jax.marl import ppo, training
 
 NAME = "MAPPO"
 DEFAULTS = ppo.DEFAULTS
@@ -17,8 +17,13 @@ def configure(config: dict | None = None) -> dict:
     return ppo.configure(NAME, config)
 
 
+def make_parts(config: dict | None = None):
+    return ppo.make_parts(configure(config), centralised=True)
+
+
 def make_train(config: dict | None = None):
-    return ppo.make_train(configure(config), centralised=True)
+    config = configure(config)
+    return training.make_train(ppo.make_parts(config, centralised=True), config)
 
 
 def policy(config: dict | None = None):

@@ -22,7 +22,7 @@ from jaxmarl.wrappers.baselines import LogWrapper
 from twoobserve_jax.marl import config as marl_config
 from twoobserve_jax.marl.evaluation import make_evaluate
 from twoobserve_jax.marl.networks import ACTIVATIONS, PPONetwork
-from twoobserve_jax.marl.training import episode_returns, train_in_checkpoints
+from twoobserve_jax.marl.training import Parts, episode_returns
 
 DEFAULTS = {"TOTAL_TIMESTEPS": 1_000_000, "NUM_ENVS": 16, "NUM_STEPS": 128,
             "UPDATE_EPOCHS": 4, "NUM_MINIBATCHES": 4, "GAMMA": 0.99, "GAE_LAMBDA": 0.95,
@@ -77,10 +77,9 @@ def policy(config: dict, centralised: bool):
     return act, lambda key: network.init(key, jnp.zeros((size,)), jnp.zeros((critic,)))
 
 
-def make_train(config: dict, centralised: bool):
-    """``train(key) -> {"runner_state", "metrics"}`` for a configured ``config``: pure, to
-    jit and vmap over seeds. ``metrics``: per update ``returns`` (the mean return of the
-    episodes that ended) and ``loss``; and the learning curve (``marl.training``)."""
+def make_parts(config: dict, centralised: bool) -> Parts:
+    """The ``marl.training`` parts of PPO for a configured ``config``; an update's metrics:
+    ``returns`` (the mean return of the episodes that ended) and ``loss``."""
     base = marl_config.make_env(config)
     env = LogWrapper(base)
     agents, n_agents, n_envs = env.agents, env.num_agents, config["NUM_ENVS"]
@@ -167,16 +166,14 @@ def make_train(config: dict, centralised: bool):
         return (train_state, env_state, obs, key), {"returns": episode_returns(info),
                                                     "loss": losses.mean()}
 
-    def train(key):
+    def start(key):
         key, init_key, reset_key, eval_key = jax.random.split(key, 4)
         rate = learning_rate if config["ANNEAL_LR"] else config["LR"]
         tx = optax.chain(optax.clip_by_global_norm(config["MAX_GRAD_NORM"]),
                          optax.adam(rate, eps=1e-5))
         train_state = TrainState.create(apply_fn=network.apply, params=init(init_key), tx=tx)
         obs, env_state = jax.vmap(env.reset)(jax.random.split(reset_key, n_envs))
-        runner_state, metrics = train_in_checkpoints(
-            update, evaluate, lambda state: state[0].params, (train_state, env_state, obs, key),
-            eval_key, config, n_envs * config["NUM_STEPS"])
-        return {"runner_state": runner_state, "metrics": metrics}
+        return (train_state, env_state, obs, key), eval_key
 
-    return train
+    return Parts(start, update, evaluate, lambda state: state[0].params,
+                 n_envs * config["NUM_STEPS"])

@@ -29,7 +29,7 @@ from jaxmarl.wrappers.baselines import LogWrapper
 from twoobserve_jax.marl import config as marl_config
 from twoobserve_jax.marl.evaluation import make_evaluate
 from twoobserve_jax.marl.networks import QMixer, QNetwork
-from twoobserve_jax.marl.training import episode_returns, train_in_checkpoints
+from twoobserve_jax.marl.training import Parts, episode_returns
 
 DEFAULTS = {"TOTAL_TIMESTEPS": 1_000_000, "NUM_ENVS": 16, "NUM_STEPS": 16,
             "BUFFER_SIZE": 50_000, "BUFFER_BATCH_SIZE": 64, "HIDDEN_SIZE": 64,
@@ -126,10 +126,9 @@ def policy(config: dict, mixer: str | None):
     return act, init
 
 
-def make_train(config: dict, mixer: str | None):
-    """``train(key) -> {"runner_state", "metrics"}`` for a configured ``config``: pure, to
-    jit and vmap over seeds. ``metrics``: per update ``returns``, ``loss`` and ``epsilon``;
-    and the learning curve (``marl.training``)."""
+def make_parts(config: dict, mixer: str | None) -> Parts:
+    """The ``marl.training`` parts of a Q-learner for a configured ``config``; an update's
+    metrics: ``returns``, ``loss`` and ``epsilon``."""
     if mixer not in MIXERS:
         raise ValueError(f"mixer={mixer!r}: use one of {MIXERS}")
     base = marl_config.make_env(config)
@@ -218,7 +217,7 @@ def make_train(config: dict, mixer: str | None):
                    "epsilon": epsilon(train_state.n_updates)}
         return (train_state, buffer_state, env_state, obs, key), metrics
 
-    def train(key):
+    def start(key):
         key, init_key, reset_key, eval_key = jax.random.split(key, 4)
         learning_steps = config["NUM_UPDATES"] * config["NUM_EPOCHS"]
         rate = optax.linear_schedule(config["LR"], 0.0, learning_steps) \
@@ -234,10 +233,6 @@ def make_train(config: dict, mixer: str | None):
         blank = Timestep(jnp.zeros((n, size)), jnp.zeros(base.state_space.shape),
                          jnp.zeros(n), jnp.zeros(n, jnp.int32), jnp.zeros(n), jnp.zeros(n),
                          jnp.zeros(()))
-        runner_state, metrics = train_in_checkpoints(
-            update, evaluate, lambda state: state[0].params,
-            (train_state, buffer.init(blank), env_state, obs, key), eval_key, config,
-            steps_per_update)
-        return {"runner_state": runner_state, "metrics": metrics}
+        return (train_state, buffer.init(blank), env_state, obs, key), eval_key
 
-    return train
+    return Parts(start, update, evaluate, lambda state: state[0].params, steps_per_update)

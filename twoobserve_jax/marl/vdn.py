@@ -7,7 +7,7 @@ it, feed-forward.
 
 from __future__ import annotations
 
-from twoobserve_jax.marl import qlearning
+from twoobserve_jax.marl import qlearning, training
 
 NAME = "VDN"
 MIXER = "vdn"
@@ -18,8 +18,13 @@ def configure(config: dict | None = None) -> dict:
     return qlearning.configure(NAME, config, MIXER)
 
 
+def make_parts(config: dict | None = None):
+    return qlearning.make_parts(configure(config), MIXER)
+
+
 def make_train(config: dict | None = None):
-    return qlearning.make_train(configure(config), MIXER)
+    config = configure(config)
+    return training.make_train(qlearning.make_parts(config, MIXER), config)
 
 
 def policy(config: dict | None = None):
