@@ -85,6 +85,9 @@ def short_form(argv: list[str]) -> list[str]:
             argv[argv.index(flag) + 1] = value
         elif argv[0] == "run":
             argv += [flag, value]
+    if argv[0] == "deep":  # a few rollouts
+        argv[argv.index("--timesteps") + 1] = "8192"
+        argv += ["--quiet"]
     if argv[0] == "run":
         argv += [] if "--max-steps" in argv else ["--max-steps", "300"]
         argv += ["--eval", "2", "--quiet"]

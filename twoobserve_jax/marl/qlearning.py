@@ -64,7 +64,7 @@ class QTrainState(TrainState):
 def configure(name: str, config: dict | None, mixer: str | None) -> dict:
     """``marl.config.configure`` with the Q-learners' keys (QMIX's mixer keys for qmix);
     also refused by name: epsilons and ``EPS_DECAY``/``TAU`` outside [0, 1], a buffer
-    smaller than a batch, ``LEARNING_STARTS`` < 0."""
+    smaller than a batch or of 2^31 steps or more, ``LEARNING_STARTS`` < 0."""
     defaults = {**DEFAULTS, **(MIXER_DEFAULTS if mixer == "qmix" else {})}
     whole = WHOLE + (("MIXER_EMBEDDING_DIM", "MIXER_HYPERNET_HIDDEN_DIM") if mixer == "qmix"
                      else ())
@@ -74,6 +74,9 @@ def configure(name: str, config: dict | None, mixer: str | None) -> dict:
     config["TAU"] = marl_config.fraction(name, "TAU", config["TAU"], allow_zero=False)
     config["LEARNING_STARTS"] = marl_config.whole_number(name, "LEARNING_STARTS",
                                                          config["LEARNING_STARTS"], least=0)
+    if config["BUFFER_SIZE"] >= 2 ** 31:  # flashbax indexes its buffer with int32
+        raise ValueError(f"{name} config: BUFFER_SIZE={config['BUFFER_SIZE']}: use at most "
+                         f"{2 ** 31 - 1:,} steps")
     per_row = config["BUFFER_SIZE"] // config["NUM_ENVS"]
     if per_row < 2 or config["BUFFER_SIZE"] < config["BUFFER_BATCH_SIZE"]:
         raise ValueError(f"{name} config: BUFFER_SIZE={config['BUFFER_SIZE']}: hold at least "

@@ -151,7 +151,7 @@ def train_point(plan: DeepPlan, index: int, quiet: bool) -> tuple[dict, float, f
     """One grid point's seeds, vmapped: its start, then one call per checkpoint of the
     chunk before it (``marl.training``), so that progress shows and Ctrl-C stops it between
     two checkpoints. Returns (its metrics as NumPy, [S, ...] leaves; compile s; train s).
-    Seed s trains from key ``PRNGKey(s)``, whatever the number of seeds beside it."""
+    Seed s trains from key ``PRNGKey(s)``."""
     import jax
 
     config = plan.configs[index]
