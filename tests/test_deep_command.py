@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,8 @@ pytest.importorskip("jaxmarl")
 pytest.importorskip("flashbax")
 
 from twoobserve_jax.cli.parser import main  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # A tiny VDN run: 2 seeds x 4,096 steps, a checkpoint every 1,024.
 TINY = ["deep", "--learner", "vdn", "--map", "isr", "--observation", "sight", "--seeds", "2",
@@ -44,6 +47,15 @@ def test_a_deep_run_is_read_by_report_and_plot_and_repeats(tmp_path, capsys):
     again = np.load(tmp_path / "b" / "metrics.npz")
     for name in metrics.files:
         np.testing.assert_array_equal(metrics[name], again[name], err_msg=name)
+    # scripts/deep_baselines.py's table reads such folders beside the committed suites
+    (tmp_path / "table").mkdir()
+    done = subprocess.run([sys.executable, "scripts/deep_baselines.py", "table", str(tmp_path),
+                           "--out", str(tmp_path / "table")], capture_output=True, text=True,
+                          cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-2000:]
+    text = (tmp_path / "table" / "deep_baselines.md").read_text()
+    assert text.count("| isr (6) | VDN (sight) |") == 2 and "| isr | 2observe |" in text
+    assert (tmp_path / "table" / "deep_baselines.png").exists()
 
 
 @pytest.mark.parametrize("argv, message", [
