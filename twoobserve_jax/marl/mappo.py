@@ -7,24 +7,12 @@ the agent's one-hot id (``marl.ppo``), as JaxMARL's MAPPO baselines train it, fe
 
 from __future__ import annotations
 
-from twoobserve_jax.marl import ppo, training
+from twoobserve_jax.marl import ppo
+from twoobserve_jax.marl.training import learner_functions
 
 NAME = "MAPPO"
 DEFAULTS = ppo.DEFAULTS
-
-
-def configure(config: dict | None = None) -> dict:
-    return ppo.configure(NAME, config)
-
-
-def make_parts(config: dict | None = None):
-    return ppo.make_parts(configure(config), centralised=True)
-
-
-def make_train(config: dict | None = None):
-    config = configure(config)
-    return training.make_train(ppo.make_parts(config, centralised=True), config)
-
-
-def policy(config: dict | None = None):
-    return ppo.policy(configure(config), centralised=True)
+configure, make_parts, make_train, policy = learner_functions(
+    lambda config: ppo.configure(NAME, config),
+    lambda config: ppo.make_parts(config, centralised=True),
+    lambda config: ppo.policy(config, centralised=True))

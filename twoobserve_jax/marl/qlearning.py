@@ -61,14 +61,18 @@ class QTrainState(TrainState):
     timesteps: jnp.ndarray
 
 
+def defaults(mixer: str | None) -> dict:
+    """The Q-learner's hyperparameters, QMIX's mixer sizes for qmix."""
+    return {**DEFAULTS, **(MIXER_DEFAULTS if mixer == "qmix" else {})}
+
+
 def configure(name: str, config: dict | None, mixer: str | None) -> dict:
     """``marl.config.configure`` with the Q-learners' keys (QMIX's mixer keys for qmix);
     also refused by name: epsilons and ``EPS_DECAY``/``TAU`` outside [0, 1], a buffer
     smaller than a batch or of 2^31 steps or more, ``LEARNING_STARTS`` < 0."""
-    defaults = {**DEFAULTS, **(MIXER_DEFAULTS if mixer == "qmix" else {})}
     whole = WHOLE + (("MIXER_EMBEDDING_DIM", "MIXER_HYPERNET_HIDDEN_DIM") if mixer == "qmix"
                      else ())
-    config = marl_config.configure(name, defaults, config, whole)
+    config = marl_config.configure(name, defaults(mixer), config, whole)
     for key in ("EPS_START", "EPS_FINISH", "EPS_DECAY"):
         config[key] = marl_config.fraction(name, key, config[key])
     config["TAU"] = marl_config.fraction(name, "TAU", config["TAU"], allow_zero=False)

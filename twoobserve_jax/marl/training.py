@@ -82,6 +82,25 @@ def make_train(parts: Parts, config: dict):
     return train
 
 
+def learner_functions(configure, parts, policy):
+    """A learner module's ``(configure, make_parts, make_train, policy)``, each taking a raw
+    config (or None: the defaults) and configuring it first, from the learner's own
+    ``configure(config)``, ``parts(configured)`` and ``policy(configured)``."""
+    def configure_config(config: dict | None = None) -> dict:
+        return configure(config)
+
+    def make_parts(config: dict | None = None) -> Parts:
+        return parts(configure(config))
+
+    def make_learner_train(config: dict | None = None):
+        config = configure(config)
+        return make_train(parts(config), config)
+
+    def make_policy(config: dict | None = None):
+        return policy(configure(config))
+    return configure_config, make_parts, make_learner_train, make_policy
+
+
 def episode_returns(info) -> jnp.ndarray:
     """The mean return (over agents) of the episodes that ended in a rollout, from
     JaxMARL's ``LogWrapper`` info ([steps, envs, agents] leaves); 0 where none ended."""
