@@ -3,6 +3,7 @@
 agents go, what they have learned there, and how the lanes that escaped escaped.
 
     python scripts/trap_figures.py SUITE_OUT [SUITE_OUT ...] --out results [--steps 1000000]
+        [--keep-maps MAP,...]
 
 Each SUITE_OUT is a `twoobserve suite` output directory; the checkpoints of its unfinished
 pilots stay in SUITE_OUT/.jobs/. (A run checkpoint directory, `twoobserve run
@@ -10,7 +11,9 @@ pilots stay in SUITE_OUT/.jobs/. (A run checkpoint directory, `twoobserve run
 is traced on from where the pilot stopped, exactly as the engine would run it
 (``engine.trace``: the same steps and random words), for --steps steps. Writes
 OUT/traps/MAP_LEARNER.png and OUT/traps.json, and OUT/traps.md with a section per program;
-the reading below "## Reading" in an existing traps.md is kept.
+the reading below "## Reading" in an existing traps.md is kept. --keep-maps keeps the
+programs of those maps from the existing OUT/traps.json, and their figures, as an earlier
+run made them (where their checkpoints are not among the paths given).
 """
 
 from __future__ import annotations
@@ -174,7 +177,8 @@ def markdown(programs: list[dict], reading: str) -> str:
             f"{a['greedy_value_max_there']:.3g}, {100 * a['share_in_zero_valued_cells']:.0f}% "
             f"of steps in cells valued exactly 0, {100 * a['share_at_goal']:.0f}% at its goal"
             for k, a in enumerate(p["agents"]))
-        lines += [f"## {p['learner']} on {p['map']}", "",
+        kept = " (kept from an earlier run of this script)" if p.get("kept") else ""
+        lines += [f"## {p['learner']} on {p['map']}{kept}", "",
                   f"Seed {p['seed']}, episode {p['episode']:,}: "
                   f"{p['steps_when_the_pilot_stopped']:,} steps when the pilot stopped, "
                   f"{p['traced_steps']:,} traced on "
@@ -193,6 +197,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("results"))
     parser.add_argument("--steps", type=int, default=1_000_000,
                         help="steps to trace the trapped lane on")
+    parser.add_argument("--keep-maps", default="",
+                        help="maps whose programs OUT/traps.json already has, kept as they are")
     args = parser.parse_args(argv)
     if args.steps < 1:
         print(f"--steps {args.steps}: trace at least one step", file=sys.stderr)
@@ -202,7 +208,12 @@ def main(argv=None) -> int:
         print(f"no checkpoint of an unfinished pilot under {', '.join(args.paths)}",
               file=sys.stderr)
         return 2
-    programs = [p for p in (one_program(d, args.steps, args.out) for d in found) if p]
+    keep = {m for m in args.keep_maps.split(",") if m}
+    earlier = json.loads((args.out / "traps.json").read_text())["programs"] \
+        if keep and (args.out / "traps.json").exists() else []
+    kept = [{**p, "kept": True} for p in earlier if p["map"] in keep]
+    programs = kept + [p for p in (one_program(d, args.steps, args.out) for d in found)
+                       if p and p["map"] not in keep]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "traps.json").write_text(json.dumps({"programs": programs}, indent=1) + "\n")
     md = args.out / "traps.md"

@@ -59,4 +59,15 @@ def test_the_trap_figures_come_from_a_short_trapped_run(tmp_path):
     figure = tmp_path / "out" / program["figure"]
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 20_000
     assert "## il on cmu" in (tmp_path / "out" / "traps.md").read_text()
+    # a later run keeps the programs of the maps it is told to keep, as they were
+    traps = tmp_path / "out" / "traps.json"
+    earlier = json.loads(traps.read_text())["programs"]
+    traps.write_text(json.dumps({"programs": [{**earlier[0], "map": "four_robot"}]}))
+    assert script.main([str(record), "--out", str(tmp_path / "out"), "--steps", "512",
+                        "--keep-maps", "four_robot"]) == 0
+    kept, new = json.loads(traps.read_text())["programs"]
+    assert (kept["map"], kept["kept"], kept["traced_steps"]) == ("four_robot", True, 5120)
+    assert (new["map"], new["traced_steps"]) == ("cmu", 512) and "kept" not in new
+    assert "## il on four_robot (kept from an earlier run" in \
+        (tmp_path / "out" / "traps.md").read_text()
     assert script.main([str(tmp_path / "nothing")]) == 2
