@@ -301,10 +301,21 @@ def suite_pilots_table() -> str:
     return pilot_table.markdown(load("suite/pilots.json"), summary["maps"], min_seconds=10.0)
 
 
+def marl_learners_table() -> str:
+    """docs/speed.md's table of the deep learners' throughput and compile times:
+    results/benchmark_marl.json (scripts/benchmark.py --parts marl)."""
+    rows = load("benchmark_marl.json")["marl"]["learners"]
+    lines = ["| learner | environment steps a second | compile s |", "|---|---|---|"]
+    lines += [f"| {r['learner'].upper()} | {r['env_steps_per_second'] / 1e3:,.0f}k | "
+              f"{r['compile_seconds']:.1f} |" for r in rows]
+    return "\n".join(lines)
+
+
 QUOTES = {"speed_targets": speed_quotes.targets_table, "speed_maps": speed_quotes.maps_table,
           "paper": paper_table, "suite": suite_table, "suite_greedy": suite_greedy_table,
           "n_agents": n_agents_table, "deep": deep_table, "cq_table1": cq_table,
           "traps": traps_table, "loops": loops_table, "suite_pilots": suite_pilots_table,
+          "marl_learners": marl_learners_table,
           **NUMBERS}
 
 
