@@ -110,13 +110,16 @@ def tabular_rows(suites: list[Path]) -> tuple[list[dict], dict]:
 
 
 def markdown(deep: list[dict], tabular: list[dict]) -> str:
+    budget = max(r["env_steps"][-1] for r in deep)
+    timesteps = min(b for b in BUDGETS if b >= budget * 0.99)
+    maps = ",".join(m for m in MAPS if any(r["map"] == m for r in deep))
     lines = ["# Deep learners beside the tabular learners", "",
-             "Made by `python scripts/deep_baselines.py run --out runs/deep` and "
-             "`python scripts/deep_baselines.py table runs/deep --out results`. Deep: "
-             "`twoobserve deep`, 10 seeds, each learner at its defaults (JaxMARL's names and "
-             "values, docs/marl.md), episodes capped at 200 steps in training; one run of 3M "
-             "environment steps a seed gives the smaller budgets (its checkpoint nearest "
-             "below each). 'greedy': the tabular protocol's greedy evaluation (10 episodes a "
+             f"Made by `python scripts/deep_baselines.py run --out runs/deep --timesteps "
+             f"{timesteps} --maps {maps}` and `python scripts/deep_baselines.py table runs/deep "
+             f"--out results`. Deep: `twoobserve deep`, 10 seeds, each learner at its defaults "
+             f"(JaxMARL's names and values, docs/marl.md), episodes capped at 200 steps in "
+             f"training; one run of {budget:,} environment steps a seed gives the smaller "
+             f"budgets (its checkpoint nearest below each). 'greedy': the tabular protocol's greedy evaluation (10 episodes a "
              "seed, at most 1,000 steps), the slowest agent's steps, mean over seeds (1,000: "
              "some agent never arrives), and the share of episodes in which every agent "
              "arrived; 'sampled': the behaviour policy (PPO sampled, a Q-learner "
@@ -124,21 +127,24 @@ def markdown(deep: list[dict], tabular: list[dict]) -> str:
              "the seeds' mean greedy steps are within 10% of the joint optimum. Tabular: the "
              "committed suites (10 seeds x 10,000 unbounded episodes), at their useful steps "
              "a seed. Wall: the run on this machine's two cores, beside the others.", "",
-             "| map (optimum) | learner | greedy 0.3M | greedy 1M | greedy 3M | sampled 3M "
-             "| reaches | env steps / seed | wall s |", "|---|---|---|---|---|---|---|---|---|"]
-    for name in MAPS:
+             "| map (optimum) | learner | greedy 0.3M | greedy 1M | greedy 3M | greedy after "
+             "training | sampled, last | reaches | env steps / seed | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name in [m for m in MAPS if any(r["map"] == m for r in deep)]:
         for r in [r for r in tabular if r["map"] == name]:
             cap = "" if r["cap"] is None else f" (cap {r['cap']:,})"
-            lines.append(f"| {name} | {r['learner']}{cap} | - | - | "
+            lines.append(f"| {name} | {r['learner']}{cap} | - | - | - | "
                          f"{r['greedy_steps']:.1f} ({r['arrived']:.0%}) | - | - | "
                          f"{r['env_steps_per_seed']:,} | {r['wall_seconds']:.0f} |")
         for r in [r for r in deep if r["map"] == name]:
             cells = [f"{r[f'at_{b}']['greedy_steps']:.1f} ({r[f'at_{b}']['arrived']:.0%})"
                      if f"at_{b}" in r else "-" for b in BUDGETS]
-            sampled = r.get(f"at_{BUDGETS[-1]}", {}).get("sampled_steps")
+            largest = [r[f"at_{b}"] for b in BUDGETS if f"at_{b}" in r]
+            sampled = largest[-1]["sampled_steps"] if largest else None
             reaches = "no" if r["reaches_at"] is None else f"{r['reaches_at']:,}"
             lines.append(f"| {name} ({r['optimum']}) | {r['learner']} ({r['observation']}) | "
-                         + " | ".join(cells) + f" | {'-' if sampled is None else f'{sampled:.1f}'}"
+                         + " | ".join(cells) + " | - | "
+                         + f"{'-' if sampled is None else f'{sampled:.1f}'}"
                          f" | {reaches} | {r['env_steps'][-1]:,} | {r['wall_seconds']:.0f} |")
     return "\n".join(lines) + "\n"
 
@@ -148,7 +154,7 @@ def figure(deep: list[dict], tabular: list[dict], optima: dict, path: Path) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    maps = [m for m in MAPS if any(r["map"] == m for r in deep + tabular)]
+    maps = [m for m in MAPS if any(r["map"] == m for r in deep)]
     fig, axes = plt.subplots(1, len(maps), figsize=(4.2 * len(maps), 3.8), squeeze=False)
     for ax, name in zip(axes[0], maps):
         for k, r in enumerate(r for r in deep if r["map"] == name):
@@ -170,9 +176,12 @@ def figure(deep: list[dict], tabular: list[dict], optima: dict, path: Path) -> N
 def table(args) -> int:
     root = Path(__file__).resolve().parents[1]
     tabular, optima = tabular_rows([root / "results/suite", root / "results/n_agents"])
-    folders = sorted(p for p in Path(args.runs).iterdir() if (p / "config.json").exists())
+    folders = [p for p in Path(args.runs).iterdir() if (p / "config.json").exists()]
+    order = {name: k for k, name in enumerate(LEARNERS)}
+    folders.sort(key=lambda p: (order.get(p.name.split("_")[0], len(order)), p.name))
     deep = [deep_row(f, optima[json.loads((f / "config.json").read_text())["map"]["name"]])
             for f in folders]
+    deep.sort(key=lambda r: MAPS.index(r["map"]) if r["map"] in MAPS else len(MAPS))
     out = Path(args.out)
     md = out / "deep_baselines.md"
     text = markdown(deep, tabular)

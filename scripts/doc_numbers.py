@@ -152,16 +152,29 @@ def n_agents_table() -> str:
 
 
 def deep_table() -> str:
-    """README's deep table: greedy steps (share arrived), results/deep_baselines.json."""
-    rows = {(r["map"], r["learner"]): r for r in load("deep_baselines.json")["rows"]}
-    columns = {"2observe": "2observe", "cq": "cq", "IPPO (own)": "IPPO, own cell",
-               "IPPO (sight)": "IPPO, sight", "IPPO (joint)": "IPPO, joint"}
-    maps = list(dict.fromkeys(name for name, _ in rows))
-    lines = ["| map | " + " | ".join(columns.values()) + " |", "|---" * 6 + "|"]
+    """README's deep table: greedy steps (share arrived) of 2observe and cq after training and
+    of each deep learner at its run's largest budget, results/deep_baselines.json."""
+    table = load("deep_baselines.json")
+    deep = {(r["map"], r["learner"]): r for r in table["deep"]}
+    tabular = {(r["map"], r["learner"]): r for r in table["tabular"]}
+    learners = list(dict.fromkeys(learner for _, learner in deep))
+    maps = list(dict.fromkeys(name for name, _ in deep))
+
+    def cell(steps, arrived):
+        return f"{steps:.1f} ({share_text(arrived)})"
+
+    def at_largest(r):
+        budget = max((k for k in r if k.startswith("at_")), key=lambda k: int(k[3:]))
+        return r[budget]["greedy_steps"], r[budget]["arrived"]
+
+    lines = ["| map (optimum) | 2observe | cq | " + " | ".join(learners) + " |",
+             "|---" * (3 + len(learners)) + "|"]
     for name in maps:
-        cells = [f"{rows[(name, c)]['greedy_steps']:.1f} "
-                 f"({share_text(rows[(name, c)]['greedy_arrived'])})" for c in columns]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        cells = [cell(tabular[(name, t)]["greedy_steps"], tabular[(name, t)]["arrived"])
+                 for t in ("2observe", "cq")]
+        cells += [cell(*at_largest(deep[(name, learner)])) for learner in learners]
+        lines.append(f"| {name} ({deep[(name, learners[0])]['optimum']}) | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
