@@ -112,6 +112,10 @@ def test_jaxmarl_configs_are_accepted_and_unknown_keys_refused_by_name():
     with pytest.raises(ValueError, match="deep learner 'dqn': use one of ippo, mappo, iql, "
                                          "vdn, qmix"):
         learners.learner("dqn")
+    from twoobserve_jax.cli.deep import DEEP_LEARNERS, OBSERVATIONS
+    from twoobserve_jax.marl.observations import OBSERVATIONS as KNOWN
+
+    assert DEEP_LEARNERS == tuple(learners.LEARNERS) and set(OBSERVATIONS) == set(KNOWN)
     act, init = learners.learner("qmix").policy({})
     params = init(jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="evaluate: params need a leading seeds axis"):

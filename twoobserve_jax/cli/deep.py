@@ -29,11 +29,11 @@ def add_parser(sub, formatter, common) -> None:
     p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
                    help="seeds, trained together in one program (seed s from PRNGKey(s))")
     p.add_argument("--timesteps", type=int, default=None,
-                   help="environment steps a seed (JaxMARL's TOTAL_TIMESTEPS; default: the "
+                   help="environment steps a seed, JaxMARL's TOTAL_TIMESTEPS (default: the "
                         "learner's, 1,000,000)")
     p.add_argument("--max-steps", type=int, default=None,
-                   help="the training episodes' step cap (JaxMARL has no unbounded "
-                        "episodes; default: 200); the greedy evaluation's is 1,000")
+                   help="the training episodes' step cap, as JaxMARL has no unbounded "
+                        "episodes; the greedy evaluation's is 1,000 (default: 200)")
     p.add_argument("--eval-every", type=int, default=None, metavar="STEPS",
                    help="environment steps a seed between two greedy evaluations of the "
                         "learning curve, rounded down to whole rollouts (default: a 30th of "
