@@ -50,9 +50,8 @@ class Sweep:
         self.axes = list(self.config["grid"])
         self.episodes = int(self.config["episodes"])
         # A deep learner's result: its "episodes" are the learning curve's checkpoints.
-        self.deep = self.config.get("kind") == "deep"
-        self.unit = "checkpoint" if self.deep else "episode"
-        self.default_tail = DEFAULT_DEEP_TAIL if self.deep else DEFAULT_TAIL
+        self.deep = is_deep(self.config)
+        self.unit = unit_of(self.config)
         self.default_window = DEFAULT_DEEP_WINDOW if self.deep else DEFAULT_WINDOW
 
     def x_values(self) -> tuple[np.ndarray, str]:
@@ -106,7 +105,7 @@ def sweep_table(directory, tail: int | None = None, by: str | None = None,
     if tail is not None and tail < 1:
         raise ConfigError(f"--tail {tail}: must be >= 1")
     sweep = Sweep(directory)
-    tail = read_tail(sweep, tail)
+    tail = read_tail(sweep.config, tail)
     rows = []
     for params, points in sweep.groups(by):
         row = dict(params)
@@ -146,9 +145,21 @@ SORT_NAMES = {"settles": "settle_episode", "truncated": "truncated_fraction",
               "greedy collisions": "greedy_collisions"}
 
 
-def read_tail(sweep: Sweep, tail: int | None) -> int:
-    """The episodes (a deep result: checkpoints) a table reads: ``tail``, at most all."""
-    return min(sweep.default_tail if tail is None else tail, sweep.episodes)
+def is_deep(config: dict) -> bool:
+    """Whether a result's config.json is a deep learner's (``twoobserve deep``)."""
+    return config.get("kind") == "deep"
+
+
+def unit_of(config: dict) -> str:
+    """What a result's "episodes" axis counts: episodes, or a deep result's checkpoints."""
+    return "checkpoint" if is_deep(config) else "episode"
+
+
+def read_tail(config: dict, tail: int | None) -> int:
+    """The episodes (a deep result: checkpoints) a table reads: ``tail`` (None: 500, a deep
+    result's last checkpoint), at most all."""
+    default = DEFAULT_DEEP_TAIL if is_deep(config) else DEFAULT_TAIL
+    return min(default if tail is None else tail, int(config["episodes"]))
 
 
 def sweep_curves(directory, metric: str = "steps", window: int | None = None,
@@ -183,7 +194,7 @@ def heatmap_values(directory, axes: tuple[str, str], metric: str = "steps",
                               f"({', '.join(sweep.axes) or 'it has none'})")
     if a == b:
         raise ConfigError(f"--heatmap {a},{b}: name two different axes")
-    tail = read_tail(sweep, tail)
+    tail = read_tail(sweep.config, tail)
     values_a, values_b = sweep.config["grid"][a], sweep.config["grid"][b]
     grid = np.full((len(values_a), len(values_b)), np.nan)
     for i, va in enumerate(values_a):

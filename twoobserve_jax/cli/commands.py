@@ -253,21 +253,22 @@ def cmd_merge(args) -> int:
 
 def cmd_report(args) -> int:
     from twoobserve_jax.analysis import report
+    from twoobserve_jax.files.results import load_config
 
     for option, path in (("--csv", args.csv), ("--json", args.json)):  # before reading
         if path is not None:
             check_file(path, args.force, option)
     rows = report.sweep_table(args.run, tail=args.tail, by=args.by, statistic=args.statistic,
                               sort=args.sort, descending=args.descending)
-    sweep = report.Sweep(args.run)
-    tail = report.read_tail(sweep, args.tail)  # the episodes (checkpoints) it read
+    config = load_config(args.run)
+    tail = report.read_tail(config, args.tail)  # the episodes (checkpoints) it read
     if args.csv:
         write_file(args.csv, lambda p: p.write_text(csv_text(rows)), args.force, "--csv")
     if args.json:
         write_file(args.json, lambda p: p.write_text(report.to_json(
             rows, run=str(args.run), tail=tail, by=args.by, statistic=args.statistic)),
             args.force, "--json")
-    print(report.markdown(rows, args.statistic, tail, unit=sweep.unit), end="")
+    print(report.markdown(rows, args.statistic, tail, unit=report.unit_of(config)), end="")
     return 0
 
 
@@ -289,9 +290,8 @@ def cmd_plot(args) -> int:
             raise UsageError(f"--heatmap {args.heatmap!r}: expected two axes, A,B")
         values, values_a, values_b, config = report.heatmap_values(
             args.run, axes, args.metric, args.tail, args.statistic)
-        sweep = report.Sweep(args.run)
         title = (f"{config['learner']} on {config['map']['name']}: {args.metric}, last "
-                 f"{report.read_tail(sweep, args.tail)} {sweep.unit}s per seed, "
+                 f"{report.read_tail(config, args.tail)} {report.unit_of(config)}s per seed, "
                  f"{args.statistic} over seeds")
         write_file(args.out, lambda p: heatmap_figure(values, axes[0], values_a, axes[1],
                                                       values_b, args.metric, title, p),

@@ -77,6 +77,35 @@ def policy(config: dict, centralised: bool):
     return act, lambda key: network.init(key, jnp.zeros((size,)), jnp.zeros((critic,)))
 
 
+def make_loss(network: PPONetwork, config: dict):
+    """``loss(params, (traj, advantages, targets))``: the clipped PPO objective, the clipped
+    value loss weighted by ``VF_COEF``, less ``ENT_COEF`` times the entropy."""
+    clip = config["CLIP_EPS"]
+
+    def loss(params, batch):
+        traj, adv, target = batch
+        pi, value = network.apply(params, traj.obs, traj.critic_input)
+        ratio = jnp.exp(pi.log_prob(traj.action) - traj.log_prob)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        actor = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip, 1 + clip) * adv).mean()
+        clipped = traj.value + jnp.clip(value - traj.value, -clip, clip)
+        critic = 0.5 * jnp.maximum((value - target) ** 2, (clipped - target) ** 2).mean()
+        return actor + config["VF_COEF"] * critic - config["ENT_COEF"] * pi.entropy().mean()
+    return loss
+
+
+def advantages(traj: Transition, last_value, gamma: float, gae_lambda: float):
+    """(GAE advantages, value targets) of a rollout [T, ...], bootstrapped on ``last_value``."""
+    def backwards(carry, t):
+        gae, next_value = carry
+        delta = t.reward + gamma * next_value * (1 - t.done) - t.value
+        gae = delta + gamma * gae_lambda * (1 - t.done) * gae
+        return (gae, t.value), gae
+    _, adv = jax.lax.scan(backwards, (jnp.zeros_like(last_value), last_value), traj,
+                          reverse=True)
+    return adv, adv + traj.value
+
+
 def make_parts(config: dict, centralised: bool) -> Parts:
     """The ``marl.training`` parts of PPO for a configured ``config``; an update's metrics:
     ``returns`` (the mean return of the episodes that ended) and ``loss``."""
@@ -107,26 +136,7 @@ def make_parts(config: dict, centralised: bool) -> Parts:
             / config["NUM_UPDATES"]
         return config["LR"] * (1.0 - done)
 
-    def loss(params, batch):
-        traj, adv, target = batch
-        pi, value = network.apply(params, traj.obs, traj.critic_input)
-        ratio = jnp.exp(pi.log_prob(traj.action) - traj.log_prob)
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        clip = config["CLIP_EPS"]
-        actor = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip, 1 + clip) * adv).mean()
-        clipped = traj.value + jnp.clip(value - traj.value, -clip, clip)
-        critic = 0.5 * jnp.maximum((value - target) ** 2, (clipped - target) ** 2).mean()
-        return actor + config["VF_COEF"] * critic - config["ENT_COEF"] * pi.entropy().mean()
-
-    def advantages(traj, last_value):
-        def backwards(carry, t):
-            gae, next_value = carry
-            delta = t.reward + config["GAMMA"] * next_value * (1 - t.done) - t.value
-            gae = delta + config["GAMMA"] * config["GAE_LAMBDA"] * (1 - t.done) * gae
-            return (gae, t.value), gae
-        _, adv = jax.lax.scan(backwards, (jnp.zeros_like(last_value), last_value), traj,
-                              reverse=True)
-        return adv, adv + traj.value
+    loss = make_loss(network, config)
 
     def env_step(carry, _):
         train_state, env_state, obs, key = carry
@@ -160,7 +170,7 @@ def make_parts(config: dict, centralised: bool) -> Parts:
             env_step, runner_state, None, config["NUM_STEPS"])
         x = batchify(obs)
         _, last_value = network.apply(train_state.params, x, critic_input(x, env_state))
-        adv, target = advantages(traj, last_value)
+        adv, target = advantages(traj, last_value, config["GAMMA"], config["GAE_LAMBDA"])
         (train_state, *_, key), losses = jax.lax.scan(
             epoch, (train_state, traj, adv, target, key), None, config["UPDATE_EPOCHS"])
         return (train_state, env_state, obs, key), {"returns": episode_returns(info),

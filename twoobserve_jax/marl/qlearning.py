@@ -96,6 +96,11 @@ def q_input(obs):
     return jnp.concatenate([obs, ids], -1)
 
 
+def agent_values(agent: QNetwork, params, obs):
+    """[..., n, A] every agent's values of its moves, from ``params["agent"]``."""
+    return agent.apply(params["agent"], q_input(obs))
+
+
 def networks_of(config: dict, env, mixer: str | None):
     agent = QNetwork(env.action_space(env.agents[0]).n, config["HIDDEN_SIZE"],
                      config["NUM_LAYERS"])
@@ -120,7 +125,7 @@ def policy(config: dict, mixer: str | None):
     size = env.observation_space(env.agents[0]).shape[0]
 
     def act(params, obs, key, greedy: bool):
-        q = agent.apply(params["agent"], q_input(obs))
+        q = agent_values(agent, params, obs)
         return jnp.argmax(q, -1) if greedy else epsilon_greedy(q, key, config["EPS_FINISH"])
 
     def init(key):
@@ -131,6 +136,29 @@ def policy(config: dict, mixer: str | None):
                                           jnp.zeros(env.state_space.shape))
         return params
     return act, init
+
+
+def make_loss(agent: QNetwork, mixing: QMixer | None, mixer: str | None, gamma: float):
+    """``loss(params, target_params, first, second)`` on sampled pairs of steps: each live
+    agent's TD error (IQL), or Q_tot's on the team reward (VDN: the sum; QMIX: the mixer)."""
+    def loss(params, target_params, first: Timestep, second: Timestep):
+        chosen = jnp.take_along_axis(agent_values(agent, params, first.obs),
+                                     first.action[..., None], -1)[..., 0]
+        best_next = agent_values(agent, target_params, second.obs).max(-1)
+        if mixer is None:
+            target = first.reward + gamma * (1.0 - first.done) * best_next
+            error = (chosen - jax.lax.stop_gradient(target)) ** 2 * first.alive
+            return error.sum() / jnp.maximum(first.alive.sum(), 1)
+        chosen = chosen * first.alive
+        best_next = best_next * (1.0 - first.done)  # arrived agents add nothing
+        if mixer == "vdn":
+            total, total_next = chosen.sum(-1), best_next.sum(-1)
+        else:
+            total = mixing.apply(params["mixer"], chosen, first.world)
+            total_next = mixing.apply(target_params["mixer"], best_next, second.world)
+        target = first.reward.sum(-1) + gamma * (1.0 - first.done_all) * total_next
+        return jnp.mean((total - jax.lax.stop_gradient(target)) ** 2)
+    return loss
 
 
 def make_parts(config: dict, mixer: str | None) -> Parts:
@@ -155,32 +183,13 @@ def make_parts(config: dict, mixer: str | None) -> Parts:
         done = jnp.minimum(n_updates / decay_updates, 1.0)
         return config["EPS_START"] + done * (config["EPS_FINISH"] - config["EPS_START"])
 
-    def q_values(params, obs):
-        return agent.apply(params["agent"], q_input(obs))
-
-    def loss(params, target_params, first: Timestep, second: Timestep):
-        chosen = jnp.take_along_axis(q_values(params, first.obs), first.action[..., None],
-                                     -1)[..., 0]
-        best_next = q_values(target_params, second.obs).max(-1)
-        if mixer is None:
-            target = first.reward + gamma * (1.0 - first.done) * best_next
-            error = (chosen - jax.lax.stop_gradient(target)) ** 2 * first.alive
-            return error.sum() / jnp.maximum(first.alive.sum(), 1)
-        chosen = chosen * first.alive
-        best_next = best_next * (1.0 - first.done)  # arrived agents add nothing
-        if mixer == "vdn":
-            total, total_next = chosen.sum(-1), best_next.sum(-1)
-        else:
-            total = mixing.apply(params["mixer"], chosen, first.world)
-            total_next = mixing.apply(target_params["mixer"], best_next, second.world)
-        target = first.reward.sum(-1) + gamma * (1.0 - first.done_all) * total_next
-        return jnp.mean((total - jax.lax.stop_gradient(target)) ** 2)
+    loss = make_loss(agent, mixing, mixer, gamma)
 
     def env_step(carry, _):
         train_state, env_state, obs, key = carry
         key, act_key, step_key = jax.random.split(key, 3)
         x = jnp.stack([obs[a] for a in agents], 1)  # [E, n, size]
-        action = epsilon_greedy(q_values(train_state.params, x), act_key,
+        action = epsilon_greedy(agent_values(agent, train_state.params, x), act_key,
                                 epsilon(train_state.n_updates))
         inner = env_state.env_state
         obs, env_state, reward, done, info = jax.vmap(env.step)(
